@@ -1,0 +1,26 @@
+"""The dual-valve EHES model (spec model.md). All physics of the project lives here."""
+
+from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, point_metrics
+from rig.model.params import RigParams, load_params, make_params
+from rig.model.simulate import (
+    Mode,
+    PointResult,
+    RigStepper,
+    RunSpec,
+    Trajectory,
+    run_spec,
+    simulate_batch,
+    simulate_counts,
+    simulate_points,
+    simulate_table,
+    trajectory_harmonics,
+)
+from rig.model.table import PointTable, command_table, counts_to_volts, expand_table, volts_to_counts
+
+__all__ = [
+    "Harmonics", "PointMetrics", "analysis_window", "fit_harmonics", "point_metrics",
+    "RigParams", "load_params", "make_params", "Mode", "PointResult", "RigStepper", "RunSpec",
+    "Trajectory", "run_spec", "simulate_batch", "simulate_counts", "simulate_points",
+    "simulate_table", "trajectory_harmonics", "PointTable", "command_table", "counts_to_volts",
+    "expand_table", "volts_to_counts",
+]

@@ -1,0 +1,222 @@
+"""The compiled hot loop: right-hand side and fixed-step RK4 (spec model.md §2–4, §6).
+
+Everything here works on flat float64 arrays so that numba compiles it once.
+State vector (7): x, v, p1, p2, x_v1, x_v2, p_S. The spool states are used
+only when tau > 0 (valve_dynamics) and p_S only when the pump flow is finite
+(supply_droop); otherwise they stay at their initial values and the
+baseline equations run unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+# Parameter vector layout.
+P_KV, P_W, P_CD, P_PS, P_RHO, P_A1, P_A2, P_LS, P_BETA, P_BP, P_M, P_V0, P_AP, P_PTR, P_TS = range(15)
+P_TAU, P_G2, P_XD, P_CIP, P_FC, P_QP, P_VS, P_ZETA = range(15, 23)
+N_PARAMS = 23
+N_STATE = 7
+X, V, P1, P2, XV1, XV2, PSUP = range(7)
+
+COUNTS_TO_VOLTS = 10.0 / 27648.0
+RELIEF_COEFFICIENT = 1e-8  # q_r = 1e-8 * max(p_S - p_s, 0), spec §6 supply_droop
+FRICTION_VELOCITY = 1e-3  # F_f = F_c tanh(v / 1 mm/s)
+
+# Kernel status codes.
+OK = 0
+END_STOP = 1
+NOT_FINITE = 2
+
+
+@nb.njit(cache=True, inline="always")
+def _reg_root(dp, p_tr):
+    """Modelica regRoot: dp / (dp^2 + p_tr^2)^(1/4)."""
+    return dp / math.sqrt(math.sqrt(dp * dp + p_tr * p_tr))
+
+
+@nb.njit(cache=True, inline="always")
+def _opening(xv, xd):
+    """Effective spool opening with overlap x_d (x_d = 0 gives xv itself)."""
+    if xd == 0.0:
+        return xv
+    a = abs(xv) - xd
+    if a <= 0.0:
+        return 0.0
+    return a if xv > 0.0 else -a
+
+
+@nb.njit(cache=True, inline="always")
+def _feed(ca, cb, dp, kb, km, p_tr, ideal):
+    """Merged flow S into a chamber from feeding valves with conductances ca, cb (0 = not feeding)."""
+    if ca == 0.0 and cb == 0.0:
+        return 0.0
+    r = _reg_root(dp, p_tr)
+    if ideal:
+        return (ca + cb) * r
+    # Sink flow at the tee (spec §3): S = G r / sqrt(1 + k_m G^2), G = sum sqrt(g_i).
+    g_sum = 0.0
+    if ca != 0.0:
+        g_sum += math.sqrt(ca * ca / (1.0 - kb * ca * ca))
+    if cb != 0.0:
+        g_sum += math.sqrt(cb * cb / (1.0 - kb * cb * cb))
+    return g_sum * r / math.sqrt(1.0 + km * g_sum * g_sum)
+
+
+@nb.njit(cache=True)
+def rhs(s, u1, u2, P, ideal, ds):
+    """ds = f(s) for held valve voltages u1, u2. Returns the piston acceleration."""
+    kv = P[P_KV]
+    a1 = P[P_A1]
+    a2 = P[P_A2]
+    beta = P[P_BETA]
+    tau = P[P_TAU]
+    p_tr = P[P_PTR]
+
+    x = s[X]
+    v = s[V]
+    p1 = s[P1] if s[P1] > 0.0 else 0.0
+    p2 = s[P2] if s[P2] > 0.0 else 0.0
+
+    # Spool openings: algebraic in the baseline, first-order lag with valve_dynamics.
+    if tau > 0.0:
+        xv1 = s[XV1]
+        xv2 = s[XV2]
+        ds[XV1] = (kv * u1 - xv1) / tau
+        ds[XV2] = (P[P_G2] * kv * u2 - xv2) / tau
+    else:
+        xv1 = kv * u1
+        xv2 = P[P_G2] * kv * u2
+        ds[XV1] = 0.0
+        ds[XV2] = 0.0
+    e1 = _opening(xv1, P[P_XD])
+    e2 = _opening(xv2, P[P_XD])
+
+    stiff_supply = math.isinf(P[P_QP])
+    if stiff_supply:
+        p_sup = P[P_PS]
+    else:
+        p_sup = s[PSUP] if s[PSUP] > 0.0 else 0.0
+
+    k_or = P[P_CD] * P[P_W] * math.sqrt(2.0 / P[P_RHO])
+    c1 = k_or * abs(e1)
+    c2 = k_or * abs(e2)
+    kb = P[P_RHO] / (2.0 * P[P_AP] * P[P_AP])
+    km = (1.0 + P[P_ZETA]) * kb
+
+    # Which valve feeds which chamber: e > 0 is P->A (chamber 1), B->T.
+    f1a = c1 if e1 > 0.0 else 0.0
+    f1b = c2 if e2 > 0.0 else 0.0
+    f2a = c1 if e1 < 0.0 else 0.0
+    f2b = c2 if e2 < 0.0 else 0.0
+    s1 = _feed(f1a, f1b, p_sup - p1, kb, km, p_tr, ideal)
+    s2 = _feed(f2a, f2b, p_sup - p2, kb, km, p_tr, ideal)
+    # Draining branches: chamber 1 drains through valves with e < 0, chamber 2 through e > 0.
+    q1 = s1 - (f2a + f2b) * _reg_root(p1, p_tr)
+    q2 = s2 - (f1a + f1b) * _reg_root(p2, p_tr)
+
+    qL = P[P_CIP] * (p1 - p2)
+    v1 = P[P_V0] + a1 * (0.5 * P[P_LS] + x)
+    v2 = P[P_V0] + a2 * (0.5 * P[P_LS] - x)
+    dp1 = beta / v1 * (q1 - a1 * v - qL)
+    dp2 = beta / v2 * (q2 + a2 * v + qL)
+    # Cavitation: a chamber at 0 Pa cannot fall further.
+    if s[P1] <= 0.0 and dp1 < 0.0:
+        dp1 = 0.0
+    if s[P2] <= 0.0 and dp2 < 0.0:
+        dp2 = 0.0
+
+    ff = P[P_FC] * math.tanh(v / FRICTION_VELOCITY)
+    acc = (a1 * p1 - a2 * p2 - P[P_BP] * v - ff) / P[P_M]
+
+    ds[X] = v
+    ds[V] = acc
+    ds[P1] = dp1
+    ds[P2] = dp2
+    if stiff_supply:
+        ds[PSUP] = 0.0
+    else:
+        excess = s[PSUP] - P[P_PS]
+        q_r = RELIEF_COEFFICIENT * excess if excess > 0.0 else 0.0
+        ds[PSUP] = beta / P[P_VS] * (P[P_QP] - (s1 + s2) - q_r)
+    return acc
+
+
+@nb.njit(cache=True)
+def integrate(state, u1c, u2c, P, ideal, substeps, rec):
+    """Advance ``state`` in place over len(u1c) PLC samples, RK4 with ``substeps`` per sample.
+
+    u1c, u2c: INT counts held for one PLC period each (zero-order hold).
+    rec: (len(u1c) * substeps + 1, 5) array receiving x, v, p1, p2 and the
+    acceleration at every substep boundary, row 0 being the initial state.
+    Returns a status code (OK, END_STOP, NOT_FINITE) and the number of rows written.
+    """
+    n = u1c.shape[0]
+    h = P[P_TS] / substeps
+    half_stroke = 0.5 * P[P_LS]
+    k1 = np.empty(N_STATE)
+    k2 = np.empty(N_STATE)
+    k3 = np.empty(N_STATE)
+    k4 = np.empty(N_STATE)
+    tmp = np.empty(N_STATE)
+    u1 = u1c[0] * COUNTS_TO_VOLTS if n > 0 else 0.0
+    u2 = u2c[0] * COUNTS_TO_VOLTS if n > 0 else 0.0
+    acc = rhs(state, u1, u2, P, ideal, k1)
+    rec[0, 0] = state[X]
+    rec[0, 1] = state[V]
+    rec[0, 2] = state[P1]
+    rec[0, 3] = state[P2]
+    rec[0, 4] = acc
+    row = 1
+    for i in range(n):
+        u1 = u1c[i] * COUNTS_TO_VOLTS
+        u2 = u2c[i] * COUNTS_TO_VOLTS
+        for _ in range(substeps):
+            rhs(state, u1, u2, P, ideal, k1)
+            for j in range(N_STATE):
+                tmp[j] = state[j] + 0.5 * h * k1[j]
+            rhs(tmp, u1, u2, P, ideal, k2)
+            for j in range(N_STATE):
+                tmp[j] = state[j] + 0.5 * h * k2[j]
+            rhs(tmp, u1, u2, P, ideal, k3)
+            for j in range(N_STATE):
+                tmp[j] = state[j] + h * k3[j]
+            rhs(tmp, u1, u2, P, ideal, k4)
+            for j in range(N_STATE):
+                state[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            if state[P1] < 0.0:
+                state[P1] = 0.0
+            if state[P2] < 0.0:
+                state[P2] = 0.0
+            if state[PSUP] < 0.0:
+                state[PSUP] = 0.0
+            # The acceleration recorded at a boundary uses the command of the
+            # sample just finished (the acceleration itself is continuous).
+            acc = rhs(state, u1, u2, P, ideal, tmp)
+            rec[row, 0] = state[X]
+            rec[row, 1] = state[V]
+            rec[row, 2] = state[P1]
+            rec[row, 3] = state[P2]
+            rec[row, 4] = acc
+            row += 1
+            if not (math.isfinite(state[X]) and math.isfinite(state[P1]) and math.isfinite(state[P2])):
+                return NOT_FINITE, row
+            if abs(state[X]) >= half_stroke:
+                return END_STOP, row
+    return OK, row
+
+
+@nb.njit(cache=True, parallel=True)
+def integrate_batch(states, u1c, u2c, lengths, P, ideal, substeps, rec, status, rows):
+    """Run many independent runs in parallel threads (one prange iteration a run).
+
+    states: (R, 7); u1c, u2c: (R, Lmax) counts padded; lengths: (R,) samples;
+    P: (R, N_PARAMS); ideal: (R,) bool; rec: (R, Lmax*substeps+1, 5).
+    """
+    for r in nb.prange(states.shape[0]):
+        n = lengths[r]
+        st, nr = integrate(states[r], u1c[r, :n], u2c[r, :n], P[r], ideal[r], substeps, rec[r])
+        status[r] = st
+        rows[r] = nr

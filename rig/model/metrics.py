@@ -1,0 +1,210 @@
+"""Periodic displacement and the paper's gains (spec model.md §5).
+
+The same code reduces simulated states and measured records, so simulated and
+measured bias gain are computed by one definition.
+
+Conventions:
+- Harmonic k of displacement is the complex number h_k with
+  x̃(t) = Σ_k Re(h_k e^{j k ω t}), t = 0 at sample 0 of the command table.
+- The analysis window is the last ``periods - SETTLING_PERIODS`` periods before
+  the end of the run, half-open: [t_end - (N-4)/f, t_end).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.errors import MetricsError
+from rig.model.table import DEFAULT_PERIODS, SETTLING_PERIODS
+
+N_HARMONICS = 10
+POINTS_PER_PERIOD = 400
+QUANTITIES = ("displacement", "velocity", "acceleration")
+
+
+@dataclass(frozen=True)
+class Harmonics:
+    """Displacement harmonics 1..K of one run at fundamental ``frequency_hz``."""
+
+    frequency_hz: float
+    coeffs: np.ndarray  # complex, coeffs[k-1] is harmonic k, in metres
+
+    def evaluate(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        w = 2 * np.pi * self.frequency_hz
+        k = np.arange(1, len(self.coeffs) + 1)
+        return np.real(np.exp(1j * w * np.multiply.outer(t, k)) @ self.coeffs)
+
+    def one_period(self, n: int = POINTS_PER_PERIOD) -> tuple[np.ndarray, np.ndarray]:
+        """(t, x̃) on ``n`` points of one period starting at t = 0."""
+        t = np.arange(n) / (n * self.frequency_hz)
+        return t, self.evaluate(t)
+
+    def amplitude(self, k: int = 1) -> float:
+        return float(abs(self.coeffs[k - 1])) if k <= len(self.coeffs) else 0.0
+
+    def phase_deg(self, k: int = 1) -> float:
+        return float(np.degrees(np.angle(self.coeffs[k - 1])))
+
+    def scaled(self, gain: float) -> "Harmonics":
+        return Harmonics(self.frequency_hz, self.coeffs * gain)
+
+
+def analysis_window(frequency_hz: float, run_duration_s: float, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:
+    """Window [t0, t1) holding the last ``periods - 4`` periods of the run."""
+    if periods <= SETTLING_PERIODS:
+        raise MetricsError(
+            f"a run of {periods} periods leaves nothing after the {SETTLING_PERIODS} settling periods"
+        )
+    t1 = float(run_duration_s)
+    return t1 - (periods - SETTLING_PERIODS) / frequency_hz, t1
+
+
+def fit_harmonics(
+    t,
+    y,
+    frequency_hz: float,
+    window: tuple[float, float],
+    quantity: str = "displacement",
+    n_harmonics: int = N_HARMONICS,
+    sample_rate_hz: float | None = None,
+) -> Harmonics:
+    """Least-squares harmonic fit of ``y(t)`` in ``window``, returned as displacement.
+
+    Displacement is fitted with a constant and a linear trend (the open-loop
+    drift of an asymmetric cylinder); velocity and acceleration with a
+    constant only. Harmonic k of velocity is divided by jkω, of acceleration by
+    -(kω)². Harmonics above the record's Nyquist frequency are left out.
+    """
+    if quantity not in QUANTITIES:
+        raise MetricsError(f"quantity {quantity!r} is not one of {', '.join(QUANTITIES)}")
+    t = np.asarray(t, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if t.shape != y.shape or t.ndim != 1:
+        raise MetricsError(f"time and value arrays differ in shape: {t.shape} vs {y.shape}")
+    if not (np.isfinite(frequency_hz) and frequency_hz > 0):
+        raise MetricsError(f"frequency {frequency_hz!r} Hz must be positive")
+    t0, t1 = window
+    # A relative tolerance keeps a sample that sits on the window start by
+    # construction (t0 = k*Ts in floating point) inside it.
+    eps = 1e-9 * max(abs(t1), 1.0)
+    sel = (t >= t0 - eps) & (t < t1 - eps)
+    ts, ys = t[sel], y[sel]
+    if sample_rate_hz is None:
+        if ts.size < 2:
+            raise MetricsError("fewer than two samples in the analysis window")
+        sample_rate_hz = 1.0 / float(np.median(np.diff(ts)))
+    k_max = min(n_harmonics, int(np.floor(sample_rate_hz / 2 / frequency_hz * (1 - 1e-9))))
+    if k_max < 1:
+        raise MetricsError(
+            f"sample rate {sample_rate_hz:g} Hz cannot resolve {frequency_hz:g} Hz (Nyquist)"
+        )
+    n_cols = 2 * k_max + (2 if quantity == "displacement" else 1)
+    if ts.size < n_cols + 2:
+        raise MetricsError(
+            f"{ts.size} samples in the analysis window [{t0:.6g}, {t1:.6g}) s are too few "
+            f"for a fit of {k_max} harmonics"
+        )
+    if not np.all(np.isfinite(ys)):
+        raise MetricsError("the analysis window holds NaN or infinite values")
+    w = 2 * np.pi * frequency_hz
+    k = np.arange(1, k_max + 1)
+    phase = w * np.multiply.outer(ts, k)
+    cols = [np.ones_like(ts)]
+    if quantity == "displacement":
+        cols.append(ts - ts.mean())
+    a = np.column_stack(cols + [np.cos(phase), np.sin(phase)])
+    coef, *_ = np.linalg.lstsq(a, ys, rcond=None)
+    off = len(cols)
+    h = coef[off : off + k_max] - 1j * coef[off + k_max : off + 2 * k_max]
+    if quantity == "velocity":
+        h = h / (1j * k * w)
+    elif quantity == "acceleration":
+        h = h / (-((k * w) ** 2))
+    return Harmonics(float(frequency_hz), h)
+
+
+@dataclass(frozen=True)
+class PointMetrics:
+    """The paper's gains (Eqs. 11–13) for one point from its single and dual runs."""
+
+    frequency_hz: float
+    amp_single_mm: float
+    amp_dual_mm: float
+    improvement: float
+    peak_bias_gain: float
+    bias_gain_max: float
+    bias_gain_min: float
+    gain_d_max: float
+    gain_d_min: float
+    phase_t: np.ndarray = field(repr=False)  # 400 points of one period, s
+    x_single: np.ndarray = field(repr=False)  # periodic displacement, m
+    x_dual: np.ndarray = field(repr=False)
+    gain_s: np.ndarray = field(repr=False)
+    gain_d: np.ndarray = field(repr=False)
+    gain_e: np.ndarray = field(repr=False)  # bias gain
+
+    def summary(self) -> dict:
+        """The scalar metrics, with the names of the golden grid."""
+        return {
+            "amp_single_mm": self.amp_single_mm,
+            "amp_dual_mm": self.amp_dual_mm,
+            "improvement": self.improvement,
+            "peak_bias_gain": self.peak_bias_gain,
+            "bias_gain_max": self.bias_gain_max,
+            "bias_gain_min": self.bias_gain_min,
+            "gain_d_max": self.gain_d_max,
+            "gain_d_min": self.gain_d_min,
+        }
+
+    def curves(self) -> dict:
+        """Everything over one period, as plain lists (for JSON)."""
+        return {
+            "t_s": self.phase_t.tolist(),
+            "x_single_mm": (self.x_single * 1e3).tolist(),
+            "x_dual_mm": (self.x_dual * 1e3).tolist(),
+            "gain_s": self.gain_s.tolist(),
+            "gain_d": self.gain_d.tolist(),
+            "bias_gain": self.gain_e.tolist(),
+        }
+
+
+def amplitude(x: np.ndarray) -> float:
+    """a(x̃) = (max x̃ − min x̃) / 2."""
+    return float((np.max(x) - np.min(x)) / 2)
+
+
+def point_metrics(single: Harmonics, dual: Harmonics, n: int = POINTS_PER_PERIOD) -> PointMetrics:
+    """gain_s, gain_d, bias gain, peak bias gain and improvement for one point."""
+    if not np.isclose(single.frequency_hz, dual.frequency_hz, rtol=1e-9):
+        raise MetricsError(
+            f"single run at {single.frequency_hz:g} Hz and dual run at {dual.frequency_hz:g} Hz are not one point"
+        )
+    t, xs = single.one_period(n)
+    _, xd = dual.one_period(n)
+    x_sm = float(np.max(np.abs(xs)))
+    if not x_sm > 0:
+        raise MetricsError("the single-valve run has no periodic displacement; gains are undefined")
+    gain_s = xs / x_sm
+    gain_d = (xd - xs) / x_sm
+    gain_e = gain_s - gain_d
+    a_s, a_d = amplitude(xs), amplitude(xd)
+    return PointMetrics(
+        frequency_hz=single.frequency_hz,
+        amp_single_mm=a_s * 1e3,
+        amp_dual_mm=a_d * 1e3,
+        improvement=a_d / a_s - 1,
+        peak_bias_gain=float(np.max(np.abs(gain_e))),
+        bias_gain_max=float(np.max(gain_e)),
+        bias_gain_min=float(np.min(gain_e)),
+        gain_d_max=float(np.max(gain_d)),
+        gain_d_min=float(np.min(gain_d)),
+        phase_t=t,
+        x_single=xs,
+        x_dual=xd,
+        gain_s=gain_s,
+        gain_d=gain_d,
+        gain_e=gain_e,
+    )

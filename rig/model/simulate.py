@@ -1,0 +1,291 @@
+"""Simulation API: runs from INT command tables, batch runs on all cores, the rig stepper.
+
+The input of every run is the INT table itself, as the PLC plays it, so the
+live comparison simulates exactly what was sent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Sequence
+
+import numpy as np
+
+from rig.errors import SimulationError
+from rig.model import kernel as K
+from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, point_metrics
+from rig.model.params import RigParams
+from rig.model.table import DEFAULT_PERIODS, PointTable, command_table, expand_table
+
+# RK4 substeps per PLC sample. 10 (dt = 0.1 ms) meets the golden grid to
+# better than 0.01 % in amplitude; see tests/test_model_golden.py and make bench.
+DEFAULT_SUBSTEPS = 10
+
+
+class Mode(str, Enum):
+    single = "single"  # valve 1 driven, valve 2 at 0 V
+    dual = "dual"  # both driven, sink flow at the tees
+    ideal = "ideal"  # both driven, ideal superposition (no sink flow)
+
+
+def param_vector(p: RigParams) -> np.ndarray:
+    v = np.empty(K.N_PARAMS)
+    v[K.P_KV] = p.valve_gain
+    v[K.P_W] = p.area_gradient
+    v[K.P_CD] = p.discharge_coefficient
+    v[K.P_PS] = p.supply_pressure
+    v[K.P_RHO] = p.density
+    v[K.P_A1] = p.cap_area
+    v[K.P_A2] = p.rod_area
+    v[K.P_LS] = p.stroke
+    v[K.P_BETA] = p.bulk_modulus
+    v[K.P_BP] = p.viscous_damping
+    v[K.P_M] = p.mass
+    v[K.P_V0] = p.dead_volume
+    v[K.P_AP] = p.tee_area
+    v[K.P_PTR] = p.orifice_transition
+    v[K.P_TS] = p.plc_period
+    v[K.P_TAU] = p.valve_time_constant
+    v[K.P_G2] = p.valve2_gain_ratio
+    v[K.P_XD] = p.spool_overlap
+    v[K.P_CIP] = p.leakage_coefficient
+    v[K.P_FC] = p.coulomb_friction
+    v[K.P_QP] = p.pump_flow
+    v[K.P_VS] = p.supply_volume
+    v[K.P_ZETA] = p.junction_loss
+    return v
+
+
+def initial_state(p: RigParams) -> np.ndarray:
+    """x = 0, v = 0, p2 = p_s/2, p1 = p2 A2/A1 (force balance); spools closed; p_S = p_s."""
+    s = np.zeros(K.N_STATE)
+    s[K.P2] = p.supply_pressure / 2
+    s[K.P1] = s[K.P2] * p.rod_area / p.cap_area
+    s[K.PSUP] = p.supply_pressure
+    return s
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """States of one run at every integrator substep, t = 0 at sample 0 of the table."""
+
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    a: np.ndarray
+    final_state: np.ndarray
+    sensor_gain: float = 1.0
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+
+def _check_status(status: int, rows: int, p: RigParams) -> None:
+    if status == K.END_STOP:
+        t = (rows - 1) * p.plc_period  # upper bound; rows counts substeps
+        raise SimulationError(
+            f"end stop reached: the piston travelled beyond ±{p.stroke / 2 * 1e3:g} mm; the run is not a result"
+        )
+    if status == K.NOT_FINITE:
+        raise SimulationError("the simulation diverged (non-finite state); check the parameters")
+
+
+def _counts_pair(mode: Mode, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = np.ascontiguousarray(counts, dtype=np.int16)
+    if mode is Mode.single:
+        return c, np.zeros_like(c)
+    return c, c
+
+
+def simulate_counts(
+    p: RigParams,
+    u1_counts: np.ndarray,
+    u2_counts: np.ndarray,
+    *,
+    ideal: bool = False,
+    state0: np.ndarray | None = None,
+    substeps: int = DEFAULT_SUBSTEPS,
+    t0: float = 0.0,
+) -> Trajectory:
+    """Simulate the outputs the PLC played, one INT count per valve and PLC sample."""
+    u1 = np.ascontiguousarray(u1_counts, dtype=np.int16)
+    u2 = np.ascontiguousarray(u2_counts, dtype=np.int16)
+    if u1.shape != u2.shape or u1.ndim != 1:
+        raise SimulationError(f"valve command arrays differ in shape: {u1.shape} vs {u2.shape}")
+    state = initial_state(p) if state0 is None else np.array(state0, dtype=np.float64)
+    rec = np.empty((u1.size * substeps + 1, 5))
+    status, rows = K.integrate(state, u1, u2, param_vector(p), ideal, substeps, rec)
+    _check_status(status, rows, p)
+    t = t0 + np.arange(rows) * (p.plc_period / substeps)
+    return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain)
+
+
+def simulate_table(
+    p: RigParams,
+    table: PointTable,
+    mode: Mode | str,
+    periods: int = DEFAULT_PERIODS,
+    substeps: int = DEFAULT_SUBSTEPS,
+) -> Trajectory:
+    """One run of a point: the table played cyclically for round(N/(f Ts)) samples."""
+    mode = Mode(mode)
+    counts = expand_table(table.counts, table.run_samples(periods))
+    u1, u2 = _counts_pair(mode, counts)
+    return simulate_counts(p, u1, u2, ideal=mode is Mode.ideal, substeps=substeps)
+
+
+def trajectory_harmonics(traj: Trajectory, frequency_hz: float, periods: int = DEFAULT_PERIODS, run_duration_s: float | None = None) -> Harmonics:
+    """Periodic displacement of a simulated run (times the sensor gain, as the rig would report it)."""
+    dur = traj.duration if run_duration_s is None else run_duration_s
+    h = fit_harmonics(traj.t, traj.x, frequency_hz, analysis_window(frequency_hz, dur, periods))
+    return h.scaled(traj.sensor_gain) if traj.sensor_gain != 1.0 else h
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run for the batch API."""
+
+    params: RigParams
+    counts: np.ndarray  # INT table (one or more periods), played cyclically
+    n_samples: int
+    frequency_hz: float
+    mode: Mode
+    periods: int = DEFAULT_PERIODS
+
+
+def run_spec(p: RigParams, frequency_hz: float, command_pct: float, mode: Mode | str, periods: int = DEFAULT_PERIODS) -> RunSpec:
+    table = command_table(frequency_hz, command_pct, p.plc_period)
+    return RunSpec(p, table.counts, table.run_samples(periods), table.frequency_hz, Mode(mode), periods)
+
+
+def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True) -> list[Harmonics | SimulationError]:
+    """Simulate many runs in one call on all cores; return each run's periodic displacement.
+
+    With ``raise_errors=False`` a failed run (end stop, divergence) yields its
+    SimulationError in place of the result, so one bad candidate does not
+    sink a whole fit.
+    """
+    r = len(specs)
+    if r == 0:
+        return []
+    lmax = max(s.n_samples for s in specs)
+    u1 = np.zeros((r, lmax), dtype=np.int16)
+    u2 = np.zeros((r, lmax), dtype=np.int16)
+    lengths = np.empty(r, dtype=np.int64)
+    pv = np.empty((r, K.N_PARAMS))
+    states = np.empty((r, K.N_STATE))
+    ideal = np.empty(r, dtype=np.bool_)
+    for i, s in enumerate(specs):
+        c = expand_table(s.counts, s.n_samples)
+        a, b = _counts_pair(s.mode, c)
+        u1[i, : s.n_samples] = a
+        u2[i, : s.n_samples] = b
+        lengths[i] = s.n_samples
+        pv[i] = param_vector(s.params)
+        states[i] = initial_state(s.params)
+        ideal[i] = s.mode is Mode.ideal
+    rec = np.empty((r, lmax * substeps + 1, 5))
+    status = np.empty(r, dtype=np.int64)
+    rows = np.empty(r, dtype=np.int64)
+    K.integrate_batch(states, u1, u2, lengths, pv, ideal, substeps, rec, status, rows)
+    out: list[Harmonics | SimulationError] = []
+    for i, s in enumerate(specs):
+        try:
+            _check_status(int(status[i]), int(rows[i]), s.params)
+            n = int(rows[i])
+            t = np.arange(n) * (s.params.plc_period / substeps)
+            dur = s.n_samples * s.params.plc_period
+            h = fit_harmonics(t, rec[i, :n, 0], s.frequency_hz, analysis_window(s.frequency_hz, dur, s.periods))
+            out.append(h.scaled(s.params.sensor_gain) if s.params.sensor_gain != 1.0 else h)
+        except SimulationError as err:
+            if raise_errors:
+                raise
+            out.append(err)
+    return out
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """The three model runs of a point and their metrics."""
+
+    frequency_hz: float
+    command_pct: float
+    single: Harmonics
+    dual: Harmonics
+    ideal: Harmonics
+    metrics: PointMetrics  # single vs dual
+    metrics_ideal: PointMetrics  # single vs dual-ideal
+
+
+def simulate_points(
+    p: RigParams,
+    points: Sequence[tuple[float, float]],
+    periods: int = DEFAULT_PERIODS,
+    substeps: int = DEFAULT_SUBSTEPS,
+) -> list[PointResult]:
+    """single, dual and ideal runs of every point, simulated in one parallel batch."""
+    specs = [run_spec(p, f, c, m, periods) for f, c in points for m in Mode]
+    hs = simulate_batch(specs, substeps)
+    out = []
+    for i, (f, c) in enumerate(points):
+        s, d, ide = hs[3 * i : 3 * i + 3]
+        out.append(PointResult(float(f), float(c), s, d, ide, point_metrics(s, d), point_metrics(s, ide)))
+    return out
+
+
+class RigStepper:
+    """The model as an emulated rig: advance sample by sample with whatever the PLC outputs.
+
+    ``reset()`` centres the piston (the rig's homing), ``advance()`` plays
+    held outputs, and ``acceleration_record()`` resamples what the
+    accelerometer saw since the last reset. ``sensor_gain`` scales only what
+    the accelerometer reports, never the physics.
+    """
+
+    def __init__(self, params: RigParams, substeps: int = 32):
+        self.params = params
+        self.substeps = substeps
+        self._pv = param_vector(params)
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = initial_state(self.params)
+        self.samples_played = 0
+        self._acc: list[np.ndarray] = []
+        self._x: list[np.ndarray] = []
+
+    @property
+    def time(self) -> float:
+        return self.samples_played * self.params.plc_period
+
+    def advance(self, u1_counts, u2_counts) -> None:
+        u1 = np.atleast_1d(np.asarray(u1_counts, dtype=np.int16))
+        u2 = np.atleast_1d(np.asarray(u2_counts, dtype=np.int16))
+        if u1.shape != u2.shape:
+            raise SimulationError("valve command arrays differ in shape")
+        rec = np.empty((u1.size * self.substeps + 1, 5))
+        status, rows = K.integrate(self.state, u1, u2, self._pv, False, self.substeps, rec)
+        _check_status(status, rows, self.params)
+        first = 0 if not self._acc else 1  # row 0 repeats the previous end
+        self._acc.append(rec[first:rows, 4].copy())
+        self._x.append(rec[first:rows, 0].copy())
+        self.samples_played += u1.size
+
+    def acceleration_record(self, sample_rate_hz: float, duration_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t, a) at ``sample_rate_hz`` from t = 0 (the trigger), a in m/s² times the sensor gain."""
+        from scipy.interpolate import CubicSpline
+
+        if not self._acc:
+            return np.zeros(0), np.zeros(0)
+        acc = np.concatenate(self._acc)
+        t_sim = np.arange(acc.size) * (self.params.plc_period / self.substeps)
+        end = t_sim[-1] if duration_s is None else min(duration_s, t_sim[-1])
+        n = int(math.floor(end * sample_rate_hz + 1e-9)) + 1
+        t = np.arange(n) / sample_rate_hz
+        a = CubicSpline(t_sim, acc)(t)
+        return t, a * self.params.sensor_gain
