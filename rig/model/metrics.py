@@ -6,8 +6,8 @@ measured bias gain are computed by one definition.
 Conventions:
 - Harmonic k of displacement is the complex number h_k with
   x̃(t) = Σ_k Re(h_k e^{j k ω t}), t = 0 at sample 0 of the command table.
-- The analysis window is the last ``periods - SETTLING_PERIODS`` periods before
-  the end of the run, half-open: [t_end - (N-4)/f, t_end).
+- The analysis window is the last ``periods - SETTLING_PERIODS`` of the run's
+  N nominal periods, half-open: [4/f, N/f).
 """
 
 from __future__ import annotations
@@ -52,14 +52,28 @@ class Harmonics:
         return Harmonics(self.frequency_hz, self.coeffs * gain)
 
 
-def analysis_window(frequency_hz: float, run_duration_s: float, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:
-    """Window [t0, t1) holding the last ``periods - 4`` periods of the run."""
+def analysis_window(frequency_hz: float, run_duration_s: float | None = None, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:
+    """Window [4/f, N/f) holding the last ``periods - 4`` of the run's N nominal periods.
+
+    The run plays round(N/(f Ts)) samples, which can end a fraction of a PLC
+    sample before or after N/f (e.g. 533 ms for 8 periods at 15 Hz); the
+    window is anchored to the nominal periods, not to that rounded end, which
+    is what the golden implementation does (see tests/test_model_golden.py).
+    ``run_duration_s``, when given, is checked to cover the window to within
+    one PLC sample's worth (1 ms).
+    """
     if periods <= SETTLING_PERIODS:
         raise MetricsError(
             f"a run of {periods} periods leaves nothing after the {SETTLING_PERIODS} settling periods"
         )
-    t1 = float(run_duration_s)
-    return t1 - (periods - SETTLING_PERIODS) / frequency_hz, t1
+    t0 = SETTLING_PERIODS / frequency_hz
+    t1 = periods / frequency_hz
+    if run_duration_s is not None and run_duration_s < t1 - 1e-3:
+        raise MetricsError(
+            f"the record lasts {run_duration_s:.6g} s but {periods} periods at {frequency_hz:g} Hz "
+            f"need {t1:.6g} s"
+        )
+    return t0, t1
 
 
 def fit_harmonics(
