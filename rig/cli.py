@@ -30,12 +30,14 @@ SUBCOMMAND_MODULES = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rig", description="Dual-valve EHES test-rig controller")
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as err:
-            if err.name == name:
+            # Only the subcommand module (or its package) being absent is
+            # tolerated; a missing dependency inside it is a real error.
+            if err.name is not None and (name == err.name or name.startswith(err.name + ".")):
                 continue
             raise
         mod.register(sub)
@@ -51,10 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except RigError as err:
-        print(f"rig {args.command}: error: {err}", file=sys.stderr)
+        print(f"rig {args.subcommand}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"rig {args.command}: interrupted", file=sys.stderr)
+        print(f"rig {args.subcommand}: interrupted", file=sys.stderr)
         return 130
 
 

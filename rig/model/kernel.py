@@ -17,7 +17,10 @@ import numpy as np
 # Parameter vector layout.
 P_KV, P_W, P_CD, P_PS, P_RHO, P_A1, P_A2, P_LS, P_BETA, P_BP, P_M, P_V0, P_AP, P_PTR, P_TS = range(15)
 P_TAU, P_G2, P_XD, P_CIP, P_FC, P_QP, P_VS, P_ZETA = range(15, 23)
-N_PARAMS = 23
+# Derived constants, filled in by rig.model.simulate.param_vector so the
+# right-hand side does not recompute them at every call.
+P_KOR, P_KB, P_KM = range(23, 26)  # C_d W sqrt(2/rho); rho/(2 A_p^2); (1 + zeta) k_b
+N_PARAMS = 26
 N_STATE = 7
 X, V, P1, P2, XV1, XV2, PSUP = range(7)
 
@@ -100,11 +103,11 @@ def rhs(s, u1, u2, P, ideal, ds):
     else:
         p_sup = s[PSUP] if s[PSUP] > 0.0 else 0.0
 
-    k_or = P[P_CD] * P[P_W] * math.sqrt(2.0 / P[P_RHO])
+    k_or = P[P_KOR]
     c1 = k_or * abs(e1)
     c2 = k_or * abs(e2)
-    kb = P[P_RHO] / (2.0 * P[P_AP] * P[P_AP])
-    km = (1.0 + P[P_ZETA]) * kb
+    kb = P[P_KB]
+    km = P[P_KM]
 
     # Which valve feeds which chamber: e > 0 is P->A (chamber 1), B->T.
     f1a = c1 if e1 > 0.0 else 0.0
@@ -128,7 +131,7 @@ def rhs(s, u1, u2, P, ideal, ds):
     if s[P2] <= 0.0 and dp2 < 0.0:
         dp2 = 0.0
 
-    ff = P[P_FC] * math.tanh(v / FRICTION_VELOCITY)
+    ff = P[P_FC] * math.tanh(v / FRICTION_VELOCITY) if P[P_FC] != 0.0 else 0.0
     acc = (a1 * p1 - a2 * p2 - P[P_BP] * v - ff) / P[P_M]
 
     ds[X] = v
@@ -144,13 +147,26 @@ def rhs(s, u1, u2, P, ideal, ds):
     return acc
 
 
+@nb.njit(cache=True, inline="always")
+def _record(rec, row, state, acc, ncol):
+    rec[row, 0] = state[X]
+    if ncol >= 4:
+        rec[row, 1] = state[V]
+        rec[row, 2] = state[P1]
+        rec[row, 3] = state[P2]
+    if ncol >= 5:
+        rec[row, 4] = acc
+
+
 @nb.njit(cache=True)
 def integrate(state, u1c, u2c, P, ideal, substeps, rec):
     """Advance ``state`` in place over len(u1c) PLC samples, RK4 with ``substeps`` per sample.
 
     u1c, u2c: INT counts held for one PLC period each (zero-order hold).
-    rec: (len(u1c) * substeps + 1, 5) array receiving x, v, p1, p2 and the
+    rec: (len(u1c) * substeps + 1, ncol) array receiving x, v, p1, p2 and the
     acceleration at every substep boundary, row 0 being the initial state.
+    With ncol < 5 only the first ncol of those are written, and the extra
+    right-hand-side evaluation for the acceleration is skipped.
     Returns a status code (OK, END_STOP, NOT_FINITE) and the number of rows written.
     """
     n = u1c.shape[0]
@@ -163,12 +179,9 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
     tmp = np.empty(N_STATE)
     u1 = u1c[0] * COUNTS_TO_VOLTS if n > 0 else 0.0
     u2 = u2c[0] * COUNTS_TO_VOLTS if n > 0 else 0.0
+    ncol = rec.shape[1]
     acc = rhs(state, u1, u2, P, ideal, k1)
-    rec[0, 0] = state[X]
-    rec[0, 1] = state[V]
-    rec[0, 2] = state[P1]
-    rec[0, 3] = state[P2]
-    rec[0, 4] = acc
+    _record(rec, 0, state, acc, ncol)
     row = 1
     for i in range(n):
         u1 = u1c[i] * COUNTS_TO_VOLTS
@@ -194,12 +207,9 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
                 state[PSUP] = 0.0
             # The acceleration recorded at a boundary uses the command of the
             # sample just finished (the acceleration itself is continuous).
-            acc = rhs(state, u1, u2, P, ideal, tmp)
-            rec[row, 0] = state[X]
-            rec[row, 1] = state[V]
-            rec[row, 2] = state[P1]
-            rec[row, 3] = state[P2]
-            rec[row, 4] = acc
+            if ncol >= 5:
+                acc = rhs(state, u1, u2, P, ideal, tmp)
+            _record(rec, row, state, acc, ncol)
             row += 1
             if not (math.isfinite(state[X]) and math.isfinite(state[P1]) and math.isfinite(state[P2])):
                 return NOT_FINITE, row
@@ -213,7 +223,7 @@ def integrate_batch(states, u1c, u2c, lengths, P, ideal, substeps, rec, status, 
     """Run many independent runs in parallel threads (one prange iteration a run).
 
     states: (R, 7); u1c, u2c: (R, Lmax) counts padded; lengths: (R,) samples;
-    P: (R, N_PARAMS); ideal: (R,) bool; rec: (R, Lmax*substeps+1, 5).
+    P: (R, N_PARAMS); ideal: (R,) bool; rec: (R, Lmax*substeps+1, ncol).
     """
     for r in nb.prange(states.shape[0]):
         n = lengths[r]

@@ -92,12 +92,28 @@ def fit_harmonics(
     constant only. Harmonic k of velocity is divided by jkω, of acceleration by
     -(kω)². Harmonics above the record's Nyquist frequency are left out.
     """
+    y = np.asarray(y, dtype=np.float64)
+    if y.ndim != 1:
+        raise MetricsError(f"values must be one-dimensional, got shape {y.shape}")
+    return fit_harmonics_many(t, y[:, None], frequency_hz, window, quantity, n_harmonics, sample_rate_hz)[0]
+
+
+def fit_harmonics_many(
+    t,
+    ys,
+    frequency_hz: float,
+    window: tuple[float, float],
+    quantity: str = "displacement",
+    n_harmonics: int = N_HARMONICS,
+    sample_rate_hz: float | None = None,
+) -> list[Harmonics]:
+    """``fit_harmonics`` for the columns of ``ys`` (n_samples, n_runs) on one time grid, in one solve."""
     if quantity not in QUANTITIES:
         raise MetricsError(f"quantity {quantity!r} is not one of {', '.join(QUANTITIES)}")
     t = np.asarray(t, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    if t.shape != y.shape or t.ndim != 1:
-        raise MetricsError(f"time and value arrays differ in shape: {t.shape} vs {y.shape}")
+    ys = np.asarray(ys, dtype=np.float64)
+    if t.ndim != 1 or ys.ndim != 2 or ys.shape[0] != t.size:
+        raise MetricsError(f"time and value arrays differ in shape: {t.shape} vs {ys.shape}")
     if not (np.isfinite(frequency_hz) and frequency_hz > 0):
         raise MetricsError(f"frequency {frequency_hz!r} Hz must be positive")
     t0, t1 = window
@@ -105,7 +121,7 @@ def fit_harmonics(
     # construction (t0 = k*Ts in floating point) inside it.
     eps = 1e-9 * max(abs(t1), 1.0)
     sel = (t >= t0 - eps) & (t < t1 - eps)
-    ts, ys = t[sel], y[sel]
+    ts, ysel = t[sel], ys[sel]
     if sample_rate_hz is None:
         if ts.size < 2:
             raise MetricsError("fewer than two samples in the analysis window")
@@ -121,7 +137,7 @@ def fit_harmonics(
             f"{ts.size} samples in the analysis window [{t0:.6g}, {t1:.6g}) s are too few "
             f"for a fit of {k_max} harmonics"
         )
-    if not np.all(np.isfinite(ys)):
+    if not np.all(np.isfinite(ysel)):
         raise MetricsError("the analysis window holds NaN or infinite values")
     w = 2 * np.pi * frequency_hz
     k = np.arange(1, k_max + 1)
@@ -130,14 +146,14 @@ def fit_harmonics(
     if quantity == "displacement":
         cols.append(ts - ts.mean())
     a = np.column_stack(cols + [np.cos(phase), np.sin(phase)])
-    coef, *_ = np.linalg.lstsq(a, ys, rcond=None)
+    coef, *_ = np.linalg.lstsq(a, ysel, rcond=None)
     off = len(cols)
-    h = coef[off : off + k_max] - 1j * coef[off + k_max : off + 2 * k_max]
+    h = coef[off : off + k_max] - 1j * coef[off + k_max : off + 2 * k_max]  # (k_max, n_runs)
     if quantity == "velocity":
-        h = h / (1j * k * w)
+        h = h / (1j * k * w)[:, None]
     elif quantity == "acceleration":
-        h = h / (-((k * w) ** 2))
-    return Harmonics(float(frequency_hz), h)
+        h = h / (-((k * w) ** 2))[:, None]
+    return [Harmonics(float(frequency_hz), h[:, j].copy()) for j in range(h.shape[1])]
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.errors import SimulationError
 from rig.model import kernel as K
-from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, point_metrics
+from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, fit_harmonics_many, point_metrics
 from rig.model.params import RigParams
 from rig.model.table import DEFAULT_PERIODS, PointTable, command_table, expand_table
 
@@ -55,6 +55,9 @@ def param_vector(p: RigParams) -> np.ndarray:
     v[K.P_QP] = p.pump_flow
     v[K.P_VS] = p.supply_volume
     v[K.P_ZETA] = p.junction_loss
+    v[K.P_KOR] = p.discharge_coefficient * p.area_gradient * math.sqrt(2.0 / p.density)
+    v[K.P_KB] = p.density / (2.0 * p.tee_area * p.tee_area)
+    v[K.P_KM] = (1.0 + p.junction_loss) * v[K.P_KB]
     return v
 
 
@@ -189,24 +192,31 @@ def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, r
         pv[i] = param_vector(s.params)
         states[i] = initial_state(s.params)
         ideal[i] = s.mode is Mode.ideal
-    rec = np.empty((r, lmax * substeps + 1, 5))
+    rec = np.empty((r, lmax * substeps + 1, 1))  # x only: what the fit needs
     status = np.empty(r, dtype=np.int64)
     rows = np.empty(r, dtype=np.int64)
     K.integrate_batch(states, u1, u2, lengths, pv, ideal, substeps, rec, status, rows)
-    out: list[Harmonics | SimulationError] = []
+    out: list[Harmonics | SimulationError | None] = [None] * r
+    # Runs on the same time grid share one design matrix: fit them in one solve.
+    groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(specs):
         try:
             _check_status(int(status[i]), int(rows[i]), s.params)
-            n = int(rows[i])
-            t = np.arange(n) * (s.params.plc_period / substeps)
-            dur = s.n_samples * s.params.plc_period
-            h = fit_harmonics(t, rec[i, :n, 0], s.frequency_hz, analysis_window(s.frequency_hz, dur, s.periods))
-            out.append(h.scaled(s.params.sensor_gain) if s.params.sensor_gain != 1.0 else h)
         except SimulationError as err:
             if raise_errors:
                 raise
-            out.append(err)
-    return out
+            out[i] = err
+            continue
+        groups.setdefault((s.frequency_hz, s.n_samples, s.periods, s.params.plc_period), []).append(i)
+    for (f, n_samples, periods, ts), idx in groups.items():
+        n = n_samples * substeps + 1
+        t = np.arange(n) * (ts / substeps)
+        window = analysis_window(f, n_samples * ts, periods)
+        hs = fit_harmonics_many(t, rec[idx, :n, 0].T, f, window)
+        for i, h in zip(idx, hs):
+            g = specs[i].params.sensor_gain
+            out[i] = h.scaled(g) if g != 1.0 else h
+    return out  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)

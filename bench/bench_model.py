@@ -1,0 +1,86 @@
+"""The paper grid: compiled batch simulator vs a straightforward solve_ivp implementation.
+
+Both sides get the machine's cores (numba threads vs a process pool), both
+are checked against the golden grid, and the ratio is of medians.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from bench.common import median_time
+from rig.model import Mode, analysis_window, command_table, expand_table, fit_harmonics, load_params, run_spec, simulate_batch
+from rig.model.paper import PAPER_COMMANDS, PAPER_FREQUENCIES
+
+GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "data" / "golden" / "baseline_grid.csv"
+GRID = [(f, c, m) for f in PAPER_FREQUENCIES for c in PAPER_COMMANDS for m in Mode]
+
+
+def _golden():
+    return {(float(r["frequency_hz"]), float(r["command_pct"])): r for r in csv.DictReader(open(GOLDEN))}
+
+
+def _max_amp_error(amps):
+    gold = _golden()
+    return max(abs(a / float(gold[(f, c)][f"{m.value}_h1_amp_mm"]) - 1) for (f, c, m), a in zip(GRID, amps))
+
+
+def _ivp_run(args):
+    from bench.solve_ivp_reference import simulate
+
+    f, c, mode, rtol = args
+    p = load_params()
+    tab = command_table(f, c)
+    counts = expand_table(tab.counts, tab.run_samples(8))
+    u2 = np.zeros_like(counts) if mode is Mode.single else counts
+    t, x = simulate(p, counts, u2, ideal=mode is Mode.ideal, rtol=rtol)
+    return fit_harmonics(t, x, f, analysis_window(f, tab.run_samples(8) * 1e-3, 8)).amplitude(1) * 1e3
+
+
+def run() -> None:
+    p = load_params()
+    cores = os.cpu_count()
+    specs = [run_spec(p, f, c, m) for f, c, m in GRID]
+    t0 = time.perf_counter()
+    simulate_batch(specs[:3])
+    print(f"warm-up (compile or load the numba cache): {time.perf_counter() - t0:.2f} s")
+    t_fast, hs = median_time(lambda: simulate_batch(specs), repeats=7)
+    err_fast = _max_amp_error([h.amplitude(1) * 1e3 for h in hs])
+    print(f"paper grid, {len(specs)} runs x 8 periods, numba batch on {numba.get_num_threads()} threads: "
+          f"median {t_fast:.3f} s, max h1 amplitude error vs golden {err_fast * 100:.5f} %")
+
+    rtol = 1e-6
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(cores) as pool:
+        amps = list(pool.map(_ivp_run, [(f, c, m, rtol) for f, c, m in GRID], chunksize=5))
+    t_ivp = time.perf_counter() - t0
+    err_ivp = _max_amp_error(amps)
+    print(f"same grid, scipy solve_ivp RK45 rtol={rtol:g} per PLC sample, {cores} processes: "
+          f"{t_ivp:.1f} s (one run), max h1 amplitude error vs golden {err_ivp * 100:.5f} %")
+    # The golden grid is printed to 6 significant digits (about 1e-6 relative):
+    # errors closer than that are equal.
+    verdict = "equal or better" if err_ivp <= err_fast + 1e-6 else "WORSE (ratio not comparable)"
+    print(f"solve_ivp accuracy is {verdict} than the batch's (to the golden's 6-digit precision); "
+          f"speed ratio solve_ivp / batch = {t_ivp / t_fast:.0f}x")
+
+    print("\ncost vs number of periods (20 Hz, 100 %, 3 runs):")
+    base = None
+    for n in (8, 16, 32, 64):
+        s = [run_spec(p, 20, 100, m, periods=n) for m in Mode]
+        t, _ = median_time(lambda: simulate_batch(s), repeats=5)
+        base = base or t
+        print(f"  {n:3d} periods: median {t * 1e3:7.2f} ms  ({t / base:5.2f}x of 8 periods)")
+    print("cost vs grid size (runs drawn from the paper grid, repeated):")
+    base = None
+    for n in (15, 30, 75, 150, 300):
+        s = [specs[i % len(specs)] for i in np.linspace(0, 2 * len(specs), n, endpoint=False).astype(int)]
+        t, _ = median_time(lambda: simulate_batch(s), repeats=5)
+        base = base or t
+        print(f"  {n:4d} runs: median {t * 1e3:7.1f} ms  ({t / base:5.2f}x of 15 runs, {t / n * 1e3:.2f} ms per run)")
