@@ -1,0 +1,166 @@
+"""The store's SQLite schema and its migrations (docs/store.md).
+
+``MIGRATIONS[n]`` takes a database from schema version ``n`` to ``n + 1``; the
+version is kept in ``PRAGMA user_version`` (0 = empty file). Migrations are
+only ever appended: a released script is never edited, because databases in
+the field were built by it.
+
+``migrate`` applies every missing script in one transaction, so a database is
+either at its old version or fully at the new one, never in between. A
+database newer than this code, or an SQLite file that is not a rig store, is
+refused with a ``StoreError`` and left untouched.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+
+from rig.store.errors import StoreError
+
+# "RIG1": marks the file as a rig store (PRAGMA application_id).
+APPLICATION_ID = 0x52494731
+
+SWEEP_STATES = ("queued", "running", "paused", "done", "aborted", "interrupted", "failed")
+POINT_STATES = ("pending", "running", "done", "failed", "incomplete")
+VALVES = ("single", "dual")
+METRIC_KINDS = ("measured", "simulated")
+
+_V1 = f"""
+PRAGMA application_id = {APPLICATION_ID};
+
+CREATE TABLE sweeps (
+    id                INTEGER PRIMARY KEY,
+    label             TEXT NOT NULL,
+    state             TEXT NOT NULL DEFAULT 'queued'
+                      CHECK (state IN ('queued', 'running', 'paused', 'done', 'aborted', 'interrupted', 'failed')),
+    state_reason      TEXT,
+    request_json      TEXT NOT NULL,
+    config_json       TEXT NOT NULL,
+    software_version  TEXT NOT NULL,
+    plc_identity_json TEXT NOT NULL,
+    created_at        TEXT NOT NULL,
+    started_at        TEXT,
+    finished_at       TEXT,
+    updated_at        TEXT NOT NULL
+);
+
+CREATE TABLE points (
+    id           INTEGER PRIMARY KEY,
+    sweep_id     INTEGER NOT NULL REFERENCES sweeps (id),
+    idx          INTEGER NOT NULL CHECK (idx >= 0),
+    frequency_hz REAL NOT NULL CHECK (frequency_hz > 0),
+    command_pct  REAL NOT NULL,
+    state        TEXT NOT NULL DEFAULT 'pending'
+                 CHECK (state IN ('pending', 'running', 'done', 'failed', 'incomplete')),
+    state_reason TEXT,
+    created_at   TEXT NOT NULL,
+    updated_at   TEXT NOT NULL,
+    UNIQUE (sweep_id, idx)
+);
+
+CREATE TABLE runs (
+    id              INTEGER PRIMARY KEY,
+    point_id        INTEGER NOT NULL REFERENCES points (id),
+    valves          TEXT NOT NULL CHECK (valves IN ('single', 'dual')),
+    file_name       TEXT NOT NULL CHECK (length(file_name) > 0),
+    quantity        TEXT NOT NULL CHECK (quantity IN ('acceleration', 'velocity', 'displacement')),
+    unit            TEXT NOT NULL,
+    sample_rate_hz  REAL NOT NULL CHECK (sample_rate_hz > 0),
+    trigger_delay_s REAL NOT NULL,
+    metadata_json   TEXT NOT NULL,
+    source          TEXT NOT NULL,
+    n_samples       INTEGER NOT NULL CHECK (n_samples > 0),
+    samples         BLOB NOT NULL CHECK (length(samples) > 0),  -- zlib(.npy of float64)
+    samples_sha256  TEXT NOT NULL,  -- of the uncompressed little-endian float64 bytes
+    table_counts    BLOB,           -- zlib(.npy) of the PLC command table, or NULL
+    created_at      TEXT NOT NULL,
+    UNIQUE (point_id, valves)
+);
+
+CREATE TABLE metrics (
+    point_id     INTEGER NOT NULL REFERENCES points (id),
+    kind         TEXT NOT NULL CHECK (kind IN ('measured', 'simulated')),
+    summary_json TEXT NOT NULL,
+    curves_json  TEXT NOT NULL,
+    updated_at   TEXT NOT NULL,
+    PRIMARY KEY (point_id, kind)
+);
+
+CREATE TABLE events (
+    id           INTEGER PRIMARY KEY AUTOINCREMENT,  -- never reused: clients poll "after id"
+    sweep_id     INTEGER NOT NULL REFERENCES sweeps (id),
+    ts           TEXT NOT NULL,
+    kind         TEXT NOT NULL,
+    payload_json TEXT NOT NULL
+);
+"""
+
+# v2: the spec's optional per-run period count (sweep.csv column `periods`),
+# and an index for polling a sweep's events.
+_V2 = """
+ALTER TABLE runs ADD COLUMN periods INTEGER NOT NULL DEFAULT 8 CHECK (periods > 0);
+
+CREATE INDEX events_by_sweep ON events (sweep_id, id);
+"""
+
+MIGRATIONS: list[str] = [_V1, _V2]
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+def statements(script: str) -> list[str]:
+    """Split an SQL script into complete statements (a trigger body stays whole)."""
+    out, buf = [], ""
+    for line in script.splitlines(keepends=True):
+        buf += line
+        if sqlite3.complete_statement(buf):
+            if buf.strip():
+                out.append(buf.strip())
+            buf = ""
+    if buf.strip():
+        raise ValueError(f"incomplete SQL statement at the end of a migration: {buf.strip()[:60]!r}")
+    return out
+
+
+def read_version(conn: sqlite3.Connection) -> tuple[int, int, int]:
+    """(user_version, application_id, number of schema objects) of an open database."""
+    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+    n_objects = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+    return version, app_id, n_objects
+
+
+def check_compatible(path: str | os.PathLike, version: int, app_id: int, n_objects: int) -> None:
+    """Refuse a database this code must not touch."""
+    if app_id not in (0, APPLICATION_ID) or (version == 0 and n_objects > 0):
+        raise StoreError(path, "open", "the file is an SQLite database but not a rig store; it was left untouched")
+    if version > SCHEMA_VERSION:
+        raise StoreError(
+            path,
+            "open",
+            f"the database has schema version {version}, newer than this rig software knows "
+            f"(up to {SCHEMA_VERSION}); upgrade rig to use it. The file was left untouched",
+        )
+
+
+def migrate(conn: sqlite3.Connection, path: str | os.PathLike) -> tuple[int, int]:
+    """Bring the database to SCHEMA_VERSION in one transaction; return (from, to).
+
+    ``conn`` must be in autocommit mode (isolation_level=None). The write lock
+    is taken before the version is read, so two processes opening the same
+    file cannot both migrate it.
+    """
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        version, app_id, n_objects = read_version(conn)
+        check_compatible(path, version, app_id, n_objects)
+        for n in range(version, SCHEMA_VERSION):
+            for stmt in statements(MIGRATIONS[n]):
+                conn.execute(stmt)
+            conn.execute(f"PRAGMA user_version = {n + 1}")
+        conn.execute("COMMIT")
+    except BaseException:
+        if conn.in_transaction:
+            conn.execute("ROLLBACK")
+        raise
+    return version, SCHEMA_VERSION
