@@ -266,7 +266,7 @@ class RigStepper:
     def reset(self) -> None:
         self.state = initial_state(self.params)
         self.samples_played = 0
-        self._acc: list[np.ndarray] = []
+        self._v: list[np.ndarray] = []
         self._x: list[np.ndarray] = []
 
     @property
@@ -281,21 +281,29 @@ class RigStepper:
         rec = np.empty((u1.size * self.substeps + 1, 5))
         status, rows = K.integrate(self.state, u1, u2, self._pv, False, self.substeps, rec)
         _check_status(status, rows, self.params)
-        first = 0 if not self._acc else 1  # row 0 repeats the previous end
-        self._acc.append(rec[first:rows, 4].copy())
+        first = 0 if not self._v else 1  # row 0 repeats the previous end
+        self._v.append(rec[first:rows, 1].copy())
         self._x.append(rec[first:rows, 0].copy())
         self.samples_played += u1.size
 
     def acceleration_record(self, sample_rate_hz: float, duration_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(t, a) at ``sample_rate_hz`` from t = 0 (the trigger), a in m/s² times the sensor gain."""
+        """(t, a) at ``sample_rate_hz`` from t = 0 (the trigger), a in m/s² times the sensor gain.
+
+        The acceleration is the derivative of a cubic spline through the
+        integrated velocity. Evaluating the right-hand side at the substeps
+        instead (a = f(state)) also samples the sharp pressure transient that
+        follows every zero-order-hold step, and its harmonic fit then
+        converges only as 1/substeps² (0.05 % low at 32 substeps); the spline
+        derivative agrees with the displacement's fit to 3e-5 at 10 or 32.
+        """
         from scipy.interpolate import CubicSpline
 
-        if not self._acc:
+        if not self._v:
             return np.zeros(0), np.zeros(0)
-        acc = np.concatenate(self._acc)
-        t_sim = np.arange(acc.size) * (self.params.plc_period / self.substeps)
+        v = np.concatenate(self._v)
+        t_sim = np.arange(v.size) * (self.params.plc_period / self.substeps)
         end = t_sim[-1] if duration_s is None else min(duration_s, t_sim[-1])
         n = int(math.floor(end * sample_rate_hz + 1e-9)) + 1
         t = np.arange(n) / sample_rate_hz
-        a = CubicSpline(t_sim, acc)(t)
+        a = CubicSpline(t_sim, v).derivative()(t)
         return t, a * self.params.sensor_gain
