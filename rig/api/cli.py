@@ -1,0 +1,178 @@
+"""``rig serve`` (the service against a real or emulated PLC) and ``rig demo`` (the main job)."""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import sys
+import threading
+import time
+from pathlib import Path
+
+from rig.errors import ConfigError
+
+log = logging.getLogger("rig.api")
+
+
+def build_service(settings, params, driver, connect_timeout_s: float = 5.0):
+    from rig.sweep.service import RigService
+
+    try:
+        driver.connect()
+    except Exception as err:  # the service still starts; health shows why and the client keeps trying
+        log.error("PLC at %s not reachable at start-up: %s", driver.address, err)
+        _retry_connect_in_background(driver)
+    return RigService(settings, params, driver)
+
+
+def _retry_connect_in_background(driver) -> None:
+    def loop():
+        delay = 0.5
+        while not driver.client.connected:
+            time.sleep(delay)
+            try:
+                driver.connect()
+                log.info("PLC at %s connected", driver.address)
+                return
+            except Exception as err:
+                driver.last_error = str(err)
+                delay = min(delay * 2, 10.0)
+
+    threading.Thread(target=loop, name="plc-connect", daemon=True).start()
+
+
+def _serve(app, host: str, port: int, on_started=None) -> None:
+    import uvicorn
+
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
+    server = uvicorn.Server(config)
+    if on_started is not None:
+        def wait_and_call():
+            while not server.started:
+                time.sleep(0.05)
+            on_started()
+        threading.Thread(target=wait_and_call, daemon=True).start()
+    server.run()
+
+
+def _settings(args):
+    from rig.settings import load_settings
+
+    settings = load_settings(args.config)
+    svc = settings.service.model_copy(update={k: v for k, v in {
+        "host": args.host, "port": args.port, "database": args.db, "export_dir": args.export_dir,
+    }.items() if v is not None})
+    return settings.model_copy(update={"service": svc})
+
+
+def cmd_serve(args) -> int:
+    from rig.api.app import create_app
+    from rig.api.auth import TokenGuard
+    from rig.model.params import load_params
+    from rig.sweep.plc_driver import PlcDriver
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    settings = _settings(args)
+    if args.plc:
+        host, _, port = args.plc.rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"--plc {args.plc!r} must be HOST:PORT")
+        settings = settings.model_copy(update={"plc": settings.plc.model_copy(update={"host": host, "port": int(port)})})
+    token = settings.token()
+    if not token:
+        raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")
+    guard = TokenGuard(token)
+    params = load_params(args.config)
+    for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
+        d.mkdir(parents=True, exist_ok=True)
+    service = build_service(settings, params, PlcDriver(settings.plc))
+    app = create_app(service, guard)
+    s = settings.service
+    print(f"rig service on http://{s.host}:{s.port}/  (PLC {service.driver.address}, database {s.database})", flush=True)
+    try:
+        _serve(app, s.host, s.port)
+    finally:
+        service.close()
+    return 0
+
+
+DEMO_FREQUENCIES = [5.0 * k for k in range(1, 11)]
+DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
+
+
+def cmd_demo(args) -> int:
+    from rig.api.app import create_app
+    from rig.api.auth import TokenGuard
+    from rig.model.params import load_params
+    from rig.plc.cli import _load_emulator_module, parse_effect
+    from rig.settings import load_settings
+    from rig.sweep.plc_driver import PlcDriver
+    from rig.sweep.request import SweepRequest
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    data = Path(args.data)
+    exports = data / "exports"
+    exports.mkdir(parents=True, exist_ok=True)
+    token = args.token or secrets.token_urlsafe(18)
+    effects = dict(parse_effect(e) for e in args.effect)
+    emu_mod = _load_emulator_module()
+    emulator = emu_mod.EmulatedPlc(port=args.plc_port, export_dir=exports, effects=effects,
+                                   time_scale=0.0 if args.fast else 1.0, seed=args.seed)
+    try:
+        emulator.start()
+    except Exception as err:
+        raise ConfigError(f"cannot start the emulated PLC on 127.0.0.1:{args.plc_port}: {err}") from err
+    base = load_settings(args.config)
+    settings = base.model_copy(update={
+        "plc": base.plc.model_copy(update={"host": "127.0.0.1", "port": emulator.port}),
+        "service": base.service.model_copy(update={
+            "host": args.host, "port": args.port, "database": str(data / "demo.db"),
+            "export_dir": str(exports), "export_root": str(data / "sweeps"),
+        }),
+    })
+    service = build_service(settings, load_params(args.config), PlcDriver(settings.plc))
+    app = create_app(service, TokenGuard(token))
+    url = f"http://{args.host}:{args.port}/"
+
+    def started():
+        print(f"\nEHES rig demo: emulated PLC on 127.0.0.1:{emulator.port} "
+              f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
+        print(f"  dashboard:  {url}", flush=True)
+        print(f"  API token:  {token}", flush=True)
+        if effects:
+            print(f"  hidden effect in the emulated rig: {effects}", flush=True)
+        if not args.fast:
+            req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
+            sid = service.start_sweep(req)
+            print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
+        print("  Ctrl-C stops the demo.", flush=True)
+
+    try:
+        _serve(app, args.host, args.port, on_started=started)
+    finally:
+        service.close()
+        emulator.stop()
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("serve", help="run the sweep service (REST API and dashboard)")
+    p.add_argument("--config", help="config file (default: config/rig.toml)")
+    p.add_argument("--host", help="bind address (default from config: 127.0.0.1)")
+    p.add_argument("--port", type=int)
+    p.add_argument("--db", help="SQLite database file")
+    p.add_argument("--export-dir", help="the VIBXPERT export folder")
+    p.add_argument("--plc", metavar="HOST:PORT", help="PLC address (default from config)")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("demo", help="emulated rig + service + dashboard; starts the paper sweep at real time")
+    p.add_argument("--fast", action="store_true", help="emulator as fast as possible, and no sweep started")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--plc-port", type=int, default=0, help="emulated PLC port (default: a free one)")
+    p.add_argument("--token", help="API token (default: a random one, printed)")
+    p.add_argument("--data", default="var/demo", help="folder for the database and the exports")
+    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE", help="hidden effect in the emulated rig")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config")
+    p.set_defaults(func=cmd_demo)

@@ -1,0 +1,69 @@
+"""Service settings: the ``[plc]``, ``[service]`` and ``[sweep]`` tables of config/rig.toml.
+
+Physical parameters are rig.model.params' job; this module holds the rest.
+Every bad value raises ConfigError naming the file, the key, the value and
+what is allowed.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from rig.errors import ConfigError
+from rig.model.params import DEFAULT_CONFIG, load_config
+
+
+class PlcSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    host: str = Field("127.0.0.1", min_length=1)
+    port: int = Field(102, ge=1, le=65535)
+    rack: int = Field(0, ge=0, le=7)
+    slot: int = Field(2, ge=0, le=31)
+
+
+class ServiceSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    host: str = Field("127.0.0.1", min_length=1, description="bind address; 127.0.0.1 unless told otherwise")
+    port: int = Field(8000, ge=1, le=65535)
+    database: str = Field("var/rig.db", min_length=1)
+    export_dir: str = Field("var/exports", min_length=1, description="where the VIBXPERT writes its exports")
+    export_root: str = Field("var/sweeps", min_length=1, description="the only folder sweep import/export may use")
+    api_token: str = Field("", description="bearer token; RIG_API_TOKEN overrides it")
+    max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
+
+
+class SweepSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    export_timeout_s: float = Field(30.0, gt=0, le=3600)
+    run_timeout_factor: float = Field(3.0, ge=1, le=100)
+    run_timeout_margin_s: float = Field(20.0, ge=0, le=3600)
+    on_point_failure: Literal["continue", "stop"] = "continue"
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    plc: PlcSettings = PlcSettings()
+    service: ServiceSettings = ServiceSettings()
+    sweep: SweepSettings = SweepSettings()
+    source: str = "defaults"
+
+    def token(self) -> str:
+        return os.environ.get("RIG_API_TOKEN") or self.service.api_token
+
+
+def load_settings(path: str | Path | None = None) -> Settings:
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    cfg = load_config(path)
+    values = {k: cfg[k] for k in ("plc", "service", "sweep") if k in cfg}
+    try:
+        return Settings(**values, source=str(path))
+    except ValidationError as err:
+        msgs = []
+        for e in err.errors():
+            loc = ".".join(str(p) for p in e["loc"])
+            msgs.append(f"{path}: [{loc.rsplit('.', 1)[0]}] {loc.rsplit('.', 1)[-1]} = {e.get('input')!r}: {e['msg']}")
+        raise ConfigError("\n".join(msgs)) from None

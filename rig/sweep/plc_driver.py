@@ -1,0 +1,107 @@
+"""RigDriver over the S7 client: what a sweep run means in PLC commands.
+
+Safety: ``safe_stop`` asks the PLC to STOP (outputs 0, state IDLE); if that
+cannot be delivered it falls back to the client's e-stop path
+(``outputs_zero``), which in turn stops the heartbeat so the PLC's watchdog
+zeroes the outputs within 500 ms. Neither path raises.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+
+from rig.plc.client import PlcClient
+from rig.plc.errors import PlcError
+from rig.plc.interface import CpuMode, State
+from rig.settings import PlcSettings
+from rig.sweep.driver import VALVE_MASK
+
+log = logging.getLogger(__name__)
+
+
+class PlcDriver:
+    def __init__(self, settings: PlcSettings, client: PlcClient | None = None):
+        self.settings = settings
+        self.client = client or PlcClient()
+        self._lock = threading.Lock()
+        self.last_error: str | None = None
+
+    @property
+    def address(self) -> str:
+        return f"{self.settings.host}:{self.settings.port} (rack {self.settings.rack}, slot {self.settings.slot})"
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        s = self.settings
+        try:
+            self.client.connect(s.host, s.port, s.rack, s.slot)
+        except PlcError as err:
+            self.last_error = str(err)
+            raise
+
+    def prepare(self, counts: np.ndarray) -> None:
+        self.client.upload_tables(counts)
+
+    def run(self, valves: str, n_samples: int, timeout_s: float, cancelled: threading.Event) -> int:
+        run_id = self.client.start_run(VALVE_MASK[valves], int(n_samples))
+        # An abort from another thread STOPs the PLC, which ends wait_done with PlcRunAborted.
+        self.client.wait_done(timeout_s, run_id)
+        return run_id
+
+    def safe_stop(self, reason: str) -> None:
+        try:
+            st = self.client.status()
+            if st.state in (State.HOMING, State.RUNNING):
+                self.client.stop()
+            if not self.client.status().outputs_zero:
+                raise PlcError("outputs not at 0 after STOP")
+        except Exception as err:  # any doubt: the e-stop path, which never raises
+            self.last_error = f"safe stop ({reason}): {err}"
+            self.client.outputs_zero(f"{reason}; STOP failed: {err}")
+
+    def estop(self) -> None:
+        try:
+            self.client.estop()
+        except PlcError as err:
+            # The client has stopped the heartbeat: the watchdog zeroes the outputs.
+            self.last_error = str(err)
+            raise
+
+    def reset(self) -> None:
+        self.client.reset()
+
+    def status(self) -> dict:
+        out = {"address": self.address, "connected": self.client.connected, "pdu": self.client.pdu_length,
+               "heartbeat_running": self.client.heartbeat_running, "heartbeat": self.client.heartbeats_sent,
+               "reconnects": self.client.reconnects, "last_error": self.last_error}
+        if not self.client.connected:
+            return out
+        try:
+            st = self.client.status()
+            mode = self.client.cpu_mode()
+        except PlcError as err:
+            out["error"] = str(err)
+            return out
+        out.update({
+            "cpu": "CPU 314 (S7-300)",
+            "mode": "RUN" if mode == CpuMode.RUN else mode.name,
+            "state": st.state.name.lower() if hasattr(st.state, "name") else str(st.state),
+            "fault": st.fault.name.lower() if hasattr(st.fault, "name") else str(st.fault),
+            "watchdog_tripped": st.watchdog_tripped,
+            "estop_active": st.estop_active,
+            "run_id": st.run_id,
+            "sample_index": st.sample_index,
+            "outputs": [st.out1, st.out2],
+        })
+        return out
+
+    def identity(self) -> dict:
+        return {"address": self.address, "pdu": self.client.pdu_length}
+
+    def close(self) -> None:
+        try:
+            self.safe_stop("service shutting down")
+        finally:
+            self.client.close()

@@ -1,0 +1,334 @@
+"""Orchestration of one sweep: for each point a single-valve run, then a dual-valve run.
+
+The runner owns a worker thread. Per point it
+1. builds the INT table and hands it to the live simulator (another process),
+2. uploads it to both valves and verifies it (the driver),
+3. plays the single run, waits for its export, stores the raw record,
+4. the same for the dual run,
+5. computes the measured metrics, collects the simulated ones (ready by then)
+   and stores both, then publishes the point.
+
+Pause and resume take effect at point boundaries. Abort is a safe stop at
+once (outputs to 0 V); the partial sweep is kept and marked ``aborted``.
+Any failure of a point puts the outputs to 0 V first, then marks the point
+``failed`` with the reason; the sweep goes on after a reset or stops
+(``on_point_failure``). An unexpected exception stops the sweep as ``failed``
+with outputs at 0 V. Nothing measured is held only in memory: each run's
+record is committed as soon as it is ingested.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+from rig.errors import RigError
+from rig.model.metrics import point_metrics
+from rig.model.params import RigParams
+from rig.model.table import command_table
+from rig.sweep.driver import RigDriver
+from rig.sweep.events import EventBus
+from rig.sweep.inbox import ExportInbox
+from rig.sweep.request import SweepRequest
+from rig.sweep.simulator import LiveSimulator
+from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
+
+log = logging.getLogger(__name__)
+
+
+class SweepConflict(RigError):
+    """A sweep is already active."""
+
+
+class _Abort(Exception):
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass
+class Progress:
+    sweep_id: int
+    total: int
+    done: int = 0
+    failed: int = 0
+    point_index: int | None = None
+    frequency_hz: float | None = None
+    command_pct: float | None = None
+    run: str | None = None
+    started: float = field(default_factory=time.monotonic)
+    run_seconds_done: float = 0.0  # nominal rig time of finished points
+    run_seconds_total: float = 0.0
+    paused: bool = False
+
+    def eta_s(self) -> float | None:
+        if self.done + self.failed == 0 or self.run_seconds_done <= 0:
+            return None
+        elapsed = time.monotonic() - self.started
+        rate = elapsed / self.run_seconds_done  # wall seconds per nominal rig second
+        return max(self.run_seconds_total - self.run_seconds_done, 0.0) * rate
+
+    def as_dict(self) -> dict:
+        eta = self.eta_s()
+        return {
+            "done": self.done,
+            "failed": self.failed,
+            "total": self.total,
+            "eta_s": None if eta is None else round(eta, 1),
+            "current": None
+            if self.point_index is None
+            else {"index": self.point_index, "frequency_hz": self.frequency_hz, "command_pct": self.command_pct, "run": self.run},
+        }
+
+
+@dataclass
+class RunnerSettings:
+    export_timeout_s: float = 30.0  # after the run is done
+    run_timeout_factor: float = 3.0  # x nominal run time (at time scale 1), plus homing margin
+    run_timeout_margin_s: float = 20.0
+    on_point_failure: str = "continue"  # or "stop"
+    simulation_timeout_s: float = 120.0
+
+
+class SweepRunner:
+    def __init__(
+        self,
+        store,
+        driver: RigDriver,
+        inbox: ExportInbox,
+        simulator: LiveSimulator,
+        bus: EventBus,
+        params: RigParams,
+        settings: RunnerSettings | None = None,
+    ):
+        self.store = store
+        self.driver = driver
+        self.inbox = inbox
+        self.simulator = simulator
+        self.bus = bus
+        self.params = params
+        self.settings = settings or RunnerSettings()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._progress: Progress | None = None
+        self._resume = threading.Event()
+        self._resume.set()
+        self._abort = threading.Event()
+        self._abort_reason = ""
+
+    # ------------------------------------------------------------ control (any thread)
+
+    @property
+    def active_id(self) -> int | None:
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive() and self._progress is not None:
+                return self._progress.sweep_id
+            return None
+
+    def progress(self, sweep_id: int) -> dict | None:
+        with self._lock:
+            p = self._progress
+            if p is None or p.sweep_id != sweep_id:
+                return None
+            return p.as_dict()
+
+    def start(self, request: SweepRequest, config_snapshot: dict, software_version: str) -> int:
+        points = request.points()
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive():
+                raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
+            identity = self._identity()
+            sweep_id = self.store.create_sweep(
+                request.label, request.model_dump(), config_snapshot, software_version, identity
+            )
+            point_ids = self.store.add_points(sweep_id, points)  # one transaction: all or none
+            prog = Progress(sweep_id, len(points))
+            prog.run_seconds_total = sum(self._nominal_point_s(f, request.periods) for f, _ in points)
+            self._progress = prog
+            self._abort.clear()
+            self._resume.set()
+            self._thread = threading.Thread(
+                target=self._main, args=(sweep_id, request, points, point_ids), name=f"sweep-{sweep_id}", daemon=True
+            )
+            self._thread.start()
+        self._publish("sweep_created", {"sweep_id": sweep_id, "total": len(points), "label": request.label})
+        return sweep_id
+
+    def _state_word(self) -> str:
+        return "paused" if self._progress and self._progress.paused else "running"
+
+    def _require_active(self, sweep_id: int) -> None:
+        if self.active_id != sweep_id:
+            raise SweepConflict(f"sweep {sweep_id} is not running")
+
+    def pause(self, sweep_id: int) -> None:
+        self._require_active(sweep_id)
+        self._resume.clear()
+        self._publish("pause_requested", {"sweep_id": sweep_id})
+
+    def resume(self, sweep_id: int) -> None:
+        self._require_active(sweep_id)
+        self._resume.set()
+        self._publish("resume_requested", {"sweep_id": sweep_id})
+
+    def abort(self, sweep_id: int, reason: str = "aborted by the operator") -> None:
+        self._require_active(sweep_id)
+        self._abort_reason = reason
+        self._abort.set()
+        self._resume.set()
+        # Safe stop now, not at the next point boundary.
+        self.driver.safe_stop(reason)
+        self._publish("abort_requested", {"sweep_id": sweep_id, "reason": reason})
+
+    def estop(self) -> int | None:
+        """Outputs to 0 V first, then end the active sweep (if any) as aborted."""
+        self.driver.estop()
+        sid = self.active_id
+        if sid is not None:
+            self._abort_reason = "e-stop"
+            self._abort.set()
+            self._resume.set()
+        self._publish("estop", {"sweep_id": sid})
+        return sid
+
+    def join(self, timeout: float | None = None) -> None:
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+
+    # ------------------------------------------------------------ worker thread
+
+    def _identity(self) -> dict:
+        try:
+            return self.driver.identity()
+        except Exception as err:  # identity is informative; a sweep still records why it is missing
+            return {"error": str(err)}
+
+    def _nominal_point_s(self, f: float, periods: int) -> float:
+        n = round(periods / (f * self.params.plc_period))
+        return 2 * n * self.params.plc_period
+
+    def _publish(self, kind: str, data: dict) -> None:
+        self.bus.publish(kind, data)
+
+    def _log(self, sweep_id: int, kind: str, payload: dict) -> None:
+        self.store.log_event(sweep_id, kind, payload)
+        self._publish(kind, {"sweep_id": sweep_id, **payload})
+
+    def _set_sweep(self, sweep_id: int, state: str, reason: str | None = None) -> None:
+        self.store.set_sweep_state(sweep_id, state, reason)
+        self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason})
+
+    def _checkpoint(self, sweep_id: int) -> None:
+        """Point boundary: honour abort, block while paused."""
+        if self._abort.is_set():
+            raise _Abort(self._abort_reason)
+        if not self._resume.is_set():
+            with self._lock:
+                self._progress.paused = True
+            self._set_sweep(sweep_id, "paused")
+            self._resume.wait()
+            with self._lock:
+                self._progress.paused = False
+            if self._abort.is_set():
+                raise _Abort(self._abort_reason)
+            self._set_sweep(sweep_id, "running")
+
+    def _main(self, sweep_id, request: SweepRequest, points, point_ids) -> None:
+        try:
+            self._set_sweep(sweep_id, "running")
+            for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
+                self._checkpoint(sweep_id)
+                with self._lock:
+                    p = self._progress
+                    p.point_index, p.frequency_hz, p.command_pct, p.run = idx, f, c, None
+                try:
+                    self._run_point(sweep_id, pid, idx, f, c, request.periods)
+                    with self._lock:
+                        self._progress.done += 1
+                except _Abort:
+                    self.store.set_point_state(pid, "failed", f"not finished: {self._abort_reason}")
+                    raise
+                except RigError as err:
+                    self.driver.safe_stop(f"point {idx} failed")
+                    if self._abort.is_set():  # the run ended because of the abort itself
+                        self.store.set_point_state(pid, "failed", f"not finished: {self._abort_reason}")
+                        raise _Abort(self._abort_reason) from None
+                    reason = f"{type(err).__name__}: {err}"
+                    log.warning("sweep %s point %s (%g Hz, %g %%) failed: %s", sweep_id, idx, f, c, reason)
+                    self.store.set_point_state(pid, "failed", reason)
+                    with self._lock:
+                        self._progress.failed += 1
+                    self._publish("point_failed", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c, "reason": reason})
+                    if self.settings.on_point_failure == "stop":
+                        self._set_sweep(sweep_id, "failed", f"point {idx} ({f:g} Hz, {c:g} %) failed: {reason}")
+                        return
+                    try:
+                        self.driver.reset()
+                    except RigError as err2:
+                        self._set_sweep(sweep_id, "failed", f"point {idx} failed ({reason}) and the rig did not recover: {err2}")
+                        return
+                finally:
+                    with self._lock:
+                        self._progress.run_seconds_done += self._nominal_point_s(f, request.periods)
+            with self._lock:
+                failed = self._progress.failed
+            self._set_sweep(sweep_id, "done", f"{failed} point(s) failed" if failed else None)
+        except _Abort as a:
+            self.driver.safe_stop(a.reason)
+            self._set_sweep(sweep_id, "aborted", a.reason)
+        except BaseException as err:  # unexpected: outputs to 0 V, then record why
+            self.driver.safe_stop("unexpected error")
+            log.exception("sweep %s failed unexpectedly", sweep_id)
+            try:
+                self._set_sweep(sweep_id, "failed", f"unexpected error: {type(err).__name__}: {err}")
+            except Exception:
+                log.exception("could not record the failure of sweep %s", sweep_id)
+        finally:
+            with self._lock:
+                if self._progress is not None:
+                    self._progress.point_index = None
+
+    def _run_point(self, sweep_id: int, pid: int, idx: int, f: float, c: float, periods: int) -> None:
+        table = command_table(f, c, self.params.plc_period)
+        n = table.run_samples(periods)
+        self.store.set_point_state(pid, "running")
+        self._publish("point_started", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c})
+        sim = self.simulator.submit(table.counts, n, f, periods)
+        self.driver.prepare(table.counts)
+        run_s = n * self.params.plc_period
+        timeout = run_s * self.settings.run_timeout_factor + self.settings.run_timeout_margin_s
+        harmonics = {}
+        for valves in ("single", "dual"):
+            if self._abort.is_set():
+                raise _Abort(self._abort_reason)
+            with self._lock:
+                self._progress.run = valves
+            self._publish("run_started", {"sweep_id": sweep_id, "index": idx, "valves": valves})
+            run_id = self.driver.run(valves, n, timeout, self._abort)
+            if self._abort.is_set():
+                raise _Abort(self._abort_reason)
+            arrival = self.inbox.wait_for(run_id, self.settings.export_timeout_s, self._abort)
+            self.store.add_run(pid, valves, arrival.record, arrival.path.name, table.counts, periods=periods)
+            run = SweepRun(arrival.path.name, f, c, valves, periods, arrival.record)
+            harmonics[valves] = run_harmonics(run, self.params.plc_period)
+            self._publish("run_done", {"sweep_id": sweep_id, "index": idx, "valves": valves, "run_id": run_id, "file": arrival.path.name})
+        measured = point_metrics(harmonics["single"], harmonics["dual"])
+        simulated = sim.result(timeout=self.settings.simulation_timeout_s)
+        self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
+        self.store.set_metrics(pid, "simulated", simulated["summary"], simulated["curves"])
+        self.store.set_point_state(pid, "done")
+        self._publish(
+            "point_done",
+            {
+                "sweep_id": sweep_id,
+                "index": idx,
+                "frequency_hz": f,
+                "command_pct": c,
+                "measured": measured.summary(),
+                "simulated": simulated["summary"],
+                "progress": self.progress(sweep_id),
+            },
+        )

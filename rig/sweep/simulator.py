@@ -1,0 +1,60 @@
+"""The model beside the measurement: simulate each point from the exact INT table sent.
+
+Runs in a separate process (a pool of one by default), so a point's three
+model runs are computed while the rig measures it and never compete with the
+heartbeat thread for the GIL.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+
+import numpy as np
+
+from rig.model.metrics import point_metrics
+from rig.model.params import RigParams
+from rig.model.simulate import Mode, RunSpec, simulate_batch
+
+
+def simulate_point_from_counts(params: RigParams, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> dict:
+    """single, dual and dual-ideal runs of the table that was sent; summaries and curves."""
+    counts = np.asarray(counts, dtype=np.int16)
+    specs = [RunSpec(params, counts, n_samples, frequency_hz, m, periods) for m in (Mode.single, Mode.dual, Mode.ideal)]
+    hs, hd, hi = simulate_batch(specs)
+    m = point_metrics(hs, hd)
+    mi = point_metrics(hs, hi)
+    return {
+        "summary": m.summary(),
+        "curves": m.curves(),
+        "ideal": {"amp_dual_mm": mi.amp_dual_mm, "improvement": mi.improvement, "peak_bias_gain": mi.peak_bias_gain},
+        "h1": {
+            "single": [hs.amplitude(1) * 1e3, hs.phase_deg(1)],
+            "dual": [hd.amplitude(1) * 1e3, hd.phase_deg(1)],
+        },
+    }
+
+
+def _warm_up(params: RigParams) -> bool:
+    from rig.model.table import command_table
+
+    t = command_table(50, 20, params.plc_period)
+    simulate_point_from_counts(params, t.counts, t.run_samples(5), 50.0, 5)
+    return True
+
+
+class LiveSimulator:
+    def __init__(self, params: RigParams, workers: int = 1):
+        self.params = params
+        # spawn: the service has threads (heartbeat, runner), and fork would copy their locks.
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self._ready = self._pool.submit(_warm_up, params)
+
+    def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> Future:
+        return self._pool.submit(simulate_point_from_counts, self.params, np.asarray(counts), n_samples, frequency_hz, periods)
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        return self._ready.result(timeout)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
