@@ -1,0 +1,318 @@
+// EHES rig dashboard: plain JS, plotly.js from the service, live over SSE.
+"use strict";
+
+const state = { sweepId: null, sweep: null, selected: null, refreshTimer: null, lastEventId: 0 };
+const $ = (id) => document.getElementById(id);
+
+// ---------------------------------------------------------------- token and API
+function token() { return sessionStorage.getItem("rigToken") || ""; }
+function showToken() { $("token-state").textContent = token() ? "token kept for this session" : "no token: read-only"; }
+$("token-save").addEventListener("click", () => {
+  sessionStorage.setItem("rigToken", $("token").value.trim());
+  $("token").value = "";
+  showToken();
+});
+
+function message(text, ok = false) {
+  const m = $("message");
+  m.textContent = text;
+  m.className = ok ? "ok" : "";
+  m.hidden = !text;
+}
+
+async function api(method, path, body) {
+  const headers = {};
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  if (method !== "GET" && token()) headers["Authorization"] = "Bearer " + token();
+  let resp;
+  try {
+    resp = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  } catch (err) {
+    throw new Error(`${method} ${path}: the service did not answer (${err})`);
+  }
+  let data = null;
+  try { data = await resp.json(); } catch (_) { data = null; }
+  if (!resp.ok) {
+    const detail = data && data.detail ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : resp.statusText;
+    const err = new Error(`${resp.status}: ${detail}`);
+    err.status = resp.status;
+    throw err;
+  }
+  return data;
+}
+
+async function act(fn, okText) {
+  try {
+    const r = await fn();
+    if (okText) message(okText, true);
+    return r;
+  } catch (err) {
+    message(err.message);
+    return null;
+  }
+}
+
+// ---------------------------------------------------------------- controls
+function parseList(text, what) {
+  const parts = text.split(/[,;\s]+/).filter((s) => s.length);
+  const nums = parts.map(Number);
+  const bad = parts.filter((s, i) => !Number.isFinite(nums[i]));
+  if (bad.length) throw new Error(`${what}: ${bad.map((b) => JSON.stringify(b)).join(", ")} is not a number`);
+  return nums;
+}
+
+$("start-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  let body;
+  try {
+    body = {
+      frequencies_hz: parseList($("f-frequencies").value, "frequencies"),
+      commands_pct: parseList($("f-commands").value, "commands"),
+      periods: Number($("f-periods").value),
+      label: $("f-label").value,
+    };
+  } catch (err) { message(err.message); return; }
+  const r = await act(() => api("POST", "/api/sweeps", body));
+  if (r) { message(`sweep ${r.id} started`, true); openSweep(r.id); }
+});
+
+function sweepCall(verb) {
+  return async () => {
+    if (state.sweepId === null) { message("no sweep selected"); return; }
+    const r = await act(() => api("POST", `/api/sweeps/${state.sweepId}/${verb}`), `${verb} requested`);
+    if (r) scheduleRefresh();
+  };
+}
+$("pause").addEventListener("click", sweepCall("pause"));
+$("resume").addEventListener("click", sweepCall("resume"));
+$("abort").addEventListener("click", sweepCall("abort"));
+$("reset").addEventListener("click", () => act(() => api("POST", "/api/reset"), "PLC reset"));
+
+$("estop").addEventListener("click", async () => {
+  // Never blocked by the token, the form or anything else.
+  try {
+    const r = await fetch("/api/estop", { method: "POST" });
+    const data = await r.json();
+    message(r.ok ? `E-STOP: outputs at 0 V${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}` : `E-STOP failed: ${data.detail}`, r.ok);
+  } catch (err) { message(`E-STOP: the service did not answer (${err}). Use the hardware e-stop.`); }
+  refreshHealth();
+  scheduleRefresh();
+});
+
+$("diagnose").addEventListener("click", async () => {
+  if (state.sweepId === null) { message("no sweep selected"); return; }
+  $("diagnosis-body").textContent = "diagnosing…";
+  const r = await act(() => api("POST", `/api/sweeps/${state.sweepId}/diagnose`));
+  renderDiagnosis(r);
+});
+
+// ---------------------------------------------------------------- health
+async function refreshHealth() {
+  let h;
+  try { h = await api("GET", "/api/health"); } catch (err) { $("plc-mode").textContent = "service unreachable"; return; }
+  const p = h.plc || {};
+  $("plc-address").textContent = p.address || "–";
+  $("plc-cpu").textContent = p.cpu || "–";
+  $("plc-mode").textContent = p.connected ? (p.mode || "?") : `not connected${p.error ? ": " + p.error : ""}`;
+  $("plc-mode").className = p.connected && p.mode === "RUN" ? "good" : "bad";
+  $("plc-state").textContent = p.state ? `${p.state}${p.fault && p.fault !== "none" ? " (" + p.fault + ")" : ""}` : "–";
+  $("plc-heartbeat").textContent = p.heartbeat !== undefined ? `${p.heartbeat}${p.watchdog_tripped ? " · watchdog tripped" : ""}` : "–";
+  const e = h.export_folder || {};
+  $("export-folder").textContent = `${e.path || "–"}${e.exists === false ? " (missing)" : ""}${e.quarantined ? ` · ${e.quarantined} quarantined` : ""}`;
+  $("export-last").textContent = e.last_file || "–";
+  if (h.active_sweep && h.active_sweep !== state.sweepId) openSweep(h.active_sweep);
+}
+
+// ---------------------------------------------------------------- sweep view
+function scheduleRefresh() {
+  if (state.refreshTimer) return;
+  state.refreshTimer = setTimeout(async () => { state.refreshTimer = null; await refreshSweep(); }, 150);
+}
+
+async function openSweep(id) {
+  state.sweepId = id;
+  state.selected = null;
+  await refreshSweep();
+  refreshHistory();
+}
+
+async function refreshSweep() {
+  if (state.sweepId === null) return;
+  let s;
+  try { s = await api("GET", `/api/sweeps/${state.sweepId}`); } catch (err) { message(err.message); return; }
+  state.sweep = s;
+  renderSweep(s);
+}
+
+function fmt(x, d = 3) { return x === null || x === undefined ? "–" : Number(x).toFixed(d); }
+function pct(x) { return x === null || x === undefined ? "–" : (100 * x).toFixed(1) + " %"; }
+
+function renderSweep(s) {
+  $("sweep-id").textContent = s.id;
+  $("sweep-label").textContent = s.label ? `“${s.label}”` : "";
+  $("sweep-state").textContent = s.state;
+  $("sweep-state").className = ["failed", "aborted", "interrupted"].includes(s.state) ? "bad" : s.state === "done" ? "good" : "";
+  $("sweep-reason").textContent = s.reason || "";
+  const pr = s.progress || {};
+  $("sweep-progress").max = pr.total || 1;
+  $("sweep-progress").value = (pr.done || 0) + (pr.failed || 0);
+  $("sweep-count").textContent = `${pr.done || 0} / ${pr.total || 0}${pr.failed ? ` (${pr.failed} failed)` : ""}`;
+  $("sweep-eta").textContent = pr.eta_s === null || pr.eta_s === undefined ? "–" : `${Math.round(pr.eta_s)} s`;
+  const cur = pr.current;
+  $("sweep-current").textContent = cur ? `#${cur.index} ${cur.frequency_hz} Hz ${cur.command_pct} % ${cur.run || ""}` : "–";
+  renderTable(s);
+  const done = s.points.filter((p) => p.measured && p.simulated);
+  if (state.selected === null || !done.some((p) => p.index === state.selected)) {
+    state.selected = done.length ? done[done.length - 1].index : null;
+  }
+  renderPoint(s.points.find((p) => p.index === state.selected) || null);
+  renderSweepPlots(s);
+  renderDiagnosis(s.diagnosis);
+}
+
+function renderTable(s) {
+  const tb = $("points-table").querySelector("tbody");
+  tb.innerHTML = "";
+  for (const p of s.points) {
+    const m = p.measured || {}, q = p.simulated || {};
+    const tr = document.createElement("tr");
+    tr.dataset.index = p.index;
+    if (p.index === state.selected) tr.className = "selected";
+    const cells = [p.index, p.frequency_hz, p.command_pct, p.state + (p.reason ? ": " + p.reason : ""),
+      `${fmt(m.amp_single_mm)} / ${fmt(q.amp_single_mm)}`, `${fmt(m.amp_dual_mm)} / ${fmt(q.amp_dual_mm)}`,
+      `${pct(m.improvement)} / ${pct(q.improvement)}`, `${fmt(m.peak_bias_gain)} / ${fmt(q.peak_bias_gain)}`];
+    for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
+    tr.addEventListener("click", () => { state.selected = p.index; renderSweep(state.sweep); });
+    tb.appendChild(tr);
+  }
+}
+
+const layoutBase = (title, x, y) => ({
+  title: { text: title, font: { size: 13 } }, margin: { l: 50, r: 10, t: 35, b: 40 },
+  xaxis: { title: { text: x } }, yaxis: { title: { text: y } }, legend: { font: { size: 9 } }, uirevision: "keep",
+});
+
+function phaseDeg(p) { return p.t_s.map((t) => t * p.frequency * 360); }
+
+function renderPoint(p) {
+  $("point-title").textContent = p ? `#${p.index}: ${p.frequency_hz} Hz, ${p.command_pct} %` : "–";
+  const m = p && p.measured, q = p && p.simulated;
+  const traces = { wave: [], bias: [], gains: [] };
+  if (m && q) {
+    const ph = (c) => c.t_s.map((t) => t * p.frequency_hz * 360);
+    const line = (src, dash) => ({ dash: dash ? "dash" : "solid" });
+    for (const [src, name, dash] of [[m, "measured", false], [q, "simulated", true]]) {
+      const x = ph(src);
+      traces.wave.push({ x, y: src.x_single_mm, name: `${name} single`, line: { ...line(src, dash), color: "#2563eb" } });
+      traces.wave.push({ x, y: src.x_dual_mm, name: `${name} dual`, line: { ...line(src, dash), color: "#dc2626" } });
+      traces.bias.push({ x, y: src.bias_gain, name: `${name} bias gain`, line: { ...line(src, dash), color: "#16a34a" } });
+      traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, line: { ...line(src, dash), color: "#2563eb" } });
+      traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, line: { ...line(src, dash), color: "#f59e0b" } });
+    }
+  }
+  Plotly.react("plot-waveforms", traces.wave, layoutBase("Displacement over one period", "phase [°]", "x̃ [mm]"));
+  Plotly.react("plot-bias", traces.bias, layoutBase("Bias gain (Fig. 6)", "phase [°]", "gain_e [–]"));
+  Plotly.react("plot-gains", traces.gains, layoutBase("gain_s and gain_d (Fig. 5)", "phase [°]", "gain [–]"));
+}
+
+const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#f59e0b", "#0891b2", "#be185d", "#4b5563"];
+
+function seriesBy(points, groupKey, xKey, yKey) {
+  const groups = new Map();
+  for (const p of points) {
+    if (!p.measured || !p.simulated) continue;
+    const g = p[groupKey];
+    if (!groups.has(g)) groups.set(g, []);
+    groups.get(g).push(p);
+  }
+  const traces = [];
+  let i = 0;
+  for (const [g, ps] of [...groups.entries()].sort((a, b) => a[0] - b[0])) {
+    ps.sort((a, b) => a[xKey] - b[xKey]);
+    const color = PALETTE[i++ % PALETTE.length];
+    const unit = groupKey === "command_pct" ? "%" : "Hz";
+    const x = ps.map((p) => p[xKey]);
+    traces.push({ x, y: ps.map((p) => p.measured[yKey]), name: `measured ${g} ${unit}`, mode: "lines+markers", line: { color } });
+    traces.push({ x, y: ps.map((p) => p.simulated[yKey]), name: `simulated ${g} ${unit}`, mode: "lines+markers", line: { color, dash: "dash" }, marker: { symbol: "circle-open" } });
+  }
+  return traces;
+}
+
+function renderSweepPlots(s) {
+  Plotly.react("plot-peak-frequency", seriesBy(s.points, "command_pct", "frequency_hz", "peak_bias_gain"),
+    layoutBase("Peak bias gain vs frequency (Fig. 8)", "frequency [Hz]", "peak bias gain [–]"));
+  Plotly.react("plot-peak-command", seriesBy(s.points, "frequency_hz", "command_pct", "peak_bias_gain"),
+    layoutBase("Peak bias gain vs command (Fig. 10)", "command [%]", "peak bias gain [–]"));
+  Plotly.react("plot-improvement", seriesBy(s.points, "command_pct", "frequency_hz", "improvement"),
+    layoutBase("Improvement added by valve 2", "frequency [Hz]", "a_dual / a_single − 1"));
+}
+
+function renderDiagnosis(d) {
+  const el = $("diagnosis-body");
+  if (!d) { el.textContent = "No diagnosis yet."; el.className = "muted"; return; }
+  el.className = "";
+  const params = Object.entries(d.parameters || {}).map(([k, v]) => {
+    const iv = (d.interval || {})[k];
+    return `${k} = ${Number(v).toPrecision(3)}${iv ? ` (95 %: ${Number(iv[0]).toPrecision(3)} … ${Number(iv[1]).toPrecision(3)})` : ""}`;
+  }).join(", ");
+  const gain = d.gain && d.gain.error_reduction_pct !== undefined ? `${Number(d.gain.error_reduction_pct).toFixed(1)} % less error` : "";
+  el.innerHTML = "";
+  const b = document.createElement("div");
+  b.innerHTML = `<b>cause:</b> <span id="diagnosis-cause"></span>`;
+  b.querySelector("span").textContent = d.cause;
+  el.appendChild(b);
+  for (const t of [params && `parameter: ${params}`, gain && `gain in agreement: ${gain}`, d.summary]) {
+    if (!t) continue;
+    const div = document.createElement("div");
+    div.textContent = t;
+    el.appendChild(div);
+  }
+}
+
+// ---------------------------------------------------------------- history
+async function refreshHistory() {
+  let list;
+  try { list = await api("GET", "/api/sweeps"); } catch (err) { return; }
+  const tb = $("history-table").querySelector("tbody");
+  tb.innerHTML = "";
+  for (const s of list) {
+    const tr = document.createElement("tr");
+    for (const c of [s.id, s.label || "", s.state, `${s.progress.done}/${s.progress.total}`]) {
+      const td = document.createElement("td"); td.textContent = c; tr.appendChild(td);
+    }
+    const td = document.createElement("td");
+    const open = document.createElement("button");
+    open.textContent = "open"; open.type = "button";
+    open.addEventListener("click", (ev) => { ev.stopPropagation(); openSweep(s.id); });
+    const exp = document.createElement("a");
+    exp.textContent = " export"; exp.href = `/api/sweeps/${s.id}/export`;
+    td.appendChild(open); td.appendChild(exp); tr.appendChild(td);
+    tb.appendChild(tr);
+  }
+  if (state.sweepId === null && list.length) openSweep(list[0].id);
+}
+
+// ---------------------------------------------------------------- live events
+const KINDS = ["sweep_created", "sweep_state", "point_started", "run_started", "run_done", "point_done",
+  "point_failed", "estop", "pause_requested", "resume_requested", "abort_requested"];
+
+function connectEvents() {
+  const es = new EventSource("/api/events");
+  for (const k of KINDS) {
+    es.addEventListener(k, (ev) => {
+      state.lastEventId = Number(ev.lastEventId) || state.lastEventId;
+      const data = JSON.parse(ev.data);
+      if (k === "sweep_created") { openSweep(data.sweep_id); return; }
+      if (data.sweep_id === undefined || data.sweep_id === state.sweepId || data.sweep_id === null) scheduleRefresh();
+      if (k === "sweep_state" || k === "estop") { refreshHistory(); refreshHealth(); }
+    });
+  }
+  es.onerror = () => { $("plc-heartbeat").dataset.sse = "reconnecting"; };
+  window.rigEvents = es;
+}
+
+showToken();
+refreshHealth();
+refreshHistory();
+connectEvents();
+setInterval(refreshHealth, 2000);
