@@ -1,7 +1,9 @@
 // EHES rig dashboard: plain JS, plotly.js from the service, live over SSE.
 "use strict";
 
-const state = { sweepId: null, sweep: null, selected: null, refreshTimer: null, lastEventId: 0 };
+// selected: the point shown in the point plots; it follows the newest finished
+// point until the operator clicks one (pinned).
+const state = { sweepId: null, sweep: null, selected: null, pinned: false, refreshTimer: null, lastEventId: 0 };
 const $ = (id) => document.getElementById(id);
 
 // ---------------------------------------------------------------- token and API
@@ -132,6 +134,7 @@ function scheduleRefresh() {
 async function openSweep(id) {
   state.sweepId = id;
   state.selected = null;
+  state.pinned = false;
   await refreshSweep();
   refreshHistory();
 }
@@ -162,7 +165,7 @@ function renderSweep(s) {
   $("sweep-current").textContent = cur ? `#${cur.index} ${cur.frequency_hz} Hz ${cur.command_pct} % ${cur.run || ""}` : "–";
   renderTable(s);
   const done = s.points.filter((p) => p.measured && p.simulated);
-  if (state.selected === null || !done.some((p) => p.index === state.selected)) {
+  if (!state.pinned || !done.some((p) => p.index === state.selected)) {
     state.selected = done.length ? done[done.length - 1].index : null;
   }
   renderPoint(s.points.find((p) => p.index === state.selected) || null);
@@ -182,7 +185,7 @@ function renderTable(s) {
       `${fmt(m.amp_single_mm)} / ${fmt(q.amp_single_mm)}`, `${fmt(m.amp_dual_mm)} / ${fmt(q.amp_dual_mm)}`,
       `${pct(m.improvement)} / ${pct(q.improvement)}`, `${fmt(m.peak_bias_gain)} / ${fmt(q.peak_bias_gain)}`];
     for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
-    tr.addEventListener("click", () => { state.selected = p.index; renderSweep(state.sweep); });
+    tr.addEventListener("click", () => { state.selected = p.index; state.pinned = true; renderSweep(state.sweep); });
     tb.appendChild(tr);
   }
 }
@@ -192,7 +195,6 @@ const layoutBase = (title, x, y) => ({
   xaxis: { title: { text: x } }, yaxis: { title: { text: y } }, legend: { font: { size: 9 } }, uirevision: "keep",
 });
 
-function phaseDeg(p) { return p.t_s.map((t) => t * p.frequency * 360); }
 
 function renderPoint(p) {
   $("point-title").textContent = p ? `#${p.index}: ${p.frequency_hz} Hz, ${p.command_pct} %` : "–";
@@ -200,14 +202,14 @@ function renderPoint(p) {
   const traces = { wave: [], bias: [], gains: [] };
   if (m && q) {
     const ph = (c) => c.t_s.map((t) => t * p.frequency_hz * 360);
-    const line = (src, dash) => ({ dash: dash ? "dash" : "solid" });
+    const line = (dash) => ({ dash: dash ? "dash" : "solid" });
     for (const [src, name, dash] of [[m, "measured", false], [q, "simulated", true]]) {
       const x = ph(src);
-      traces.wave.push({ x, y: src.x_single_mm, name: `${name} single`, line: { ...line(src, dash), color: "#2563eb" } });
-      traces.wave.push({ x, y: src.x_dual_mm, name: `${name} dual`, line: { ...line(src, dash), color: "#dc2626" } });
-      traces.bias.push({ x, y: src.bias_gain, name: `${name} bias gain`, line: { ...line(src, dash), color: "#16a34a" } });
-      traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, line: { ...line(src, dash), color: "#2563eb" } });
-      traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, line: { ...line(src, dash), color: "#f59e0b" } });
+      traces.wave.push({ x, y: src.x_single_mm, name: `${name} single`, line: { ...line(dash), color: "#2563eb" } });
+      traces.wave.push({ x, y: src.x_dual_mm, name: `${name} dual`, line: { ...line(dash), color: "#dc2626" } });
+      traces.bias.push({ x, y: src.bias_gain, name: `${name} bias gain`, line: { ...line(dash), color: "#16a34a" } });
+      traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, line: { ...line(dash), color: "#2563eb" } });
+      traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, line: { ...line(dash), color: "#f59e0b" } });
     }
   }
   Plotly.react("plot-waveforms", traces.wave, layoutBase("Displacement over one period", "phase [°]", "x̃ [mm]"));

@@ -1,0 +1,143 @@
+"""The operator dashboard in a real browser (Playwright + Debian's chromium) against the emulator.
+
+Skips only where no Chromium is installed; CI installs it (.ci/run).
+"""
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.stack import TOKEN, rig_stack
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).parent / "artifacts"
+
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None,
+                                reason="Chromium is not installed (apt-get install chromium)")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(
+            executable_path=CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium"),
+            headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"],
+        )
+        yield b
+        b.close()
+
+
+@pytest.fixture()
+def page(browser):
+    ctx = browser.new_context(viewport={"width": 1500, "height": 1300})
+    pg = ctx.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    external = []
+    pg.on("request", lambda r: external.append(r.url) if not r.url.startswith(("http://127.0.0.1", "data:")) else None)
+    yield pg
+    ctx.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+    assert not external, f"the page loaded something from outside the rig network: {external}"
+
+
+def _enter_token(page):
+    page.fill("#token", TOKEN)
+    page.click("#token-save")
+    assert "kept" in page.text_content("#token-state")
+
+
+def _traces(page, plot_id):
+    return page.evaluate(f"() => (document.getElementById('{plot_id}').data || []).map(t => ({{name: t.name, x: Array.from(t.x || []), y: Array.from(t.y || [])}}))")
+
+
+def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
+    with rig_stack(tmp_path, time_scale=0.1) as st:
+        page.goto(st.url + "/")
+        assert page.title() == "EHES rig"
+        page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=15000)
+        assert "127.0.0.1" in page.text_content("#plc-address")
+        _enter_token(page)
+        page.fill("#f-frequencies", "50, 40")
+        page.fill("#f-commands", "60, 100")
+        page.fill("#f-periods", "6")
+        page.fill("#f-label", "browser test")
+        page.click("#start")
+        page.wait_for_function("() => /sweep \\d+ started/.test(document.getElementById('message').textContent)", timeout=10000)
+        # Points appear live: first one, while the sweep is still running.
+        page.wait_for_function(
+            "() => (document.getElementById('plot-peak-frequency').data || []).some(t => t.y && t.y.length >= 1)", timeout=60000)
+        page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'done'", timeout=90000)
+        page.wait_for_function(
+            "() => (document.getElementById('plot-peak-frequency').data || []).filter(t => t.y && t.y.length === 2).length === 4",
+            timeout=10000)
+        sid = int(page.text_content("#sweep-id"))
+        api = st.sweep(sid)
+        assert api["state"] == "done" and len(api["points"]) == 4
+        by = {(p["frequency_hz"], p["command_pct"]): p for p in api["points"]}
+        traces = {t["name"]: t for t in _traces(page, "plot-peak-frequency")}
+        assert set(traces) == {"measured 60 %", "simulated 60 %", "measured 100 %", "simulated 100 %"}
+        for c in (60, 100):
+            for kind in ("measured", "simulated"):
+                t = traces[f"{kind} {c} %"]
+                assert t["x"] == [40, 50]
+                assert t["y"] == pytest.approx([by[(f, c)][kind]["peak_bias_gain"] for f in (40, 50)], abs=1e-12)
+        vs_command = {t["name"]: t for t in _traces(page, "plot-peak-command")}
+        assert vs_command["measured 50 Hz"]["x"] == [60, 100]
+        bias = {t["name"]: t for t in _traces(page, "plot-bias")}
+        sel = int(page.eval_on_selector("#points-table tr.selected", "e => e.dataset.index"))
+        point = next(p for p in api["points"] if p["index"] == sel)
+        assert len(bias["measured bias gain"]["y"]) == 400
+        assert bias["simulated bias gain"]["y"] == pytest.approx(point["simulated"]["bias_gain"], abs=1e-12)
+        assert {t["name"] for t in _traces(page, "plot-gains")} >= {"measured gain_s", "measured gain_d", "simulated gain_d"}
+        assert len(page.query_selector_all("#points-table tbody tr")) == 4
+        page.wait_for_function(f"() => document.querySelector('#history-table tbody').textContent.includes('browser test')")
+        assert page.text_content("#export-last").endswith(".txt")
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard_finished_sweep.png"), full_page=True)
+
+
+def test_bad_form_value_shows_the_api_message(tmp_path, page):
+    with rig_stack(tmp_path) as st:
+        page.goto(st.url + "/")
+        _enter_token(page)
+        page.fill("#f-frequencies", "7.3")
+        page.click("#start")
+        page.wait_for_function("() => document.getElementById('message').textContent.includes('422')", timeout=10000)
+        assert "nearest that work: 7.2 Hz or 7.5 Hz" in page.text_content("#message")
+        page.fill("#f-frequencies", "20")
+        page.fill("#f-commands", "150")
+        page.click("#start")
+        page.wait_for_function("() => document.getElementById('message').textContent.includes('outside 0–100')", timeout=10000)
+        assert st.http.get("/api/sweeps").json() == []  # nothing was started
+
+
+def test_start_without_token_shows_401(tmp_path, page):
+    with rig_stack(tmp_path) as st:
+        page.goto(st.url + "/")
+        page.click("#start")
+        page.wait_for_function("() => document.getElementById('message').textContent.includes('401')", timeout=10000)
+        assert st.http.get("/api/sweeps").json() == []
+
+
+def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        sid = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [100], "periods": 8}).json()["id"]
+        page.goto(st.url + "/")  # no token entered in this page
+        deadline = time.monotonic() + 20
+        while st.emulator.outputs == (0, 0) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert st.emulator.outputs != (0, 0)
+        assert page.is_visible("#estop")
+        page.click("#estop")
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')", timeout=5000)
+        assert st.emulator.outputs == (0, 0)
+        page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'aborted'", timeout=10000)
+        assert st.sweep(sid)["state"] == "aborted" and st.sweep(sid)["reason"] == "e-stop"
+        assert st.http.get("/api/health").json()["plc"]["estop_active"]
