@@ -163,11 +163,11 @@ function renderSweep(s) {
   $("sweep-eta").textContent = pr.eta_s === null || pr.eta_s === undefined ? "–" : `${Math.round(pr.eta_s)} s`;
   const cur = pr.current;
   $("sweep-current").textContent = cur ? `#${cur.index} ${cur.frequency_hz} Hz ${cur.command_pct} % ${cur.run || ""}` : "–";
-  renderTable(s);
   const done = s.points.filter((p) => p.measured && p.simulated);
   if (!state.pinned || !done.some((p) => p.index === state.selected)) {
     state.selected = done.length ? done[done.length - 1].index : null;
   }
+  renderTable(s);
   renderPoint(s.points.find((p) => p.index === state.selected) || null);
   renderSweepPlots(s);
   renderDiagnosis(s.diagnosis);
