@@ -1,0 +1,89 @@
+"""``rig emulator``: run the emulated PLC + rig + VIBXPERT on its own.
+
+The emulator lives in ``tests/sim_plc`` (it is test equipment, not part of
+the service), so this command finds it beside the installed package: with the
+editable install the repository root is not on ``sys.path`` (only ``rig`` is
+mapped), so the root is added when ``tests/sim_plc`` exists there.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from rig.errors import ConfigError, RigError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load_emulator_module():
+    marker = REPO_ROOT / "tests" / "sim_plc" / "emulator.py"
+    if not marker.exists():
+        raise ConfigError(
+            f"the PLC emulator is test equipment in the source tree ({marker} is missing); "
+            "run `rig emulator` from a checkout of the repository (pip install -e .)"
+        )
+    if str(REPO_ROOT) not in sys.path:
+        sys.path.insert(0, str(REPO_ROOT))
+    import tests.sim_plc.emulator as emu  # noqa: PLC0415
+
+    if Path(emu.__file__).resolve() != marker.resolve():
+        raise ConfigError(f"a different 'tests' package shadows the emulator: imported {emu.__file__}, expected {marker}")
+    return emu
+
+
+def parse_effect(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` with a model parameter name or symbol (tau, g2, x_d, C_ip, ...)."""
+    from rig.model.params import canonical_name
+
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise ConfigError(f"--effect {text!r} must be NAME=VALUE, e.g. --effect tau=0.002")
+    try:
+        number = float(value)
+    except ValueError:
+        raise ConfigError(f"--effect {text!r}: {value.strip()!r} is not a number") from None
+    return canonical_name(name), number
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "emulator",
+        help="run the emulated S7-300 PLC, rig and VIBXPERT",
+        description="Serve the emulated CPU 314 (PDU 240, rack 0 slot 2) running the rig program; "
+        "the emulated rig is the project's model with optional extensions; one VIBXPERT export per run.",
+    )
+    p.add_argument("--port", type=int, default=1102, help="TCP port (default 1102; a real CPU uses 102)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--export-dir", type=Path, default=None, help="folder for the VIBXPERT export files")
+    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
+                   help="switch on a model extension of spec §6, e.g. tau=0.002, g2=0.9, zeta=0.5 (repeatable)")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="wall seconds per emulated second: 1 real time (default), 0 as fast as possible")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    emu_mod = _load_emulator_module()
+    effects = dict(parse_effect(e) for e in args.effect)
+    if not 0 < args.port < 65536:
+        raise ConfigError(f"--port {args.port} must be 1..65535")
+    emu = emu_mod.EmulatedPlc(
+        port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
+        time_scale=args.time_scale, seed=args.seed,
+    )
+    try:
+        emu.start()
+    except Exception as err:  # noqa: BLE001 - a busy port etc. becomes a one-line error
+        raise ConfigError(f"cannot start the emulator on {args.host}:{args.port}: {err}") from err
+    shown = ", ".join(f"{k}={v:g}" for k, v in effects.items()) or "none (baseline model)"
+    print(f"rig emulator: CPU 314 on {args.host}:{emu.port} (rack 0, slot 2, PDU {emu.negotiated_pdu}); "
+          f"time scale {args.time_scale:g}; effects: {shown}; exports: {args.export_dir or 'off'}", flush=True)
+    try:
+        while emu.error is None:
+            time.sleep(0.2)
+        raise RigError(f"emulator cycle thread failed: {emu.error!r}")
+    finally:
+        emu.stop()

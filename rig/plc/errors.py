@@ -1,0 +1,73 @@
+"""Exceptions of the PLC client. The sweep layer catches ``PlcError`` (a ``RigError``).
+
+Each one means something different to the caller:
+
+- ``PlcConnectionError``: the link is down or broke mid-call; the client is
+  reconnecting in the background. A run in flight is lost (the client
+  e-stops it on reconnect, the PLC's watchdog zeroes the outputs meanwhile).
+- ``PlcStopMode``: the CPU is in STOP; nothing runs until someone puts it in RUN.
+- ``PlcFault``: the PLC is in its FAULT state (e-stop, watchdog, checksum,
+  end stop, ...); its outputs are 0. ``reset()`` clears it.
+- ``PlcRunAborted``: the run ended before its last sample without a fault (STOP).
+- ``PlcCommandRejected``: the PLC refused a command and said why.
+- ``PlcVerifyError``: the tables the PLC holds are not the ones sent; nothing starts.
+- ``PlcTimeout``: the PLC did not answer in time although the link is up.
+- ``PlcStateError``: the call does not fit the current state (e.g. no verified upload).
+- ``PlcValueError``: bad input, e.g. a command beyond ±10 V.
+- ``PlcProtocolError``: an answer the client cannot interpret (wrong DB layout?).
+"""
+
+from __future__ import annotations
+
+from rig.errors import RigError
+
+
+class PlcError(RigError):
+    """Base class of every PLC client error."""
+
+
+class PlcConnectionError(PlcError, ConnectionError):
+    pass
+
+
+class PlcProtocolError(PlcError):
+    pass
+
+
+class PlcTimeout(PlcError, TimeoutError):
+    pass
+
+
+class PlcStopMode(PlcError):
+    pass
+
+
+class PlcStateError(PlcError):
+    pass
+
+
+class PlcValueError(PlcError, ValueError):
+    pass
+
+
+class PlcVerifyError(PlcError):
+    pass
+
+
+class PlcCommandRejected(PlcError):
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+class PlcFault(PlcError):
+    def __init__(self, message: str, status=None):
+        super().__init__(message)
+        self.status = status
+        self.fault = getattr(status, "fault", None)
+
+
+class PlcRunAborted(PlcError):
+    def __init__(self, message: str, status=None):
+        super().__init__(message)
+        self.status = status

@@ -1,0 +1,8 @@
+"""``python -m tests.sim_plc [options]`` = ``rig emulator [options]``."""
+
+import sys
+
+from rig.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["emulator", *sys.argv[1:]]))

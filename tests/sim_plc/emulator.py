@@ -1,0 +1,541 @@
+"""Emulated CPU 314 + rig + VIBXPERT, served over real S7 TCP by python-snap7's Server.
+
+``EmulatedPlc`` behaves like the CPU running ``rig/plc/s7/ehes_rig.scl``:
+
+- it negotiates a 240-byte PDU and refuses larger requests, like a CPU 314;
+- a cycle thread executes the program (``program.PlcProgram``) once per 1 ms
+  emulated cycle and plays the tables with zero-order hold on two SM332
+  channels into the project's model (``RigStepper``), the hidden truth;
+- it writes a VIBXPERT export per completed run (acceleration at 25.6 kHz,
+  with sensor noise, t = 0 at sample 0 of the table);
+- STOP mode (``set_cpu_mode`` or a client's ``plc_stop``) freezes the
+  program and zeroes the outputs; ``kill``/``restart`` emulate a power cycle.
+
+Time. ``time_scale`` is wall seconds per emulated second: 1 is real time, 2
+half speed, 0.1 ten times faster, 0 as fast as possible. At 0 the thread
+plays up to ``max_chunk`` cycles per step while homing, running or verifying
+and otherwise waits for a control-DB write (idle cycles do nothing). The
+watchdog is measured on the wall clock, as on the CPU: the host's heartbeat
+is a wall-clock signal, so fast emulated time must not trip it.
+
+Control writes are stamped with the emulated cycle that first reads them:
+a write that arrives while a chunk is being computed is, in emulated time,
+received after that chunk. The program reacts in the cycle that reads it,
+so an e-stop zeroes the outputs in that very cycle (the budget is 2).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+from snap7.datatypes import S7Area
+from snap7.server import CPUState, Server
+from snap7.type import SrvArea
+
+from rig.errors import ConfigError, SimulationError
+from rig.model import RigParams, RigStepper, load_params
+from rig.plc import interface as I
+from rig.plc.interface import Fault, State
+from rig.vibxpert.record import ExportRecord
+from rig.vibxpert.writer import write_export
+from tests.sim_plc.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, PlcProgram
+
+log = logging.getLogger(__name__)
+
+VIBXPERT_RATE_HZ = 25600.0
+NOISE_RELATIVE = 0.005  # of the signal's standard deviation
+NOISE_FLOOR = 0.003  # m/s²
+
+
+class Cpu314Server(Server):
+    """python-snap7's pure-Python Server, made to answer like a CPU 314.
+
+    The library negotiates up to 480 bytes, accepts any request size, has no
+    SZL 0x0424 (operating mode; its client's ``get_cpu_state`` is a stub that
+    always says RUN) and cannot drop its clients at once. This subclass
+    patches exactly those points and leaves the protocol handling to the library.
+    """
+
+    def __init__(self, pdu_bytes: int = I.CPU_PDU_BYTES, on_control_write=None):
+        super().__init__(log=False)
+        self.pdu_bytes = int(pdu_bytes)
+        self.on_control_write = on_control_write
+        self.max_request_bytes = 0
+        self.max_response_bytes = 0
+        self.oversized_requests = 0
+        self._sockets: set[socket.socket] = set()
+        self._sock_lock = threading.Lock()
+
+    # PDU negotiation: min(requested, 240) instead of min(requested, 480)
+    def _handle_setup_communication(self, request):
+        params = dict(request["parameters"])
+        params["pdu_length"] = min(int(params.get("pdu_length", self.pdu_bytes)), self.pdu_bytes)
+        return super()._handle_setup_communication({**request, "parameters": params})
+
+    def _process_request(self, request_data, client_address):
+        self.max_request_bytes = max(self.max_request_bytes, len(request_data))
+        if len(request_data) > self.pdu_bytes:
+            self.oversized_requests += 1
+            log.warning("request of %d bytes exceeds the negotiated PDU of %d", len(request_data), self.pdu_bytes)
+            try:
+                return self._build_error_response(self._parse_request(request_data), 0x8500)
+            except Exception:  # noqa: BLE001 - an unparsable oversized request gets no answer
+                return None
+        response = super()._process_request(request_data, client_address)
+        if response:
+            self.max_response_bytes = max(self.max_response_bytes, len(response))
+        return response
+
+    def _write_to_memory_area(self, area, db_number, start, write_data):
+        if area == S7Area.DB and db_number == I.DB_CONTROL and self.on_control_write is not None:
+            return self.on_control_write(lambda: super(Cpu314Server, self)._write_to_memory_area(
+                area, db_number, start, write_data), start, bytes(write_data))
+        return super()._write_to_memory_area(area, db_number, start, write_data)
+
+    def _get_szl_data(self, szl_id, szl_index):
+        if szl_id == 0x0424:  # operating mode: header LENTHDR=20, N_DR=1; record ereig, ae, bzu_id, ...
+            mode = int(self.cpu_state) if self.cpu_state in (CPUState.RUN, CPUState.STOP) else 0
+            record = bytes([0x43, 0x02 if mode == 8 else 0x01, 0xFF, mode]) + bytes(16)
+            return bytes([0, 20, 0, 1]) + record
+        data = super()._get_szl_data(szl_id, szl_index)
+        if szl_id == 0x001C and data is not None:
+            b = bytearray(data)
+            b[6:30] = b"EHES rig (emulated)".ljust(24, b"\x00")
+            b[40:64] = b"CPU 314".ljust(24, b"\x00")
+            b[176:208] = b"CPU 314".ljust(32, b"\x00")
+            return bytes(b)
+        if szl_id == 0x0011:
+            mlfb = b"6ES7 314-1AG14-0AB0".ljust(20, b"\x00")
+            return bytes([0, 26, 0, 1]) + bytes([0, 1]) + mlfb + bytes([0, 3, 3, 0])
+        if szl_id == 0x0131 and data is not None:
+            return self.pdu_bytes.to_bytes(2, "big") + data[2:]
+        if szl_id == 0x0000 and data is not None:
+            return data + (0x0424).to_bytes(2, "big")
+        return data
+
+    def _handle_client(self, client_socket, address):
+        with self._sock_lock:
+            self._sockets.add(client_socket)
+        try:
+            super()._handle_client(client_socket, address)
+        finally:
+            with self._sock_lock:
+                self._sockets.discard(client_socket)
+
+    def drop_clients(self) -> None:
+        """Cut every client connection now (power loss, cable pulled)."""
+        with self._sock_lock:
+            socks = list(self._sockets)
+        for s in socks:
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+
+@dataclass(frozen=True)
+class ControlWrite:
+    """One host write into the control DB, stamped in emulated time."""
+
+    cycle: int  # the first cycle whose control read sees it
+    wall: float  # time.monotonic() at arrival
+    start: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    run_id: int
+    valve_mask: int
+    run_samples: int
+    table: np.ndarray
+    first_cycle: int
+    export_path: Path | None
+
+
+class EmulatedPlc:
+    """The CPU 314 with its program, the rig model and the VIBXPERT, on one TCP port."""
+
+    def __init__(
+        self,
+        port: int = 0,
+        host: str = "127.0.0.1",
+        *,
+        export_dir: str | Path | None = None,
+        effects: Mapping[str, float] | None = None,
+        params: RigParams | None = None,
+        time_scale: float = 0.0,
+        seed: int = 0,
+        homing_cycles: int = I.HOMING_MIN_CYCLES,
+        substeps: int = 32,
+        max_chunk: int = 50,
+        noise: bool = True,
+        export_decimal: str = ",",
+        trace_cycles: int = 200_000,
+    ):
+        if not math.isfinite(time_scale) or time_scale < 0:
+            raise ConfigError(f"time scale {time_scale!r} must be 0 (as fast as possible) or a positive number")
+        if max_chunk < 1:
+            raise ConfigError("max_chunk must be at least 1")
+        self.host = host
+        self.port = int(port)
+        self.time_scale = float(time_scale)
+        self.params = params if params is not None else load_params(overrides=dict(effects or {}))
+        if abs(self.params.plc_period - I.CYCLE_S) > 1e-12:
+            raise ConfigError(f"plc_period = {self.params.plc_period:g} s, but the PLC's OB35 runs every {I.CYCLE_S:g} s")
+        self.export_dir = Path(export_dir) if export_dir is not None else None
+        if self.export_dir is not None:
+            self.export_dir.mkdir(parents=True, exist_ok=True)
+        self.seed = int(seed)
+        self.noise = noise
+        self.export_decimal = export_decimal
+        self.max_chunk = int(max_chunk)
+        self.stepper = RigStepper(self.params, substeps=substeps)
+        self.stepper.advance([0], [0])  # load the compiled kernel now, not in the first run's first cycle
+        self.stepper.reset()
+        self.program = PlcProgram(homing_cycles=homing_cycles)
+        self.program.run_id = self._first_run_id() - 1
+        # the three DBs: retentive, they survive kill()/restart()
+        self._ctrl = bytearray(I.CONTROL_SIZE)
+        self._wave = bytearray(I.WAVEFORM_SIZE)
+        self._stat = bytearray(I.STATUS_SIZE)
+        self._stat[:] = I.encode_status(self.program.status_block())
+        self._ctrl_lock = threading.Lock()
+        self._ctrl_event = threading.Event()
+        self._next_ctrl_cycle = 0
+        self._writes: deque[ControlWrite] = deque(maxlen=1000)
+        self._trace: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
+        self._trace_len = 0
+        self._trace_cap = int(trace_cycles)
+        self._trace_lock = threading.Lock()
+        self._run: RunInfo | None = None
+        self.runs: list[RunInfo] = []
+        self.server: Cpu314Server | None = None
+        self._thread: threading.Thread | None = None
+        self._halt = threading.Event()
+        self._cond = threading.Condition()
+        self.error: BaseException | None = None
+        self.late_cycles = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "EmulatedPlc":
+        if self.server is not None:
+            raise RuntimeError("emulator already started")
+        self._make_server()
+        self._start_cycles()
+        return self
+
+    def stop(self) -> None:
+        """Shut down for good (outputs 0)."""
+        self._stop_cycles()
+        if self.server is not None:
+            self.server.drop_clients()
+            self.server.stop()
+            self.server = None
+
+    def kill(self) -> None:
+        """Power loss: every connection drops, the program stops, the outputs fall to 0."""
+        self.stop()
+
+    def restart(self) -> None:
+        """Power back on, same port, same (retentive) DBs; the program starts with OB100."""
+        if self.server is not None:
+            raise RuntimeError("emulator is running; kill() it first")
+        self._make_server()
+        self._start_cycles()
+
+    def __enter__(self) -> "EmulatedPlc":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _make_server(self) -> None:
+        srv = Cpu314Server(on_control_write=self._on_control_write)
+        srv.register_area(SrvArea.DB, I.DB_CONTROL, self._ctrl)
+        srv.register_area(SrvArea.DB, I.DB_WAVEFORM, self._wave)
+        srv.register_area(SrvArea.DB, I.DB_STATUS, self._stat)
+        srv.host = self.host
+        srv.start(tcp_port=self.port)
+        self.port = srv.server_socket.getsockname()[1]
+        self.server = srv
+
+    def _start_cycles(self) -> None:
+        self._halt.clear()
+        self._thread = threading.Thread(target=self._loop, name=f"plc-emulator:{self.port}", daemon=True)
+        self._thread.start()
+
+    def _stop_cycles(self) -> None:
+        self._halt.set()
+        self._ctrl_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+        self._set_outputs_zero()
+
+    # ------------------------------------------------------------------ test hooks
+    def set_cpu_mode(self, mode: str) -> None:
+        """'STOP' or 'RUN', as the mode switch (or a PG's STOP/hot start) would."""
+        m = mode.upper()
+        if m not in ("STOP", "RUN"):
+            raise ValueError(f"CPU mode {mode!r} must be 'STOP' or 'RUN'")
+        if self.server is None:
+            raise RuntimeError("emulator is not running")
+        self.server.cpu_state = CPUState.RUN if m == "RUN" else CPUState.STOP
+        self._ctrl_event.set()
+
+    @property
+    def cpu_mode(self) -> str:
+        if self.server is None:
+            return "OFF"
+        return "RUN" if self.server.cpu_state == CPUState.RUN else "STOP"
+
+    @property
+    def outputs(self) -> tuple[int, int]:
+        """Counts on the two SM332 channels now."""
+        return self.program.out1, self.program.out2
+
+    @property
+    def cycle_count(self) -> int:
+        return self.program.cycle_count
+
+    def status(self) -> I.StatusBlock:
+        return I.decode_status(bytes(self._stat))
+
+    def control_writes(self) -> list[ControlWrite]:
+        return list(self._writes)
+
+    def output_trace(self, since_cycle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cycle, out1, out2) for every recorded cycle >= since_cycle (the last ``trace_cycles``)."""
+        with self._trace_lock:
+            chunks = [c for c in self._trace if c[0] + len(c[1]) > since_cycle]
+        if not chunks:
+            return np.zeros(0, np.int64), np.zeros(0, np.int16), np.zeros(0, np.int16)
+        cyc = np.concatenate([c0 + np.arange(len(u1)) for c0, u1, _ in chunks])
+        u1 = np.concatenate([c[1] for c in chunks])
+        u2 = np.concatenate([c[2] for c in chunks])
+        keep = cyc >= since_cycle
+        return cyc[keep], u1[keep], u2[keep]
+
+    def wait_cycles(self, n: int, timeout: float = 10.0) -> int:
+        """Block until ``n`` more cycles have run; returns the cycle count."""
+        target = self.cycle_count + n
+        with self._cond:
+            if not self._cond.wait_for(lambda: self.cycle_count >= target or self.error is not None, timeout):
+                raise TimeoutError(f"emulator did not run {n} cycles within {timeout} s")
+        return self.cycle_count
+
+    def export_path(self, run_id: int) -> Path:
+        if self.export_dir is None:
+            raise RuntimeError("emulator has no export folder")
+        return self.export_dir / I.export_name(run_id)
+
+    def wait_for_export(self, run_id: int, timeout: float = 10.0) -> Path:
+        path = self.export_path(run_id)
+        deadline = time.monotonic() + timeout
+        while not path.exists():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no export {path} within {timeout} s")
+            time.sleep(0.005)
+        return path
+
+    @property
+    def negotiated_pdu(self) -> int:
+        return self.server.pdu_bytes if self.server else I.CPU_PDU_BYTES
+
+    # ------------------------------------------------------------------ server side
+    def _on_control_write(self, do_write, start: int, data: bytes) -> bool:
+        with self._ctrl_lock:
+            ok = do_write()
+            if ok:
+                self._writes.append(ControlWrite(self._next_ctrl_cycle, time.monotonic(), start, data))
+        self._ctrl_event.set()
+        return ok
+
+    def _read_tables(self, length: int) -> tuple[bytes, bytes]:
+        n = 2 * max(0, min(length, I.WAVEFORM_SIZE // 4))
+        return (bytes(self._wave[I.WAV_TABLE1:I.WAV_TABLE1 + n]), bytes(self._wave[I.WAV_TABLE2:I.WAV_TABLE2 + n]))
+
+    # ------------------------------------------------------------------ the cycle thread
+    def _loop(self) -> None:
+        try:
+            self._cycle_loop()
+        except BaseException as err:  # noqa: BLE001 - any failure: outputs 0 and a visible fault
+            log.exception("emulator cycle thread failed")
+            self.error = err
+            self.program.raise_fault(Fault.INTERNAL)
+            self._write_status()
+            with self._cond:
+                self._cond.notify_all()
+
+    def _cycle_loop(self) -> None:
+        ts = I.CYCLE_S * self.time_scale
+        was_running = False
+        wall0, c0 = 0.0, 0
+        while not self._halt.is_set():
+            srv = self.server
+            if srv is None or srv.cpu_state != CPUState.RUN:
+                if was_running:
+                    self._set_outputs_zero()  # SM332 output disable in STOP
+                was_running = False
+                self._ctrl_event.wait(0.002)
+                self._ctrl_event.clear()
+                continue
+            if not was_running:  # OB100
+                with self._ctrl_lock:
+                    events = self.program.startup(Control.decode(bytes(self._ctrl)), time.monotonic())
+                self._handle_events(events)
+                self._write_status()
+                was_running = True
+                wall0, c0 = time.monotonic(), self.program.cycle_count
+            if ts > 0:
+                due = c0 + int((time.monotonic() - wall0) / ts)
+                todo = due - self.program.cycle_count
+                if todo <= 0:
+                    delay = wall0 + (self.program.cycle_count + 1 - c0) * ts - time.monotonic()
+                    self._halt.wait(min(max(delay, 0.0), 0.002))
+                    continue
+                if todo > self.max_chunk:
+                    self.late_cycles += todo - self.max_chunk
+                n = min(todo, self.max_chunk)
+            else:
+                if self.program.busy:
+                    n = self.max_chunk
+                else:
+                    self._ctrl_event.wait(0.002)
+                    self._ctrl_event.clear()
+                    if srv.cpu_state != CPUState.RUN or self._halt.is_set():
+                        continue
+                    n = 1
+            self._step(n)
+            if ts == 0:
+                time.sleep(0)  # let the server threads answer between chunks
+
+    def _step(self, n: int) -> None:
+        prog = self.program
+        with self._ctrl_lock:
+            ctrl = Control.decode(bytes(self._ctrl))
+            events = prog.begin_cycle(ctrl, time.monotonic(), self._read_tables)
+            k = prog.cycles_available(n)
+            first = prog.cycle_count
+            self._next_ctrl_cycle = first + k
+        self._handle_events(events)
+        u1 = u2 = None
+        if prog.state == State.RUNNING:
+            length = prog.table_length
+            idx = (prog.sample_index + np.arange(k)) % length
+            raw1, raw2 = self._read_tables(length)
+            t1 = np.frombuffer(raw1, ">i2").astype(np.int16)
+            t2 = np.frombuffer(raw2, ">i2").astype(np.int16)
+            u1 = t1[idx] if prog.valve_mask & 1 else np.zeros(k, np.int16)
+            u2 = t2[idx] if prog.valve_mask & 2 else np.zeros(k, np.int16)
+            try:
+                self.stepper.advance(u1, u2)
+                fault = None
+            except SimulationError as err:
+                log.warning("emulated rig: %s", err)
+                fault = Fault.END_STOP
+        else:
+            u1 = u2 = np.zeros(k, np.int16)
+            fault = None
+        prog.end_cycles(k, u1[-1], u2[-1])
+        if fault is not None:
+            self._handle_events(prog.raise_fault(fault))
+        self._trace_add(first, u1, u2)
+        self._write_status()
+        with self._cond:
+            self._cond.notify_all()
+        if RUN_DONE in events:
+            self._export_run()
+
+    def _handle_events(self, events: list[str]) -> None:
+        prog = self.program
+        if RUN_STARTED in events:
+            self.stepper.reset()  # homing centred the piston; t = 0 is sample 0 (the trigger)
+            table = np.frombuffer(self._read_tables(prog.table_length)[0], ">i2").astype(np.int16)
+            self._run = RunInfo(prog.run_id, prog.valve_mask, prog.run_samples, table, prog.cycle_count, None)
+        if RUN_ABORTED in events:
+            self._run = None
+
+    def _set_outputs_zero(self) -> None:
+        self.program.out1 = self.program.out2 = 0
+
+    def _write_status(self) -> None:
+        raw = I.encode_status(self.program.status_block())
+        srv = self.server
+        lock = srv.area_locks.get((S7Area.DB, I.DB_STATUS)) if srv is not None else None
+        if lock is None:
+            self._stat[:] = raw
+        else:
+            with lock:
+                self._stat[:] = raw
+
+    def _trace_add(self, first: int, u1: np.ndarray, u2: np.ndarray) -> None:
+        with self._trace_lock:
+            self._trace.append((first, np.array(u1, np.int16), np.array(u2, np.int16)))
+            self._trace_len += len(u1)
+            while self._trace_len - len(self._trace[0][1]) >= self._trace_cap:
+                self._trace_len -= len(self._trace.popleft()[1])
+
+    # ------------------------------------------------------------------ the VIBXPERT
+    def _first_run_id(self) -> int:
+        """Continue after the highest run id in the export folder, so no export is overwritten."""
+        if self.export_dir is None:
+            return 1
+        ids = [int(m.group(1)) for p in self.export_dir.glob("run_*.txt") if (m := re.fullmatch(r"run_(\d+)\.txt", p.name))]
+        return max(ids, default=0) + 1
+
+    def _export_run(self) -> None:
+        run = self._run
+        self._run = None
+        if run is None:
+            return
+        path = None
+        if self.export_dir is not None:
+            duration = run.run_samples * I.CYCLE_S
+            _, a = self.stepper.acceleration_record(VIBXPERT_RATE_HZ, duration)
+            if self.noise:
+                rng = np.random.default_rng([self.seed, run.run_id & 0x7FFFFFFF])
+                sigma = NOISE_RELATIVE * float(np.std(a)) + NOISE_FLOOR
+                a = a + rng.normal(0.0, sigma, a.size)
+            now = datetime.now()
+            meta = {
+                "Device": "VIB 5.325;SN EMULATED",
+                "Measurement point": "EHES/Rod/Axial",
+                "Measurement ID": I.measurement_id(run.run_id),
+                "Date": now.strftime("%d.%m.%Y"),
+                "Time": now.strftime("%H:%M:%S"),
+                "Sensor": "VIB 6.142R",
+                "Sensitivity": "1.02;mV/(m/s²)",
+                "Comment": describe_run(run.table, run.valve_mask, run.run_id),
+            }
+            rec = ExportRecord("acceleration", "m/s²", VIBXPERT_RATE_HZ, a, 0.0, meta)
+            path = write_export(self.export_path(run.run_id), rec, decimal=self.export_decimal)
+        self.runs.append(RunInfo(run.run_id, run.valve_mask, run.run_samples, run.table, run.first_cycle, path))
+
+
+def describe_run(table: np.ndarray, valve_mask: int, run_id: int) -> str:
+    """``f=… Hz c=… % valves=…`` when the table is one clean sine, else the run id."""
+    t = np.asarray(table, dtype=np.float64)
+    valves = {1: "single", 3: "dual"}.get(valve_mask)
+    if t.size >= 4 and valves is not None:
+        spec = np.fft.rfft(t)
+        power = np.abs(spec[1:]) ** 2
+        if power.size and power.sum() > 0:
+            k = int(np.argmax(power)) + 1
+            if power[k - 1] / (power.sum() + abs(spec[0]) ** 2) > 0.99:
+                f = k / (t.size * I.CYCLE_S)
+                c = 2 * abs(spec[k]) / t.size / I.MAX_COUNTS * 100
+                return f"f={f:.6g} Hz c={round(c, 1):g} % valves={valves}"
+    return f"run {I.measurement_id(run_id)}"
