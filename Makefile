@@ -14,8 +14,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
+# The main job: emulated rig + service on SQLite + dashboard, paper sweep at real time.
 demo: $(STAMP)
-	$(VENV)/bin/rig paper --plot paper.png
+	$(VENV)/bin/rig demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q
