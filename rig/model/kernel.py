@@ -219,14 +219,24 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
 
 
 @nb.njit(cache=True, parallel=True)
-def integrate_batch(states, u1c, u2c, lengths, P, ideal, substeps, rec, status, rows):
-    """Run many independent runs in parallel threads (one prange iteration a run).
+def integrate_batch(states, u1c, u2c, lengths, P, ideal, substeps, rec, status, rows, workers):
+    """Run many independent runs in parallel threads.
 
     states: (R, 7); u1c, u2c: (R, Lmax) counts padded; lengths: (R,) samples;
     P: (R, N_PARAMS); ideal: (R,) bool; rec: (R, Lmax*substeps+1, ncol).
+    prange splits its range into equal contiguous chunks, and a sweep's runs
+    come ordered by frequency, so one thread would get all the long
+    low-frequency runs. Instead each of ``workers`` (numba's thread count)
+    takes every n-th run of the runs sorted by length, longest first: a
+    balanced share whatever the order.
     """
-    for r in nb.prange(states.shape[0]):
-        n = lengths[r]
-        st, nr = integrate(states[r], u1c[r, :n], u2c[r, :n], P[r], ideal[r], substeps, rec[r])
-        status[r] = st
-        rows[r] = nr
+    n_runs = states.shape[0]
+    order = np.argsort(-lengths)
+    workers = max(1, min(workers, n_runs))
+    for w in nb.prange(workers):
+        for j in range(w, n_runs, workers):
+            r = order[j]
+            n = lengths[r]
+            st, nr = integrate(states[r], u1c[r, :n], u2c[r, :n], P[r], ideal[r], substeps, rec[r])
+            status[r] = st
+            rows[r] = nr

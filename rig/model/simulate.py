@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from rig.errors import SimulationError
@@ -195,7 +196,7 @@ def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, r
     rec = np.empty((r, lmax * substeps + 1, 1))  # x only: what the fit needs
     status = np.empty(r, dtype=np.int64)
     rows = np.empty(r, dtype=np.int64)
-    K.integrate_batch(states, u1, u2, lengths, pv, ideal, substeps, rec, status, rows)
+    K.integrate_batch(states, u1, u2, lengths, pv, ideal, substeps, rec, status, rows, numba.get_num_threads())
     out: list[Harmonics | SimulationError | None] = [None] * r
     # Runs on the same time grid share one design matrix: fit them in one solve.
     groups: dict[tuple, list[int]] = {}
