@@ -12,18 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.vibxpert.record import STANDARD_GRAVITY, ExportRecord
+from rig.vibxpert.record import ExportRecord
+from rig.vibxpert.units import UNITS
 
-# SI value -> file value, per unit the writer may emit.
-_UNIT_SCALE = {
-    "m/s²": 1.0,
-    "g": 1.0 / STANDARD_GRAVITY,
-    "m/s": 1.0,
-    "mm/s": 1e3,
-    "m": 1.0,
-    "mm": 1e3,
-    "µm": 1e6,
-}
+# Header keys the writer derives from the record's fields; metadata under
+# these names (as the parser keeps them) is not written twice.
+_DERIVED_KEYS = {"quantity", "unit", "trigger", "sample rate", "samples", "pruftechnik vibxpert ii"}
 _COLUMN = {"acceleration": "a", "velocity": "v", "displacement": "x"}
 
 HEADER_ORDER = (
@@ -45,24 +39,32 @@ def format_export(record: ExportRecord, *, decimal: str = ".", with_time: bool =
     """
     if decimal not in (".", ","):
         raise ValueError(f"decimal separator {decimal!r} must be '.' or ','")
-    if record.unit not in _UNIT_SCALE:
-        raise ValueError(f"unit {record.unit!r} cannot be written; use one of {', '.join(_UNIT_SCALE)}")
+    info = UNITS.get(record.unit)
+    if info is None or info[0] != record.quantity:
+        ok = ", ".join(u for u, (q, _) in UNITS.items() if q == record.quantity)
+        raise ValueError(f"unit {record.unit!r} cannot be written for {record.quantity}; use one of {ok}")
     meta = {k: v for k, v in record.metadata.items()}
+    for k, v in meta.items():
+        if any(c in str(k) + str(v) for c in "\r\n") or ";" in str(k) or not str(k).strip():
+            raise ValueError(f"metadata {k!r}: {v!r} cannot be written as one key;value header line")
     lines = ["PRUFTECHNIK VIBXPERT II;Time waveform"]
-    for key in HEADER_ORDER:
-        if key in meta:
-            lines.append(f"{key};{meta[key]}")
+    # Keys are case-insensitive (as the parser reads them): the known
+    # informative lines in their usual order, then any others, Comment last.
+    order = {_norm(k): i for i, k in enumerate(HEADER_ORDER)}
+    keyed = [(k, v) for k, v in meta.items() if _norm(k) not in _DERIVED_KEYS and _norm(k) != "comment"]
+    known = sorted((kv for kv in keyed if _norm(kv[0]) in order), key=lambda kv: order[_norm(kv[0])])
+    lines += [f"{k};{v}" for k, v in known]
+    lines += [f"{k};{v}" for k, v in keyed if _norm(k) not in order]
     lines.append(f"Quantity;{record.quantity.capitalize()}")
     lines.append(f"Unit;{record.unit}")
     delay_ms = record.trigger_delay_s * 1e3
-    lines.append(f"Trigger;External;{_num(delay_ms, decimal, 6)};ms")
-    lines.append(f"Sample rate;{record.sample_rate_hz:g};Hz")
+    lines.append(f"Trigger;External;{_exact(delay_ms, decimal)};ms")
+    lines.append(f"Sample rate;{_exact(record.sample_rate_hz, decimal)};Hz")
     lines.append(f"Samples;{record.values.size}")
-    if "Comment" in meta:
-        lines.append(f"Comment;{meta['Comment']}")
+    lines += [f"{k};{v}" for k, v in meta.items() if _norm(k) == "comment"]
     lines.append("[Data]")
     col = _COLUMN[record.quantity]
-    values = np.asarray(record.values, dtype=np.float64) * _UNIT_SCALE[record.unit]
+    values = np.asarray(record.values, dtype=np.float64) / info[1]
     vals = [f"{v:.{digits}g}" for v in values]
     if with_time:
         lines.append(f"t [s];{col} [{record.unit}]")
@@ -77,8 +79,15 @@ def format_export(record: ExportRecord, *, decimal: str = ".", with_time: bool =
     return "\n".join(lines + rows) + "\n"
 
 
-def _num(x: float, decimal: str, digits: int) -> str:
-    s = f"{x:.{digits}g}"
+def _norm(key: str) -> str:
+    return " ".join(str(key).lower().split())
+
+
+def _exact(x: float, decimal: str) -> str:
+    """The shortest text that reads back as exactly ``x`` (25600 rather than 25600.0)."""
+    s = f"{x:g}"
+    if float(s) != x:
+        s = repr(float(x))
     return s.replace(".", ",") if decimal == "," else s
 
 
