@@ -33,6 +33,8 @@ class ServiceSettings(BaseModel):
     export_dir: str = Field("var/exports", min_length=1, description="where the VIBXPERT writes its exports")
     export_root: str = Field("var/sweeps", min_length=1, description="the only folder sweep import/export may use")
     api_token: str = Field("", description="bearer token; RIG_API_TOKEN overrides it")
+    token_lifetime_s: float = Field(0.0, ge=0, le=366 * 86400,
+                                    description="a token is refused this long after it was issued (start or rotation); 0 = never")
     max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
 
 
@@ -42,6 +44,7 @@ class SweepSettings(BaseModel):
     run_timeout_factor: float = Field(3.0, ge=1, le=100)
     run_timeout_margin_s: float = Field(20.0, ge=0, le=3600)
     on_point_failure: Literal["continue", "stop"] = "continue"
+    recover_timeout_s: float = Field(30.0, ge=0, le=3600, description="after a failed point, wait this long for the PLC link and RUN mode")
 
 
 class Settings(BaseModel):

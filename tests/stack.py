@@ -29,19 +29,97 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class LinkProxy:
+    """A loopback TCP relay to the PLC whose link a test can cut and restore, while the PLC runs on."""
+
+    def __init__(self, upstream_port: int):
+        self.upstream = ("127.0.0.1", upstream_port)
+        self._srv = socket.create_server(("127.0.0.1", 0))
+        self._srv.settimeout(0.05)
+        self.port = self._srv.getsockname()[1]
+        self._lock = threading.Lock()
+        self._socks: set[socket.socket] = set()
+        self._cut = threading.Event()
+        self._closed = threading.Event()
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        while not self._closed.is_set():
+            try:
+                conn, _ = self._srv.accept()
+            except (socket.timeout, OSError):
+                continue
+            if self._cut.is_set():
+                conn.close()  # cable pulled: connect attempts fail
+                continue
+            try:
+                up = socket.create_connection(self.upstream, timeout=2)
+            except OSError:
+                conn.close()
+                continue
+            with self._lock:
+                self._socks |= {conn, up}
+            for a, b in ((conn, up), (up, conn)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, src, dst):
+        try:
+            while True:
+                data = src.recv(65536)
+                if not data or self._cut.is_set():
+                    break
+                dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                self._kill(s)
+
+    def _kill(self, s):
+        try:
+            s.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        s.close()
+        with self._lock:
+            self._socks.discard(s)
+
+    def cut(self):
+        self._cut.set()
+        with self._lock:
+            socks = list(self._socks)
+        for s in socks:
+            self._kill(s)
+
+    def restore(self):
+        self._cut.clear()
+
+    def close(self):
+        self._closed.set()
+        self.cut()
+        self._srv.close()
+
+
 class Stack:
-    def __init__(self, tmp: Path, effects=None, time_scale=0.0, sweep_settings=None, seed=0):
+    def __init__(self, tmp: Path, effects=None, time_scale=0.0, sweep_settings=None, seed=0, service_settings=None,
+                 token_lifetime_s=None, link_proxy=False, emulator=None):
         self.tmp = tmp
         self.exports = tmp / "exports"
-        self.emulator = EmulatedPlc(export_dir=self.exports, effects=effects or {}, time_scale=time_scale, seed=seed).start()
+        # emulator: an already running PLC (anything with .port and .stop()) writing into tmp/exports
+        self.emulator = emulator if emulator is not None else EmulatedPlc(
+            export_dir=self.exports, effects=effects or {}, time_scale=time_scale, seed=seed).start()
+        # link_proxy: the service reaches the PLC through a TCP relay that a test can cut (cable pulled)
+        self.proxy = LinkProxy(self.emulator.port) if link_proxy else None
         self.settings = Settings(
-            plc=PlcSettings(host="127.0.0.1", port=self.emulator.port),
-            service=ServiceSettings(database=str(tmp / "rig.db"), export_dir=str(self.exports),
-                                    export_root=str(tmp / "sweeps"), api_token=TOKEN, port=free_port()),
+            plc=PlcSettings(host="127.0.0.1", port=self.proxy.port if self.proxy else self.emulator.port),
+            service=ServiceSettings(**{"database": str(tmp / "rig.db"), "export_dir": str(self.exports),
+                                       "export_root": str(tmp / "sweeps"), "api_token": TOKEN, "port": free_port(),
+                                       **(service_settings or {})}),
             sweep=sweep_settings or SweepSettings(export_timeout_s=20.0),
         )
         self.service = build_service(self.settings, load_params(), PlcDriver(self.settings.plc))
-        self.app = create_app(self.service, TokenGuard(TOKEN))
+        self.guard = TokenGuard(TOKEN, token_lifetime_s)
+        self.app = create_app(self.service, self.guard)
         self.url = f"http://127.0.0.1:{self.settings.service.port}"
         self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.settings.service.port, log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
@@ -86,6 +164,8 @@ class Stack:
         self.thread.join(10)
         self.service.close()
         self.emulator.stop()
+        if self.proxy is not None:
+            self.proxy.close()
 
 
 @contextmanager

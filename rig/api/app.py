@@ -3,25 +3,51 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
+from typing import Annotated
 
+import anyio.to_thread
 from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
-from starlette.middleware.base import BaseHTTPMiddleware
 
 from rig import __version__
 from rig.api.auth import TokenGuard
-from rig.errors import ConfigError, RigError, TableError
+from rig.errors import RigError
+from rig.plc.errors import PlcConnectionError, PlcTimeout
 from rig.store import StoreError
+from rig.store.errors import NotFoundError
 from rig.sweep.request import SweepRequest
 from rig.sweep.runner import SweepConflict
 from rig.sweep.service import NotFound, PathOutsideRoot, RigService
 
 log = logging.getLogger(__name__)
 SSE_PING_S = 15.0
+API_THREADS = 8  # worker threads for the synchronous endpoints
+
+
+SweepId = Annotated[int, PathParam(ge=1, le=2**63 - 1, description="sweep id")]
+
+
+def _status_of(err: RigError) -> int:
+    """HTTP status of a refused call: 4xx when the request or the rig's state is the reason, 5xx when the server is."""
+    if isinstance(err, (NotFound, NotFoundError)):
+        return 404
+    if isinstance(err, PathOutsideRoot):
+        return 403
+    if isinstance(err, StoreError):
+        return 507 if err.sqlite_error == "SQLITE_FULL" else 503
+    if isinstance(err, (PlcConnectionError, PlcTimeout)):
+        return 503  # the rig cannot be reached: try again later
+    if isinstance(err, ValueError):  # TableError, ConfigError, IngestError, PlcValueError, BadPath, ...
+        return 422
+    # SweepConflict, PlcStopMode, PlcFault, PlcCommandRejected, "a sweep is active", "nothing to export":
+    # the call does not fit the rig's present state.
+    return 409
 
 
 class ImportRequest(BaseModel):
@@ -32,20 +58,56 @@ class RotateRequest(BaseModel):
     token: str | None = Field(None, min_length=8, max_length=200)
 
 
-class BodyLimit(BaseHTTPMiddleware):
+class BodyLimit:
+    """Refuse request bodies over ``max_bytes`` with 413, before more than that is read.
+
+    A pure ASGI middleware: a declared ``Content-Length`` over the limit is
+    refused at once, and a chunked body is counted as it arrives and refused
+    as soon as it passes the limit (it is never buffered whole). The body read
+    so far is handed on to the app unchanged.
+    """
+
     def __init__(self, app, max_bytes: int):
-        super().__init__(app)
+        self.app = app
         self.max_bytes = max_bytes
 
-    async def dispatch(self, request: Request, call_next):
-        if request.method in ("POST", "PUT", "PATCH"):
-            length = request.headers.get("content-length")
-            if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
-                return JSONResponse({"detail": f"request body exceeds {self.max_bytes} bytes"}, status_code=413)
-            body = await request.body()
-            if len(body) > self.max_bytes:
-                return JSONResponse({"detail": f"request body exceeds {self.max_bytes} bytes"}, status_code=413)
-        return await call_next(request)
+    async def _refuse(self, send, why: str) -> None:
+        body = json.dumps({"detail": why}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        too_big = f"request body exceeds {self.max_bytes} bytes"
+        for name, value in scope.get("headers", ()):
+            if name == b"content-length":
+                if not value.isdigit() or int(value) > self.max_bytes:
+                    return await self._refuse(send, too_big if value.isdigit() else "invalid Content-Length")
+        chunks, total = [], 0
+        while True:
+            msg = await receive()
+            if msg["type"] != "http.request":  # the client went away
+                return
+            chunk = msg.get("body", b"")
+            total += len(chunk)
+            if total > self.max_bytes:
+                return await self._refuse(send, too_big)
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                break
+        body, replayed = b"".join(chunks), False
+
+        async def replay():
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()  # http.disconnect, for streaming responses
+
+        return await self.app(scope, replay, send)
 
 
 def _validation_message(err: RequestValidationError) -> str:
@@ -58,7 +120,16 @@ def _validation_message(err: RequestValidationError) -> str:
 
 
 def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        # Fewer worker threads than anyio's 40: under a crowd of pollers the threads queue for
+        # the interpreter lock with the PLC heartbeat thread; 8 serve the API as fast (measured
+        # in bench/bench_load.py) and leave the heartbeat fewer rivals.
+        anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
+        yield
+
     app = FastAPI(
+        lifespan=lifespan,
         title="EHES rig service",
         version=__version__,
         description="Controls the dual-valve EHES rig: sweeps, live simulated-vs-measured bias gain, e-stop.",
@@ -74,17 +145,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.exception_handler(RigError)
     async def _rig_error(request: Request, err: RigError):
-        if isinstance(err, NotFound):
-            code = 404
-        elif isinstance(err, SweepConflict):
-            code = 409
-        elif isinstance(err, (TableError, ConfigError, PathOutsideRoot, ValueError)):
-            code = 422 if not isinstance(err, PathOutsideRoot) else 403
-        elif isinstance(err, StoreError):
-            code = 507 if err.sqlite_error in ("SQLITE_FULL",) else 503
-        else:
-            code = 503
-        return JSONResponse({"detail": str(err), "error": type(err).__name__}, status_code=code)
+        return JSONResponse({"detail": str(err), "error": type(err).__name__}, status_code=_status_of(err))
 
     @app.get("/api/health")
     def health() -> dict:
@@ -99,32 +160,35 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return service.list_sweeps()
 
     @app.get("/api/sweeps/{sweep_id}")
-    def get_sweep(sweep_id: int) -> dict:
-        return service.sweep(sweep_id)
+    def get_sweep(sweep_id: SweepId) -> Response:
+        # pre-serialised: the points' JSON is cached until the sweep changes (RigService.sweep_json)
+        return Response(service.sweep_json(sweep_id), media_type="application/json")
 
     @app.get("/api/sweeps/{sweep_id}/events")
-    def sweep_events(sweep_id: int) -> list[dict]:
+    def sweep_events(sweep_id: SweepId) -> list[dict]:
         service.sweep(sweep_id)
         return service.events(sweep_id)
 
     @app.post("/api/sweeps/{sweep_id}/pause", dependencies=[auth])
-    def pause(sweep_id: int) -> dict:
+    def pause(sweep_id: SweepId) -> dict:
         service.pause(sweep_id)
         return {"id": sweep_id, "requested": "pause"}
 
     @app.post("/api/sweeps/{sweep_id}/resume", dependencies=[auth])
-    def resume(sweep_id: int) -> dict:
+    def resume(sweep_id: SweepId) -> dict:
         service.resume(sweep_id)
         return {"id": sweep_id, "requested": "resume"}
 
     @app.post("/api/sweeps/{sweep_id}/abort", dependencies=[auth])
-    def abort(sweep_id: int) -> dict:
+    def abort(sweep_id: SweepId) -> dict:
         service.abort(sweep_id)
         return {"id": sweep_id, "requested": "abort"}
 
     @app.post("/api/estop")
-    def estop() -> dict:
-        # No token: an e-stop must always work.
+    async def estop() -> dict:
+        # No token: an e-stop must always work. On the event loop itself, not in the worker
+        # threads: a crowd of slow GETs holding every worker must not queue an e-stop. The call
+        # is one 2-byte write with a 5 ms lock wait and a 40 ms socket budget.
         return service.estop()
 
     @app.post("/api/reset", dependencies=[auth])
@@ -133,7 +197,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return {"reset": True}
 
     @app.get("/api/sweeps/{sweep_id}/export")
-    def export(sweep_id: int) -> Response:
+    def export(sweep_id: SweepId) -> Response:
         data = service.export_zip(sweep_id)
         return Response(data, media_type="application/zip",
                         headers={"Content-Disposition": f'attachment; filename="sweep_{sweep_id:04d}.zip"'})
@@ -143,12 +207,12 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return {"id": service.import_folder(req.folder)}
 
     @app.post("/api/sweeps/{sweep_id}/diagnose", dependencies=[auth])
-    def diagnose(sweep_id: int) -> dict:
+    def diagnose(sweep_id: SweepId) -> dict:
         return service.diagnose(sweep_id)
 
     @app.post("/api/token/rotate", dependencies=[auth])
     def rotate(req: RotateRequest) -> dict:
-        return {"token": guard.rotate(req.token)}
+        return {"token": guard.rotate(req.token), "expires_in_s": guard.expires_in_s()}
 
     @app.get("/api/events")
     async def events(request: Request, after: int = 0) -> StreamingResponse:

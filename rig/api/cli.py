@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import secrets
+import signal
 import sys
 import threading
 import time
@@ -14,8 +15,17 @@ from rig.errors import ConfigError
 log = logging.getLogger("rig.api")
 
 
+# The PLC heartbeat thread shares the interpreter lock with the API's threads. Python's default
+# 5 ms switch interval let a saturating API load delay a heartbeat by up to 650 ms, past the
+# PLC's 500 ms watchdog (bench/bench_load.py, "stress"); at 1 ms the largest gap measured was
+# ~200 ms. Process-wide, for the service's process.
+SWITCH_INTERVAL_S = 0.001
+
+
 def build_service(settings, params, driver, connect_timeout_s: float = 5.0):
     from rig.sweep.service import RigService
+
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
 
     try:
         driver.connect()
@@ -46,6 +56,11 @@ def _serve(app, host: str, port: int, on_started=None) -> None:
 
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
     server = uvicorn.Server(config)
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        # uvicorn shuts down gracefully on SIGTERM and then re-raises it with the handler it found.
+        # With the default handler that kills the process before the caller's ``finally`` (service.close():
+        # outputs to 0 V, store closed) runs; SystemExit lets it run.
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     if on_started is not None:
         def wait_and_call():
             while not server.started:
@@ -81,7 +96,7 @@ def cmd_serve(args) -> int:
     token = settings.token()
     if not token:
         raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")
-    guard = TokenGuard(token)
+    guard = TokenGuard(token, settings.service.token_lifetime_s)
     params = load_params(args.config)
     for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
         d.mkdir(parents=True, exist_ok=True)
@@ -131,7 +146,7 @@ def cmd_demo(args) -> int:
         }),
     })
     service = build_service(settings, load_params(args.config), PlcDriver(settings.plc))
-    app = create_app(service, TokenGuard(token))
+    app = create_app(service, TokenGuard(token, settings.service.token_lifetime_s))
     url = f"http://{args.host}:{args.port}/"
 
     def started():

@@ -22,6 +22,7 @@ inside the caller's call (sleeping up to 30 s) and would resume silently.
 from __future__ import annotations
 
 import logging
+import os
 import struct
 import threading
 import time
@@ -282,6 +283,7 @@ class PlcClient:
 
     # ------------------------------------------------------------------ supervisor: heartbeat + reconnect
     def _supervise(self) -> None:
+        _raise_thread_priority()
         next_beat = time.monotonic()
         delay = self.reconnect_initial
         while not self._closed:
@@ -599,6 +601,22 @@ class PlcClient:
             self._doubt = True
             log.error("e-stop not delivered (%s); relying on the PLC watchdog", err)
             return False
+
+
+HEARTBEAT_NICE = -10
+
+
+def _raise_thread_priority() -> None:
+    """Give the heartbeat thread a higher scheduling priority than the rest of the process (Linux).
+
+    The heartbeat shares the CPUs (and the interpreter lock) with the service's API threads; a
+    busy API delayed a beat past the PLC's 500 ms watchdog (tests/test_load.py). A higher
+    priority lets the OS wake it first. It needs root or CAP_SYS_NICE; without, the thread keeps
+    the default priority (docs/reliability.md)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HEARTBEAT_NICE)
+    except (OSError, AttributeError):  # not permitted, or not Linux
+        log.info("heartbeat thread at the default priority (raising it needs CAP_SYS_NICE)")
 
 
 def _fault_text(st: StatusBlock) -> str:

@@ -30,6 +30,9 @@ class RigDriver(Protocol):
     def reset(self) -> None:
         """Clear a fault or e-stop so the next run may start."""
 
+    def recover(self, timeout_s: float) -> None:
+        """After a failed point: wait up to ``timeout_s`` for the rig to be reachable and running, then reset."""
+
     def status(self) -> dict:
         """Connection, CPU mode, state, heartbeat: for health and the dashboard."""
 

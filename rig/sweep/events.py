@@ -63,6 +63,11 @@ class EventBus:
         with self._lock:
             self._listeners = {(lp, q) for lp, q in self._listeners if q is not queue}
 
+    def published_since(self, after_id: int = 0) -> list[Event]:
+        """The kept events with an id above ``after_id``, oldest first (for a gap check)."""
+        with self._lock:
+            return [e for e in self._history if e.id > after_id]
+
     @property
     def listener_count(self) -> int:
         with self._lock:

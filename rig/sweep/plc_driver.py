@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import numpy as np
 
 from rig.plc.client import PlcClient
-from rig.plc.errors import PlcError
+from rig.plc.errors import PlcConnectionError, PlcError, PlcStopMode
 from rig.plc.interface import CpuMode, State
 from rig.settings import PlcSettings
 from rig.sweep.driver import VALVE_MASK
@@ -71,6 +72,33 @@ class PlcDriver:
 
     def reset(self) -> None:
         self.client.reset()
+
+    def recover(self, timeout_s: float) -> None:
+        """After a failed point: wait (up to ``timeout_s``) for the link and for RUN, then reset.
+
+        A failed point often means the link broke or the CPU went to STOP. The
+        client reconnects in the background, and a CPU back in RUN restarts
+        with OB100 (fault "CPU restart"); a plain ``reset()`` right after the
+        failure would fail at once and end a sweep that could go on.
+        """
+        deadline = time.monotonic() + timeout_s
+        try:
+            self.client.wait_connected(timeout_s)
+            while True:
+                try:
+                    if self.client.cpu_mode() == CpuMode.RUN:
+                        break
+                    why = "the PLC CPU is in STOP mode"
+                except PlcConnectionError as err:  # the link broke again: wait for the supervisor
+                    why = str(err)
+                    self.client.wait_connected(max(deadline - time.monotonic(), 0.0))
+                if time.monotonic() > deadline:
+                    raise PlcStopMode(f"the rig did not come back within {timeout_s:g} s: {why}")
+                time.sleep(0.05)
+            self.client.reset()
+        except PlcError as err:
+            self.last_error = f"recover: {err}"
+            raise
 
     def status(self) -> dict:
         out = {"address": self.address, "connected": self.client.connected, "pdu": self.client.pdu_length,

@@ -11,9 +11,11 @@ The runner owns a worker thread. Per point it
 Pause and resume take effect at point boundaries. Abort is a safe stop at
 once (outputs to 0 V); the partial sweep is kept and marked ``aborted``.
 Any failure of a point puts the outputs to 0 V first, then marks the point
-``failed`` with the reason; the sweep goes on after a reset or stops
-(``on_point_failure``). An unexpected exception stops the sweep as ``failed``
-with outputs at 0 V. Nothing measured is held only in memory: each run's
+``failed`` with the reason; the sweep goes on after the rig has recovered
+(link back, CPU in RUN, reset; ``recover_timeout_s``) or stops
+(``on_point_failure``). A store failure (disk full, read-only) always stops
+the sweep: what is measured could not be kept. An unexpected exception stops
+the sweep as ``failed`` with outputs at 0 V. Nothing measured is held only in memory: each run's
 record is committed as soon as it is ingested.
 """
 
@@ -28,6 +30,7 @@ from rig.errors import RigError
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.table import command_table
+from rig.store.errors import StoreError
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
@@ -90,6 +93,7 @@ class RunnerSettings:
     run_timeout_margin_s: float = 20.0
     on_point_failure: str = "continue"  # or "stop"
     simulation_timeout_s: float = 120.0
+    recover_timeout_s: float = 30.0  # after a failed point: wait this long for the link and RUN, then reset
 
 
 class SweepRunner:
@@ -117,6 +121,8 @@ class SweepRunner:
         self._resume.set()
         self._abort = threading.Event()
         self._abort_reason = ""
+        # sweeps whose end the store refused to record (read-only, full): state and reason, for the API
+        self.unrecorded: dict[int, tuple[str, str]] = {}
 
     # ------------------------------------------------------------ control (any thread)
 
@@ -221,6 +227,17 @@ class SweepRunner:
         self.store.set_sweep_state(sweep_id, state, reason)
         self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason})
 
+    def _end_sweep(self, sweep_id: int, state: str, reason: str) -> None:
+        """Record the end of a sweep; if the store refuses, keep it in ``unrecorded`` so the API still tells."""
+        try:
+            self._set_sweep(sweep_id, state, reason)
+        except Exception as err:  # noqa: BLE001 - the sweep has ended either way
+            log.error("could not record that sweep %s is %s (%s): %s", sweep_id, state, reason, err)
+            reason = f"{reason} (not recorded in the store: {err})"
+            with self._lock:
+                self.unrecorded[sweep_id] = (state, reason)
+            self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason, "recorded": False})
+
     def _checkpoint(self, sweep_id: int) -> None:
         """Point boundary: honour abort, block while paused."""
         if self._abort.is_set():
@@ -237,10 +254,12 @@ class SweepRunner:
             self._set_sweep(sweep_id, "running")
 
     def _main(self, sweep_id, request: SweepRequest, points, point_ids) -> None:
+        current = None  # the point being measured, for an unexpected error
         try:
             self._set_sweep(sweep_id, "running")
             for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
                 self._checkpoint(sweep_id)
+                current = pid
                 with self._lock:
                     p = self._progress
                     p.point_index, p.frequency_hz, p.command_pct, p.run = idx, f, c, None
@@ -251,6 +270,21 @@ class SweepRunner:
                 except _Abort:
                     self.store.set_point_state(pid, "failed", f"not finished: {self._abort_reason}")
                     raise
+                except StoreError as err:
+                    # The store cannot keep what is measured (disk full, read-only, damaged):
+                    # measuring on would hold data only in memory. Stop, whatever the policy.
+                    self.driver.safe_stop(f"point {idx}: the store failed")
+                    reason = f"the store failed, so the sweep stopped: {err}"
+                    log.error("sweep %s point %s: %s", sweep_id, idx, reason)
+                    try:
+                        self.store.set_point_state(pid, "failed", reason)
+                    except StoreError as err2:  # the same cause, most likely; the log keeps it
+                        log.error("sweep %s: could not record the failure of point %s: %s", sweep_id, idx, err2)
+                    self._publish("point_failed", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c, "reason": reason})
+                    with self._lock:
+                        self._progress.failed += 1
+                    self._end_sweep(sweep_id, "failed", f"point {idx} ({f:g} Hz, {c:g} %): {reason}")
+                    return
                 except RigError as err:
                     self.driver.safe_stop(f"point {idx} failed")
                     if self._abort.is_set():  # the run ended because of the abort itself
@@ -266,10 +300,12 @@ class SweepRunner:
                         self._set_sweep(sweep_id, "failed", f"point {idx} ({f:g} Hz, {c:g} %) failed: {reason}")
                         return
                     try:
-                        self.driver.reset()
+                        self.driver.recover(self.settings.recover_timeout_s)
                     except RigError as err2:
                         self._set_sweep(sweep_id, "failed", f"point {idx} failed ({reason}) and the rig did not recover: {err2}")
                         return
+                else:
+                    current = None
                 finally:
                     with self._lock:
                         self._progress.run_seconds_done += self._nominal_point_s(f, request.periods)
@@ -278,14 +314,16 @@ class SweepRunner:
             self._set_sweep(sweep_id, "done", f"{failed} point(s) failed" if failed else None)
         except _Abort as a:
             self.driver.safe_stop(a.reason)
-            self._set_sweep(sweep_id, "aborted", a.reason)
+            self._end_sweep(sweep_id, "aborted", a.reason)
         except BaseException as err:  # unexpected: outputs to 0 V, then record why
             self.driver.safe_stop("unexpected error")
             log.exception("sweep %s failed unexpectedly", sweep_id)
-            try:
-                self._set_sweep(sweep_id, "failed", f"unexpected error: {type(err).__name__}: {err}")
-            except Exception:
-                log.exception("could not record the failure of sweep %s", sweep_id)
+            if current is not None:  # the point was left 'running': say why it ended
+                try:
+                    self.store.set_point_state(current, "failed", f"unexpected error: {type(err).__name__}: {err}")
+                except Exception:  # noqa: BLE001 - already failed or the store refuses; the sweep state still tells
+                    log.exception("could not mark the point of sweep %s failed", sweep_id)
+            self._end_sweep(sweep_id, "failed", f"unexpected error: {type(err).__name__}: {err}")
         finally:
             with self._lock:
                 if self._progress is not None:

@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import io
 import logging
+import threading
+import time
 import tempfile
 import zipfile
 from pathlib import Path
+
+import pydantic_core
 
 from rig import __version__
 from rig.errors import RigError
@@ -34,6 +38,10 @@ class NotFound(RigError):
 
 class PathOutsideRoot(RigError):
     pass
+
+
+class BadPath(RigError, ValueError):
+    """A client-given folder name that is no usable path (NUL byte, symlink loop, ...)."""
 
 
 def _metrics_view(m: dict | None) -> dict | None:
@@ -71,17 +79,36 @@ class RigService:
             self.simulator,
             self.bus,
             params,
-            RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure),
+            RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
+                           recover_timeout_s=s.recover_timeout_s),
         )
         self.diagnoses: dict[int, dict] = {}
+        self._view_lock = threading.Lock()
+        self._views: dict[int, tuple[int, dict, list[dict]]] = {}  # sweep id -> (bus version, stored, points)
+        self._plc_status: tuple[float, dict] | None = None
+        self._points_json: dict[int, tuple[list, bytes]] = {}  # sweep id -> (the cached points, their JSON)
 
     # ------------------------------------------------------------ queries
 
-    def health(self) -> dict:
+    PLC_STATUS_TTL_S = 0.1
+
+    def plc_status(self) -> dict:
+        """The driver's status, at most 100 ms old: many pollers must not crowd the PLC's main link,
+        which the runner needs for its commands."""
+        with self._view_lock:
+            hit = self._plc_status
+            if hit is not None and time.monotonic() - hit[0] < self.PLC_STATUS_TTL_S:
+                return hit[1]
         try:
             plc = self.driver.status()
         except Exception as err:  # health must answer even when the PLC does not
             plc = {"connected": False, "error": str(err)}
+        with self._view_lock:
+            self._plc_status = (time.monotonic(), plc)
+        return plc
+
+    def health(self) -> dict:
+        plc = self.plc_status()
         return {
             "version": __version__,
             "plc": plc,
@@ -99,11 +126,54 @@ class RigService:
             out.append(s)
         return out
 
-    def sweep(self, sweep_id: int) -> dict:
+    def _stored_sweep(self, sweep_id: int) -> tuple[dict, list[dict]]:
+        """The stored sweep and its point views, cached until the next event.
+
+        Every store write of the runner is followed by an event on the bus, so
+        the bus's last id is a version of what is stored: a dashboard's many
+        polls decode the metrics JSON once per change, not once per poll (it
+        is the bulk of a GET, and the store's lock is held meanwhile)."""
+        version = self.bus.last_id  # read before the store: a write after this bumps it
+        with self._view_lock:
+            hit = self._views.get(sweep_id)
+            if hit is not None and hit[0] == version:
+                return hit[1], hit[2]
         try:
             raw = self.store.get_sweep(sweep_id)
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
+        points = self._point_views(raw)
+        with self._view_lock:
+            self._views[sweep_id] = (version, raw, points)
+            while len(self._views) > 8:
+                self._views.pop(next(iter(self._views)))
+        return raw, points
+
+    def sweep(self, sweep_id: int) -> dict:
+        raw, points = self._stored_sweep(sweep_id)
+        return self._sweep_view(sweep_id, raw, points)
+
+    def sweep_json(self, sweep_id: int) -> bytes:
+        """``sweep()`` as JSON, for the API. The points (the bulk: every curve of every point) are
+        serialised once per change; a poll only serialises the small live part around them. One
+        serialisation of a large sweep holds the interpreter lock for milliseconds, and a crowd of
+        pollers doing it every time delayed the PLC heartbeat (docs/reliability.md)."""
+        raw, points = self._stored_sweep(sweep_id)
+        with self._view_lock:
+            hit = self._points_json.get(sweep_id)
+        if hit is None or hit[0] is not points:
+            hit = (points, pydantic_core.to_json(points))  # NaN/inf become null, as FastAPI would do
+            with self._view_lock:
+                self._points_json[sweep_id] = hit
+                while len(self._points_json) > 8:
+                    self._points_json.pop(next(iter(self._points_json)))
+        view = self._sweep_view(sweep_id, raw, [])
+        del view["points"]
+        head = pydantic_core.to_json(view)
+        return head[:-1] + b',"points":' + hit[1] + b"}"
+
+    @staticmethod
+    def _point_views(raw: dict) -> list[dict]:
         points = []
         for p in raw["points"]:
             points.append({
@@ -116,15 +186,22 @@ class RigService:
                 "measured": _metrics_view(p["metrics"].get("measured")),
                 "simulated": _metrics_view(p["metrics"].get("simulated")),
             })
+        return points
+
+    def _sweep_view(self, sweep_id: int, raw: dict, points: list[dict]) -> dict:
         live = self.runner.progress(sweep_id)
         done = sum(1 for p in points if p["state"] == "done")
         failed = sum(1 for p in points if p["state"] == "failed")
         progress = live or {"done": done, "failed": failed, "total": len(points), "eta_s": None, "current": None}
+        state, reason = raw["state"], raw["reason"]
+        unrecorded = self.runner.unrecorded.get(sweep_id)
+        if unrecorded is not None and state in ("queued", "running", "paused"):
+            state, reason = unrecorded  # the sweep ended, but the store refused to record it
         return {
             "id": raw["id"],
             "label": raw["label"],
-            "state": raw["state"],
-            "reason": raw["reason"],
+            "state": state,
+            "reason": reason,
             "created_at": raw["created_at"],
             "started_at": raw["started_at"],
             "finished_at": raw["finished_at"],
@@ -133,7 +210,7 @@ class RigService:
             "request": raw["request"],
             "progress": progress,
             "points": points,
-            "diagnosis": self.diagnoses.get(sweep_id),
+            "diagnosis": self.stored_diagnosis(sweep_id),
         }
 
     def events(self, sweep_id: int) -> list[dict]:
@@ -166,14 +243,23 @@ class RigService:
     # ------------------------------------------------------------ diagnosis
 
     def diagnose(self, sweep_id: int) -> dict:
-        from rig.diagnose import diagnose_runs
+        """Diagnose a stored sweep; the result is kept in the sweep's event log, so it survives a restart."""
+        from rig.diagnose import diagnose
 
         self.sweep(sweep_id)  # 404 for an unknown id
         runs = self.store.sweep_runs(sweep_id)
-        result = diagnose_runs(runs, self.params).to_dict()
+        if not runs:
+            raise RigError(f"sweep {sweep_id} has no measured runs to diagnose")
+        result = diagnose(runs, self.params).to_dict()
+        self.store.log_event(sweep_id, "diagnosis", result)
         self.diagnoses[sweep_id] = result
-        self.store.log_event(sweep_id, "diagnosis", {"cause": result.get("cause"), "parameters": result.get("parameters")})
         return result
+
+    def stored_diagnosis(self, sweep_id: int) -> dict | None:
+        if sweep_id not in self.diagnoses:
+            found = [e["payload"] for e in self.store.events(sweep_id) if e["kind"] == "diagnosis"]
+            self.diagnoses[sweep_id] = found[-1] if found else None
+        return self.diagnoses[sweep_id]
 
     # ------------------------------------------------------------ sweep folders
 
@@ -194,12 +280,34 @@ class RigService:
         return buf.getvalue()
 
     def resolve_in_root(self, name: str) -> Path:
-        """A folder named by a client, which must stay inside the configured export root."""
+        """A folder named by a client, which must stay inside the configured export root.
+
+        ``..``, absolute paths and symlinks are resolved first, so none of them
+        can lead out of the root."""
         root = Path(self.settings.service.export_root).resolve()
-        candidate = (root / name).resolve()
+        try:
+            if any(ord(ch) < 32 for ch in name):
+                raise ValueError("it holds a control character")
+            candidate = (root / name).resolve()
+        except (ValueError, OSError, RuntimeError) as err:  # NUL byte, symlink loop, name too long
+            raise BadPath(f"path {name!r} is not a usable folder name: {err}") from None
         if candidate != root and root not in candidate.parents:
             raise PathOutsideRoot(f"path {name!r} leaves the sweep folder root {root}")
         return candidate
+
+    def _check_folder_in_root(self, folder: Path) -> None:
+        """Every entry of a folder to import (the manifest, the exports) must resolve inside the root too:
+        a symlinked file would otherwise read data from anywhere."""
+        root = Path(self.settings.service.export_root).resolve()
+        if not folder.is_dir():
+            raise NotFound(f"there is no sweep folder {folder.name!r} in {root}")
+        for entry in folder.iterdir():
+            try:
+                target = entry.resolve()
+            except (OSError, RuntimeError) as err:
+                raise BadPath(f"{entry.name!r} in {folder.name!r} cannot be resolved: {err}") from None
+            if root not in target.parents:
+                raise PathOutsideRoot(f"{folder.name}/{entry.name} links out of the sweep folder root {root}")
 
     def import_folder(self, name: str) -> int:
         from rig.vibxpert.sweep_folder import read_sweep
@@ -207,6 +315,7 @@ class RigService:
         from rig.store import FolderRun
 
         folder = self.resolve_in_root(name)
+        self._check_folder_in_root(folder)
         sweep = read_sweep(folder)
         runs = [FolderRun(r.file, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in sweep.runs]
         return self.store.import_sweep(

@@ -8,6 +8,9 @@ heartbeat thread for the GIL.
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 
 import numpy as np
@@ -43,11 +46,27 @@ def _warm_up(params: RigParams) -> bool:
     return True
 
 
+def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    """Pool initializer: the worker ends when the service that started it is gone.
+
+    A killed service (SIGKILL, OOM) cannot shut its pool down, and the worker
+    would otherwise live on as an orphan, one more per restart."""
+
+    def watch():
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LiveSimulator:
     def __init__(self, params: RigParams, workers: int = 1):
         self.params = params
         # spawn: the service has threads (heartbeat, runner), and fork would copy their locks.
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_exit_with_parent, initargs=(os.getpid(),))
         self._ready = self._pool.submit(_warm_up, params)
 
     def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> Future:

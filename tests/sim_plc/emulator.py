@@ -26,8 +26,10 @@ so an e-stop zeroes the outputs in that very cycle (the budget is 2).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
+import queue
 import re
 import socket
 import threading
@@ -227,6 +229,9 @@ class EmulatedPlc:
         self._cond = threading.Condition()
         self.error: BaseException | None = None
         self.late_cycles = 0
+        self._vib_queue: queue.Queue = queue.Queue()
+        self._vib_lock = threading.Lock()
+        self._vib_thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "EmulatedPlc":
@@ -239,6 +244,7 @@ class EmulatedPlc:
     def stop(self) -> None:
         """Shut down for good (outputs 0)."""
         self._stop_cycles()
+        self.flush_exports()
         if self.server is not None:
             self.server.drop_clients()
             self.server.stop()
@@ -497,32 +503,73 @@ class EmulatedPlc:
         return max(ids, default=0) + 1
 
     def _export_run(self) -> None:
+        """End of a run, in the cycle thread: note it and hand the export to the VIBXPERT thread.
+
+        The VIBXPERT is a device of its own. Computing and writing its export
+        (tens to hundreds of ms) in the PLC's cycle thread would make the
+        emulated CPU miss its cycles; only a snapshot of the model's history
+        is taken here."""
         run = self._run
         self._run = None
         if run is None:
             return
-        path = None
-        if self.export_dir is not None:
-            duration = run.run_samples * I.CYCLE_S
-            _, a = self.stepper.acceleration_record(VIBXPERT_RATE_HZ, duration)
-            if self.noise:
-                rng = np.random.default_rng([self.seed, run.run_id & 0x7FFFFFFF])
-                sigma = NOISE_RELATIVE * float(np.std(a)) + NOISE_FLOOR
-                a = a + rng.normal(0.0, sigma, a.size)
-            now = datetime.now()
-            meta = {
-                "Device": "VIB 5.325;SN EMULATED",
-                "Measurement point": "EHES/Rod/Axial",
-                "Measurement ID": I.measurement_id(run.run_id),
-                "Date": now.strftime("%d.%m.%Y"),
-                "Time": now.strftime("%H:%M:%S"),
-                "Sensor": "VIB 6.142R",
-                "Sensitivity": "1.02;mV/(m/s²)",
-                "Comment": describe_run(run.table, run.valve_mask, run.run_id),
-            }
-            rec = ExportRecord("acceleration", "m/s²", VIBXPERT_RATE_HZ, a, 0.0, meta)
-            path = write_export(self.export_path(run.run_id), rec, decimal=self.export_decimal)
+        path = self.export_path(run.run_id) if self.export_dir is not None else None
+        if path is not None:
+            snap = copy.copy(self.stepper)
+            snap._v = list(self.stepper._v)  # reset() rebinds the list and advance() appends: the snapshot stays valid
+            self._vib_queue.put((run, snap, path))
+            self._ensure_vibxpert()
         self.runs.append(RunInfo(run.run_id, run.valve_mask, run.run_samples, run.table, run.first_cycle, path))
+
+    def _ensure_vibxpert(self) -> None:
+        with self._vib_lock:
+            if self._vib_thread is None or not self._vib_thread.is_alive():
+                self._vib_thread = threading.Thread(target=self._vibxpert, name="vibxpert-emulator", daemon=True)
+                self._vib_thread.start()
+
+    def _vibxpert(self) -> None:
+        while True:
+            try:
+                item = self._vib_queue.get(timeout=1.0)
+            except queue.Empty:
+                with self._vib_lock:
+                    if self._vib_queue.empty():
+                        self._vib_thread = None
+                        return
+                continue
+            try:
+                self._write_export(*item)
+            except Exception:  # noqa: BLE001 - a failed export is a missing file, as on the device
+                log.exception("emulated VIBXPERT: export of run %s failed", item[0].run_id)
+            finally:
+                self._vib_queue.task_done()
+
+    def flush_exports(self, timeout: float = 10.0) -> None:
+        """Wait until the emulated VIBXPERT has written every export it was handed."""
+        deadline = time.monotonic() + timeout
+        while self._vib_queue.unfinished_tasks and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def _write_export(self, run: RunInfo, stepper, path: Path) -> None:
+        duration = run.run_samples * I.CYCLE_S
+        _, a = stepper.acceleration_record(VIBXPERT_RATE_HZ, duration)
+        if self.noise:
+            rng = np.random.default_rng([self.seed, run.run_id & 0x7FFFFFFF])
+            sigma = NOISE_RELATIVE * float(np.std(a)) + NOISE_FLOOR
+            a = a + rng.normal(0.0, sigma, a.size)
+        now = datetime.now()
+        meta = {
+            "Device": "VIB 5.325;SN EMULATED",
+            "Measurement point": "EHES/Rod/Axial",
+            "Measurement ID": I.measurement_id(run.run_id),
+            "Date": now.strftime("%d.%m.%Y"),
+            "Time": now.strftime("%H:%M:%S"),
+            "Sensor": "VIB 6.142R",
+            "Sensitivity": "1.02;mV/(m/s²)",
+            "Comment": describe_run(run.table, run.valve_mask, run.run_id),
+        }
+        rec = ExportRecord("acceleration", "m/s²", VIBXPERT_RATE_HZ, a, 0.0, meta)
+        write_export(path, rec, decimal=self.export_decimal)
 
 
 def describe_run(table: np.ndarray, valve_mask: int, run_id: int) -> str:

@@ -1,0 +1,345 @@
+"""Load on the service while a sweep runs at real time: API latency, SSE events dropped, and
+whether the heartbeat and the PLC cycle kept time (issue 8).
+
+Three processes, loopback only, bounded in count and time:
+- the emulated PLC (tests/sim_plc) at time scale 1, in a process of its own: on the rig it is
+  separate hardware, so its cycle thread must not share the service's interpreter lock;
+- the service (store, PLC client with its heartbeat, runner, uvicorn) in this process;
+- the load: ``READERS`` tasks polling the API (the sweep, health, the list) with a
+  ``READER_PAUSE_S`` pause, and ``LISTENERS`` SSE clients following ``/api/events``, in one
+  asyncio process. The listeners connect first, then the load process starts the sweep; it
+  ends when every listener has seen the sweep end, or after ``MAX_S``.
+
+Figures: p50/p99 latency per call and overall, requests and 5xx, events published and each
+listener's missing ids (compared with the bus's own history), the largest gap between two
+heartbeats the client delivered, the PLC's watchdog flag and fault, and its late cycles.
+``python -m bench load`` prints them; tests/test_load.py asserts on the same run.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import multiprocessing
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+READERS = 100
+LISTENERS = 20
+READER_PAUSE_S = 0.05
+MAX_S = 150.0
+SWEEP = {"frequencies_hz": [50, 40, 30, 20, 10], "commands_pct": [60], "periods": 8, "label": "load"}
+FINAL = ("done", "failed", "aborted")
+
+
+# ------------------------------------------------------------------ the PLC, in its own process
+
+
+def _nice(n: int) -> None:
+    try:
+        os.nice(n)
+    except OSError:  # not allowed (not root): run at the default priority
+        pass
+
+
+def _emulator_main(conn, export_dir: str) -> None:
+    from tests.sim_plc.emulator import EmulatedPlc
+
+    _nice(-10)  # the PLC is hardware of its own: the load on the host's cores must not starve it
+
+    emu = EmulatedPlc(export_dir=export_dir, time_scale=1.0).start()
+    conn.send(emu.port)
+    try:
+        while True:
+            cmd = conn.recv()
+            if cmd == "stop":
+                break
+            st = emu.status()
+            conn.send({"late_cycles": emu.late_cycles, "cycle_count": emu.cycle_count, "flags": int(st.flags),
+                       "fault": int(st.fault), "state": int(st.state), "outputs": list(emu.outputs),
+                       "heartbeat_seen": st.heartbeat_seen, "error": repr(emu.error) if emu.error else None})
+    finally:
+        emu.stop()
+        conn.send("stopped")
+
+
+class RemoteEmulator:
+    """EmulatedPlc in a spawned process; ``status()`` asks it for its flags and late cycles."""
+
+    def __init__(self, export_dir: Path):
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._lock = threading.Lock()
+        self.proc = ctx.Process(target=_emulator_main, args=(child, str(export_dir)), daemon=True)
+        self.proc.start()
+        if not self._conn.poll(60):
+            self.proc.kill()
+            raise RuntimeError("the emulator process did not start")
+        self.port = self._conn.recv()
+
+    def status(self) -> dict:
+        with self._lock:
+            self._conn.send("status")
+            return self._conn.recv()
+
+    def stop(self) -> None:
+        with self._lock:
+            try:
+                self._conn.send("stop")
+                self._conn.poll(15)
+            except (OSError, EOFError):
+                pass
+        self.proc.join(15)
+        if self.proc.is_alive():
+            self.proc.kill()
+
+
+# ------------------------------------------------------------------ the load, in its own process
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    v = sorted(values)
+    return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
+
+
+async def _load(url: str, token: str, readers: int, listeners: int, pause_s: float, max_s: float) -> dict:
+    import httpx
+
+    auth = {"Authorization": f"Bearer {token}"}
+    limits = httpx.Limits(max_connections=readers + listeners + 10, max_keepalive_connections=readers + listeners + 10)
+    stop = asyncio.Event()
+    sid_box: dict = {}
+    streams: list[dict] = [{"first_after": None, "ids": [], "kinds": [], "end": False, "error": None} for _ in range(listeners)]
+    connected = asyncio.Semaphore(0)
+    lat: dict[str, list[float]] = {"sweep": [], "health": [], "list": []}
+    codes: dict[int, int] = {}
+    errors: list[str] = []
+
+    async with httpx.AsyncClient(base_url=url, timeout=30, limits=limits) as client:
+
+        async def listen(k: int):
+            rec = streams[k]
+            try:
+                async with client.stream("GET", "/api/events", timeout=httpx.Timeout(30, read=max_s)) as resp:
+                    kind, ev_id, said = None, None, False
+                    async for line in resp.aiter_lines():
+                        if line.startswith(": connected, last id "):
+                            rec["first_after"] = int(line.rsplit(" ", 1)[1])
+                            connected.release()
+                            said = True
+                        elif line.startswith("id: "):
+                            ev_id = int(line[4:])
+                        elif line.startswith("event: "):
+                            kind = line[7:]
+                        elif line.startswith("data: ") and ev_id is not None:
+                            rec["ids"].append(ev_id)
+                            rec["kinds"].append(kind)
+                            if kind == "sweep_state":
+                                data = json.loads(line[6:])
+                                if data.get("sweep_id") == sid_box.get("sid") and data.get("state") in FINAL:
+                                    rec["end"] = True
+                                    return
+                        if stop.is_set():
+                            return
+                    if not said:
+                        connected.release()
+            except Exception as err:  # noqa: BLE001 - reported, and the test fails on it
+                rec["error"] = f"{type(err).__name__}: {err}"
+                connected.release()
+
+        async def read(k: int):
+            paths = [("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"), ("list", "/api/sweeps")]
+            i = k
+            while not stop.is_set():
+                name, path = paths[i % 3]
+                i += 1
+                t0 = time.perf_counter()
+                try:
+                    r = await client.get(path)
+                    lat[name].append(time.perf_counter() - t0)
+                    codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                except Exception as err:  # noqa: BLE001
+                    errors.append(f"{path}: {type(err).__name__}: {err}")
+                await asyncio.sleep(pause_s)
+
+        t_start = time.monotonic()
+        tasks = [asyncio.create_task(listen(k)) for k in range(listeners)]
+        for _ in range(listeners):
+            await asyncio.wait_for(connected.acquire(), 30)
+        r = await client.post("/api/sweeps", json=SWEEP, headers=auth)
+        r.raise_for_status()
+        sid_box["sid"] = r.json()["id"]
+        t_sweep = time.monotonic()
+        tasks += [asyncio.create_task(read(k)) for k in range(readers)]
+
+        async def until_end():
+            while not all(s["end"] or s["error"] for s in streams):
+                if time.monotonic() - t_start > max_s:
+                    return
+                await asyncio.sleep(0.05)
+
+        await until_end()
+        t_end = time.monotonic()
+        # e-stop while the readers still poll: no token, and answered past the crowd of GETs
+        estop_ms, estop_codes = [], []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            r = await client.post("/api/estop")
+            estop_ms.append((time.perf_counter() - t0) * 1e3)
+            estop_codes.append(r.status_code)
+            await asyncio.sleep(0.2)
+        reset = await client.post("/api/reset", headers=auth)
+        stop.set()
+        await asyncio.wait(tasks, timeout=30)
+        for t in tasks:
+            t.cancel()
+    everything = [x for v in lat.values() for x in v]
+    return {
+        "sid": sid_box["sid"],
+        "duration_s": t_end - t_sweep,
+        "requests": len(everything),
+        "codes": codes,
+        "errors": errors[:20],
+        "n_errors": len(errors),
+        "latency_ms": {name: {"n": len(v), "p50": _pct(v, 50) * 1e3, "p99": _pct(v, 99) * 1e3, "max": max(v, default=0) * 1e3}
+                       for name, v in {**lat, "all": everything}.items()},
+        "streams": streams,
+        "estop_ms": estop_ms,
+        "estop_codes": estop_codes,
+        "reset_code": reset.status_code,
+    }
+
+
+def _load_main(conn, *args) -> None:
+    conn.send(asyncio.run(_load(*args)))
+
+
+# ------------------------------------------------------------------ one run
+
+
+def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, pause_s: float = READER_PAUSE_S,
+             max_s: float = MAX_S) -> dict:
+    from tests.stack import TOKEN, rig_stack
+
+    emu = RemoteEmulator(tmp / "exports")
+    with rig_stack(tmp, emulator=emu) as st:
+        client = st.service.driver.client
+        plc_before = emu.status()
+        samples: list[tuple[float, int]] = []
+        plc_samples: list[dict] = []
+        done = threading.Event()
+
+        def watch_heartbeat():  # host side: when did heartbeats_sent grow
+            last = client.heartbeats_sent
+            while not done.is_set():
+                n = client.heartbeats_sent
+                if n != last:
+                    samples.append((time.monotonic(), n))
+                    last = n
+                time.sleep(0.005)
+
+        def watch_plc():  # PLC side: the watchdog flag and fault, 5 times a second
+            while not done.is_set():
+                plc_samples.append(emu.status())
+                time.sleep(0.2)
+
+        threads = [threading.Thread(target=watch_heartbeat, daemon=True), threading.Thread(target=watch_plc, daemon=True)]
+        for t in threads:
+            t.start()
+        ctx = multiprocessing.get_context("spawn")
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_load_main, args=(child, st.url, TOKEN, readers, listeners, pause_s, max_s), daemon=True)
+        t0 = time.monotonic()
+        proc.start()
+        if not parent.poll(max_s + 60):
+            proc.kill()
+            raise RuntimeError("the load process did not finish")
+        load = parent.recv()
+        proc.join(10)
+        t1 = time.monotonic()
+        done.set()
+        for t in threads:
+            t.join(5)
+        plc_after = emu.status()
+        sweep = st.sweep(load["sid"])
+        # the bus's own record of what it published after each listener connected
+        published = st.service.bus.published_since(0)
+    for s in load["streams"]:
+        after = s["first_after"] or 0
+        end = s["ids"][-1] if s["ids"] else after
+        expected = [e.id for e in published if after < e.id <= end]
+        s["missing"] = sorted(set(expected) - set(s["ids"]))
+        s["duplicates"] = len(s["ids"]) - len(set(s["ids"]))
+        s["in_order"] = s["ids"] == sorted(s["ids"])
+        s["n"] = len(s["ids"])
+        del s["ids"], s["kinds"]
+    final_ids = [e.id for e in published if e.kind == "sweep_state" and e.data.get("sweep_id") == load["sid"]
+                 and e.data.get("state") in FINAL]
+    times = [t for t, _ in samples if t0 <= t <= t1]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    return {
+        **load,
+        "readers": readers,
+        "listeners": listeners,
+        "pause_s": pause_s,
+        "sweep_state": sweep["state"],
+        "sweep_reason": sweep["reason"],
+        "points_done": sum(p["state"] == "done" for p in sweep["points"]),
+        "points_total": len(sweep["points"]),
+        "published": len(published),
+        "final_event_id": final_ids[-1] if final_ids else None,
+        "heartbeats": {"sent": (samples[-1][1] - samples[0][1]) if samples else 0, "window_s": t1 - t0,
+                       "rate_hz": (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0,
+                       "max_gap_ms": max(gaps, default=float("inf")) * 1e3,
+                       "p99_gap_ms": _pct(gaps, 99) * 1e3},
+        "plc": {"late_cycles": plc_after["late_cycles"] - plc_before["late_cycles"],
+                "watchdog_ever": any(p["flags"] & 1 for p in plc_samples + [plc_after]),
+                "faults_seen": sorted({p["fault"] for p in plc_samples + [plc_after]}),
+                "heartbeat_ok_always": all(p["flags"] & 8 for p in plc_samples),
+                "samples": len(plc_samples), "error": plc_after["error"]},
+    }
+
+
+def report(r: dict) -> str:
+    lat = r["latency_ms"]
+    dropped = [len(s["missing"]) for s in r["streams"]]
+    lines = [
+        f"sweep {r['sid']}: {r['points_done']}/{r['points_total']} points {r['sweep_state']} in {r['duration_s']:.1f} s at real time",
+        f"readers: {r['readers']}, each polling with a {r['pause_s'] * 1e3:g} ms pause -> {r['requests']} requests "
+        f"({r['requests'] / r['duration_s']:.0f}/s), "
+        f"status codes {dict(sorted(r['codes'].items()))}, {r['n_errors']} transport errors",
+    ]
+    for name in ("sweep", "health", "list", "all"):
+        v = lat[name]
+        lines.append(f"  GET {name:<7} n={v['n']:>6}  p50 {v['p50']:7.1f} ms  p99 {v['p99']:7.1f} ms  max {v['max']:7.1f} ms")
+    lines += [
+        f"SSE: {len(r['streams'])} listeners, {r['published']} events published, events dropped per listener: "
+        f"max {max(dropped, default=0)}, total {sum(dropped)}; every listener saw the end: "
+        f"{all(s['end'] for s in r['streams'])}",
+        f"heartbeat: {r['heartbeats']['rate_hz']:.2f} /s, largest gap {r['heartbeats']['max_gap_ms']:.0f} ms "
+        f"(p99 {r['heartbeats']['p99_gap_ms']:.0f} ms; the watchdog trips at 500 ms)",
+        f"e-stop under that load: {', '.join(f'{x:.0f}' for x in r['estop_ms'])} ms (5 calls, HTTP round trip)",
+        f"PLC: watchdog tripped {r['plc']['watchdog_ever']}, faults seen {r['plc']['faults_seen']}, "
+        f"late cycles {r['plc']['late_cycles']}, heartbeat OK in every sample {r['plc']['heartbeat_ok_always']}",
+    ]
+    return "\n".join(lines)
+
+
+PROFILES = {
+    "dashboard": 1.0,   # each reader polls once a second, as the dashboard does: ~100 requests/s
+    "stress": READER_PAUSE_S,  # each reader polls again 50 ms after its answer: as fast as the service goes
+}
+
+
+def run() -> None:
+    for name, pause in PROFILES.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_load(Path(tmp), pause_s=pause)
+        print(f"--- {name}: {READERS} readers, {LISTENERS} SSE listeners, real-time sweep "
+              f"{len(SWEEP['frequencies_hz'])} x {len(SWEEP['commands_pct'])} points")
+        print(report(r), flush=True)
