@@ -137,6 +137,7 @@ def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
         assert page.is_visible("#estop")
         page.click("#estop")
         page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')", timeout=5000)
+        st.emulator.wait_cycles(2)  # zero within 2 PLC cycles of the write
         assert st.emulator.outputs == (0, 0)
         page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'aborted'", timeout=10000)
         assert st.sweep(sid)["state"] == "aborted" and st.sweep(sid)["reason"] == "e-stop"

@@ -286,3 +286,20 @@ def test_one_run_end_to_end_export_matches_the_model(tmp_path, mode, mask):
     model = trajectory_harmonics(simulate_table(load_params(), tab, mode), 20.0, 8)
     assert measured.amplitude() == pytest.approx(model.amplitude(), rel=3e-3)
     assert abs(measured.phase_deg() - model.phase_deg()) < 0.5
+
+
+def test_a_run_may_start_right_after_connect(tmp_path):
+    """The first heartbeat goes out inside connect(), so start_run is not refused for want of one."""
+    from rig.model import command_table
+    from rig.plc.client import PlcClient
+    from tests.sim_plc.emulator import EmulatedPlc
+
+    with EmulatedPlc(export_dir=tmp_path) as emu:
+        client = PlcClient().connect("127.0.0.1", emu.port)
+        try:
+            assert client.heartbeat_running
+            client.upload_tables(command_table(50, 20).counts)
+            run_id = client.start_run("single", 100)
+            assert client.wait_done(10, run_id).sample_index == 100
+        finally:
+            client.close()

@@ -44,12 +44,11 @@ def stack(tmp_path_factory):
 
 def test_schemathesis_no_5xx_and_every_4xx_has_a_message(stack):
     schema = schemathesis.openapi.from_asgi("/openapi.json", stack.app)
-    # The SSE stream never ends by design (tested in test_load/test_service). The diagnosis
-    # (rig/diagnose, RigService.diagnose) is another engineer's work in progress and is left out
-    # here until it lands; everything else is fuzzed.
+    # The SSE stream never ends by design (tested in test_load/test_service); everything else
+    # is fuzzed, the diagnosis included (sweep 1 has one frequency: a quick, explained 422).
     ops = [r.ok() for r in schema.get_all_operations()]
-    ops = [op for op in ops if op.path not in ("/api/events", "/api/sweeps/{sweep_id}/diagnose")]
-    assert len(ops) >= 13
+    ops = [op for op in ops if op.path != "/api/events"]
+    assert len(ops) >= 14
     problems: list[str] = []
     calls = {"n": 0, "codes": set()}
     no_negative: list[str] = []

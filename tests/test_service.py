@@ -187,6 +187,9 @@ def test_estop_needs_no_token_and_zeroes_outputs(tmp_path):
         assert st.emulator.outputs != (0, 0), "the run never started"
         r = st.http.post("/api/estop")  # no Authorization header
         assert r.status_code == 200 and r.json()["aborted_sweep"] == sid
+        # The e-stop word is written when the call returns; the PLC zeroes the
+        # outputs in the cycle that reads it, within 2 cycles.
+        st.emulator.wait_cycles(2)
         assert st.emulator.outputs == (0, 0)
         s = st.wait_state(sid, {"aborted"})
         assert s["reason"] == "e-stop"

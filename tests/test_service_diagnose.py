@@ -31,3 +31,13 @@ def test_diagnosis_of_unusable_data_is_a_clear_4xx(tmp_path):
         r = st.post(f"/api/sweeps/{sid}/diagnose")
         assert r.status_code == 422
         assert "frequenc" in r.json()["detail"]  # one frequency cannot separate the causes
+
+
+def test_no_diagnosis_while_a_sweep_runs(tmp_path):
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        first = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [60], "periods": 6}).json()["id"]
+        st.wait_state(first, {"done"})
+        running = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [60], "periods": 8}).json()["id"]
+        r = st.post(f"/api/sweeps/{first}/diagnose")
+        assert r.status_code == 409 and f"sweep {running} is running" in r.json()["detail"]
+        st.http.post("/api/estop")

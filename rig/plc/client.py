@@ -186,6 +186,8 @@ class PlcClient:
         self._up = True
         self._hb_enabled = True
         self._doubt = False
+        # The first beat now, not a period later: a run may start as soon as connect() returns.
+        self._beat()
         self._supervisor = threading.Thread(target=self._supervise, name=f"plc-heartbeat:{host}:{port}", daemon=True)
         self._supervisor.start()
         return self

@@ -24,7 +24,7 @@ from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
 from rig.sweep.request import SweepRequest
-from rig.sweep.runner import RunnerSettings, SweepRunner
+from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
 
 log = logging.getLogger(__name__)
@@ -247,6 +247,11 @@ class RigService:
         from rig.diagnose import diagnose
 
         self.sweep(sweep_id)  # 404 for an unknown id
+        active = self.runner.active_id
+        if active is not None:
+            # The fit keeps both cores busy for seconds; on the rig's machine that is
+            # time taken from the heartbeat and the live simulation.
+            raise SweepConflict(f"sweep {active} is running; diagnose when no sweep runs")
         runs = self.store.sweep_runs(sweep_id)
         if not runs:
             raise RigError(f"sweep {sweep_id} has no measured runs to diagnose")
