@@ -75,6 +75,12 @@ def run() -> None:
     print(f"solve_ivp accuracy is {verdict} than the batch's (to the golden's 6-digit precision); "
           f"speed ratio solve_ivp / batch = {t_ivp / t_fast:.0f}x")
 
+    # The default of 10 RK4 substeps per PLC sample is chosen for accuracy; show the trade-off.
+    t5, hs5 = median_time(lambda: simulate_batch(specs, substeps=5), repeats=11)
+    err5 = _max_amp_error([h.amplitude(1) * 1e3 for h in hs5])
+    print(f"for comparison, 5 substeps instead of 10: median {t5:.3f} s, max h1 amplitude error "
+          f"{err5 * 100:.5f} %, ratio {t_ivp / t5:.0f}x (the service and the tests use 10)")
+
     print("\ncost vs number of periods (20 Hz, 100 %, 3 runs):")
     base = None
     for n in (8, 16, 32, 64):

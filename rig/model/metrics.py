@@ -146,7 +146,15 @@ def fit_harmonics_many(
     if quantity == "displacement":
         cols.append(ts - ts.mean())
     a = np.column_stack(cols + [np.cos(phase), np.sin(phase)])
-    coef, *_ = np.linalg.lstsq(a, ysel, rcond=None)
+    # Normal equations: the columns (constant, trend, cos and sin of whole
+    # harmonics over whole periods) are nearly orthogonal, so the 22x22 Gram
+    # matrix is well conditioned and this is as accurate as an SVD solve at a
+    # fraction of the cost. lstsq stays as the fallback for a poor window.
+    gram = a.T @ a
+    if np.linalg.cond(gram) < 1e10:
+        coef = np.linalg.solve(gram, a.T @ ysel)
+    else:
+        coef, *_ = np.linalg.lstsq(a, ysel, rcond=None)
     off = len(cols)
     h = coef[off : off + k_max] - 1j * coef[off + k_max : off + 2 * k_max]  # (k_max, n_runs)
     if quantity == "velocity":
