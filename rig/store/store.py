@@ -250,12 +250,12 @@ class Store:
         return self._conn
 
     @contextmanager
-    def _write(self, operation: str) -> Iterator[sqlite3.Connection]:
-        """One logical write = one IMMEDIATE transaction, rolled back on any error."""
+    def _transaction(self, operation: str, begin: str, wrote: bool) -> Iterator[sqlite3.Connection]:
+        """Run the block in one transaction under the lock; roll back on any error."""
         with self._lock:
             conn = self._connection(operation)
             try:
-                conn.execute("BEGIN IMMEDIATE")
+                conn.execute(begin)
                 yield conn
                 conn.execute("COMMIT")
             except BaseException as err:
@@ -265,27 +265,16 @@ class Store:
                     except sqlite3.Error:
                         pass  # SQLite already rolled back (e.g. after SQLITE_FULL)
                 if isinstance(err, sqlite3.Error):
-                    raise _wrap(self.path, operation, err, wrote=True) from err
+                    raise _wrap(self.path, operation, err, wrote=wrote) from err
                 raise
 
-    @contextmanager
-    def _read(self, operation: str) -> Iterator[sqlite3.Connection]:
+    def _write(self, operation: str):
+        """One logical write = one IMMEDIATE transaction, rolled back on any error."""
+        return self._transaction(operation, "BEGIN IMMEDIATE", wrote=True)
+
+    def _read(self, operation: str):
         """A read transaction: every query inside sees one snapshot."""
-        with self._lock:
-            conn = self._connection(operation)
-            try:
-                conn.execute("BEGIN")
-                yield conn
-                conn.execute("COMMIT")
-            except BaseException as err:
-                if conn.in_transaction:
-                    try:
-                        conn.execute("ROLLBACK")
-                    except sqlite3.Error:
-                        pass
-                if isinstance(err, sqlite3.Error):
-                    raise _wrap(self.path, operation, err, wrote=False) from err
-                raise
+        return self._transaction(operation, "BEGIN", wrote=False)
 
     def _one(self, conn, sql: str, args: tuple, operation: str, what: str) -> tuple:
         row = conn.execute(sql, args).fetchone()
