@@ -142,3 +142,19 @@ def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
         page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'aborted'", timeout=10000)
         assert st.sweep(sid)["state"] == "aborted" and st.sweep(sid)["reason"] == "e-stop"
         assert st.http.get("/api/health").json()["plc"]["estop_active"]
+
+
+def test_diagnosis_shows_cause_parameter_and_gain(tmp_path, page):
+    with rig_stack(tmp_path, effects={"valve2_gain_ratio": 0.8}) as st:
+        sid = st.post("/api/sweeps", {"frequencies_hz": [5, 20, 50], "commands_pct": [20, 100], "periods": 8}).json()["id"]
+        assert st.wait_state(sid, {"done"}, timeout=180)["state"] == "done"
+        page.goto(st.url + "/")
+        _enter_token(page)
+        page.wait_for_function(f"() => document.getElementById('sweep-id').textContent === '{sid}'", timeout=10000)
+        page.click("#diagnose")
+        page.wait_for_selector("#diagnosis-cause", timeout=120000)
+        assert page.text_content("#diagnosis-cause") == "valve_mismatch"
+        body = page.text_content("#diagnosis-body")
+        assert "valve2_gain_ratio = 0.8" in body and "95 %" in body and "less error" in body
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard_diagnosis.png"), full_page=True)
