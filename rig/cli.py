@@ -15,8 +15,7 @@ import sys
 from rig import __version__
 from rig.errors import RigError
 
-# Modules that register subcommands, in help order. A module that is not
-# present yet is skipped, so the CLI grows with the package.
+# Modules that register subcommands, in help order.
 SUBCOMMAND_MODULES = [
     "rig.model.cli",  # simulate, paper
     "rig.vibxpert.cli",  # import
@@ -32,15 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            # Only the subcommand module (or its package) being absent is
-            # tolerated; a missing dependency inside it is a real error.
-            if err.name is not None and (name == err.name or name.startswith(err.name + ".")):
-                continue
-            raise
-        mod.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 
