@@ -14,7 +14,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from rig.errors import ConfigError
-from rig.model.params import DEFAULT_CONFIG, load_config
+from rig.model.params import find_config, load_config
 
 
 class PlcSettings(BaseModel):
@@ -59,8 +59,9 @@ class Settings(BaseModel):
 
 
 def load_settings(path: str | Path | None = None) -> Settings:
-    path = Path(path) if path is not None else DEFAULT_CONFIG
-    cfg = load_config(path)
+    found = find_config(path)
+    path = found if found is not None else "built-in defaults"
+    cfg = load_config(found)
     values = {k: cfg[k] for k in ("plc", "service", "sweep") if k in cfg}
     try:
         return Settings(**values, source=str(path))

@@ -99,3 +99,34 @@ def test_end_stop_is_an_error_not_a_result():
     p = make_params({"valve_gain": 2.9e-4, "area_gradient": 1.9e-3})
     with pytest.raises(SimulationError, match="end stop"):
         simulate_table(p, command_table(5, 100), "single", periods=40)
+
+
+def test_config_lookup_order(tmp_path, monkeypatch):
+    """--config, then $RIG_CONFIG, then ./config/rig.toml, then the checkout's file, else the built-in defaults."""
+    from rig.model.params import find_config
+
+    monkeypatch.delenv("RIG_CONFIG", raising=False)
+    monkeypatch.chdir(tmp_path)
+    assert find_config() == DEFAULT_CONFIG  # in a source checkout
+    local = tmp_path / "config" / "rig.toml"
+    local.parent.mkdir()
+    local.write_text("[model]\nmass = 12.0\n")
+    assert find_config() == local and load_params().mass == 12.0
+    env = tmp_path / "other.toml"
+    env.write_text("[model]\nmass = 14.0\n")
+    monkeypatch.setenv("RIG_CONFIG", str(env))
+    assert load_params().mass == 14.0
+    assert load_params(local).mass == 12.0  # an explicit path wins
+    monkeypatch.setenv("RIG_CONFIG", str(tmp_path / "missing.toml"))
+    with pytest.raises(ConfigError, match=r"missing.toml \(named by \$RIG_CONFIG\) does not exist"):
+        load_params()
+
+
+def test_installed_package_without_a_config_file_uses_the_spec_defaults(tmp_path, monkeypatch):
+    import rig.model.params as params
+
+    monkeypatch.delenv("RIG_CONFIG", raising=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(params, "DEFAULT_CONFIG", tmp_path / "not-installed" / "rig.toml")
+    assert params.find_config() is None
+    assert params.load_params() == RigParams()

@@ -16,7 +16,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from rig.errors import ConfigError
 
+# The config file of a source checkout. An installed package has none beside
+# it; see find_config() for where a config is looked for.
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig.toml"
+CONFIG_ENV = "RIG_CONFIG"
 
 
 class RigParams(BaseModel):
@@ -165,22 +168,44 @@ def make_params(values: Mapping[str, Any], where: str = "parameters") -> RigPara
         raise ConfigError(_format_validation(err, where)) from None
 
 
+def find_config(path: str | Path | None = None) -> Path | None:
+    """The config file to read: ``path``, else $RIG_CONFIG, else ./config/rig.toml, else the
+    source checkout's config/rig.toml; None when there is none (the built-in defaults, which
+    are the spec's table, then apply). A file that is named but missing is an error."""
+    import os
+
+    if path is not None:
+        named, how = Path(path), "given"
+    elif os.environ.get(CONFIG_ENV):
+        named, how = Path(os.environ[CONFIG_ENV]), f"named by ${CONFIG_ENV}"
+    else:
+        for candidate in (Path.cwd() / "config" / "rig.toml", DEFAULT_CONFIG):
+            if candidate.is_file():
+                return candidate
+        return None
+    if not named.is_file():
+        raise ConfigError(f"config file {named} ({how}) does not exist")
+    return named
+
+
 def load_config(path: str | Path | None = None) -> dict:
-    """Read a TOML config file; errors name the file and the line."""
-    path = Path(path) if path is not None else DEFAULT_CONFIG
+    """Read the TOML config (see find_config); errors name the file and the line."""
+    found = find_config(path)
+    if found is None:
+        return {}
     try:
-        with open(path, "rb") as fh:
+        with open(found, "rb") as fh:
             return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"config file {path}: {err}") from None
+        raise ConfigError(f"config file {found}: {err}") from None
+    except OSError as err:
+        raise ConfigError(f"config file {found}: {err.strerror}") from None
 
 
 def load_params(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> RigParams:
     """Parameters from the ``[model]`` and ``[extensions]`` tables of a config file."""
+    src = find_config(path) or "built-in defaults"
     cfg = load_config(path)
-    src = Path(path) if path is not None else DEFAULT_CONFIG
     values: dict[str, Any] = {}
     for table in ("model", "extensions"):
         section = cfg.get(table, {})
