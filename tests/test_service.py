@@ -265,3 +265,14 @@ def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
         proc.kill()
         proc.wait(10)
         emu.stop()
+
+
+def test_simulation_is_ready_before_the_measurement_ends(tmp_path):
+    """At real time the model's three runs of a point finish in a spawned process while the rig measures."""
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        sid = st.post("/api/sweeps", {"frequencies_hz": [50, 20], "commands_pct": [100], "periods": 8}).json()["id"]
+        st.wait_state(sid, {"done"})
+        done = [e.data for e in st.service.bus.since(0) if e.kind == "point_done" and e.data["sweep_id"] == sid]
+        assert len(done) == 2
+        for d in done:
+            assert d["simulation_lead_s"] > 0, d

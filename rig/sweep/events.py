@@ -50,6 +50,11 @@ class EventBus:
         with self._lock:
             self._listeners.discard((loop, queue))
 
+    def since(self, after_id: int = 0) -> list[Event]:
+        """The kept events with id > ``after_id``, oldest first."""
+        with self._lock:
+            return [e for e in self._history if e.id > after_id]
+
     def subscribe(self, after_id: int = 0) -> tuple[asyncio.Queue, list[Event]]:
         """Register a listener on the running loop; returns its queue and the backlog after ``after_id``."""
         loop = asyncio.get_running_loop()

@@ -256,6 +256,9 @@ class SweepRunner:
     def _main(self, sweep_id, request: SweepRequest, points, point_ids) -> None:
         current = None  # the point being measured, for an unexpected error
         try:
+            # The rig waits for the model, not the other way round: once the simulator
+            # process is up, each point's model runs finish while the rig measures it.
+            self.simulator.wait_ready(self.settings.simulation_timeout_s)
             self._set_sweep(sweep_id, "running")
             for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
                 self._checkpoint(sweep_id)
@@ -335,6 +338,8 @@ class SweepRunner:
         self.store.set_point_state(pid, "running")
         self._publish("point_started", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c})
         sim = self.simulator.submit(table.counts, n, f, periods)
+        sim_done_at: list[float] = []
+        sim.add_done_callback(lambda _f: sim_done_at.append(time.monotonic()))
         self.driver.prepare(table.counts)
         run_s = n * self.params.plc_period
         timeout = run_s * self.settings.run_timeout_factor + self.settings.run_timeout_margin_s
@@ -353,8 +358,11 @@ class SweepRunner:
             run = SweepRun(arrival.path.name, f, c, valves, periods, arrival.record)
             harmonics[valves] = run_harmonics(run, self.params.plc_period)
             self._publish("run_done", {"sweep_id": sweep_id, "index": idx, "valves": valves, "run_id": run_id, "file": arrival.path.name})
+        measured_at = time.monotonic()  # the dual run's record is in
         measured = point_metrics(harmonics["single"], harmonics["dual"])
         simulated = sim.result(timeout=self.settings.simulation_timeout_s)
+        # > 0: the model's result was there that long before the measurement ended.
+        sim_lead_s = measured_at - (sim_done_at[0] if sim_done_at else time.monotonic())
         self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
         self.store.set_metrics(pid, "simulated", simulated["summary"], simulated["curves"])
         self.store.set_point_state(pid, "done")
@@ -367,6 +375,7 @@ class SweepRunner:
                 "command_pct": c,
                 "measured": measured.summary(),
                 "simulated": simulated["summary"],
+                "simulation_lead_s": round(sim_lead_s, 4),
                 "progress": self.progress(sweep_id),
             },
         )
