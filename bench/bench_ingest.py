@@ -56,6 +56,19 @@ def _line(label: str, ours: float, ref: float, target: float | None = None) -> s
     )
 
 
+def _accuracy_vs_baseline(sweep) -> None:
+    """The measurement chain's accuracy: practice_none against the baseline model, run by run."""
+    from rig.model import load_params, run_spec, simulate_batch
+    from rig.vibxpert.sweep_folder import run_harmonics
+
+    p = load_params()
+    model = simulate_batch([run_spec(p, r.frequency_hz, r.command_pct, r.valves, r.periods) for r in sweep.runs])
+    amp = max(abs(run_harmonics(r).amplitude() / h.amplitude() - 1) for r, h in zip(sweep.runs, model))
+    ph = max(abs((run_harmonics(r).phase_deg() - h.phase_deg() + 180) % 360 - 180) for r, h in zip(sweep.runs, model))
+    print(f"  practice_none vs the baseline model, worst of {len(sweep.runs)} runs: amplitude {amp * 100:.3f} %, "
+          f"phase {ph:.3f}° (data README: within 0.15 % and 0.05°)")
+
+
 def run() -> None:
     print("VIBXPERT ingest (median of repeats)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,6 +100,8 @@ def run() -> None:
             ours = _median_time(lambda: read_sweep(folder), 5)
             ref = _median_time(lambda: [_loadtxt(p) for p in files], 5)
             print(_line(f"{name}/ ({len(files)} files, read_sweep)", ours, ref, FOLDER_TARGET_S))
+            if name == "practice_none":
+                _accuracy_vs_baseline(read_sweep(folder))
     print("  (numpy.loadtxt only converts numbers; parse_export also decodes, validates every rule and")
     print("   converts to SI. The loadtxt column includes reading the file and the decimal-comma fix.)")
 
