@@ -32,6 +32,20 @@ def _max_amp_error(amps):
     return max(abs(a / float(gold[(f, c)][f"{m.value}_h1_amp_mm"]) - 1) for (f, c, m), a in zip(GRID, amps))
 
 
+def _golden_report(hs) -> str:
+    """Largest harmonic-1 phase error and largest gain error of the batch against the golden grid."""
+    from rig.model import point_metrics
+
+    gold = _golden()
+    by = {(f, c, m): h for (f, c, m), h in zip(GRID, hs)}
+    phase = max(abs((h.phase_deg(1) - float(gold[(f, c)][f"{m.value}_h1_phase_deg"]) + 180) % 360 - 180)
+                for (f, c, m), h in by.items())
+    keys = ("improvement", "peak_bias_gain", "bias_gain_max", "bias_gain_min", "gain_d_max", "gain_d_min")
+    gain = max(abs(point_metrics(by[(f, c, Mode.single)], by[(f, c, Mode.dual)]).summary()[k] - float(gold[(f, c)][k]))
+               for (f, c) in gold for k in keys)
+    return f"max h1 phase error {phase:.4f}°, max gain error {gain:.1e} (tolerances 0.2°, 0.002)"
+
+
 def _ivp_run(args):
     from bench.solve_ivp_reference import simulate
 
@@ -55,6 +69,7 @@ def run() -> None:
     err_fast = _max_amp_error([h.amplitude(1) * 1e3 for h in hs])
     print(f"paper grid, {len(specs)} runs x 8 periods, numba batch on {numba.get_num_threads()} threads: "
           f"median {t_before:.3f} s, max h1 amplitude error vs golden {err_fast * 100:.5f} %")
+    print(f"  against the golden grid also: {_golden_report(hs)}")
 
     rtol = 1e-6
     t0 = time.perf_counter()
