@@ -13,7 +13,6 @@ from __future__ import annotations
 import statistics
 import tempfile
 import time
-from pathlib import Path
 
 from rig.model import command_table, load_params, simulate_table, trajectory_harmonics
 from rig.plc.client import PlcClient

@@ -9,7 +9,7 @@ import logging
 from typing import Annotated
 
 import anyio.to_thread
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
@@ -22,7 +22,6 @@ from rig.plc.errors import PlcConnectionError, PlcTimeout
 from rig.store import StoreError
 from rig.store.errors import NotFoundError
 from rig.sweep.request import SweepRequest
-from rig.sweep.runner import SweepConflict
 from rig.sweep.service import NotFound, PathOutsideRoot, RigService
 
 log = logging.getLogger(__name__)

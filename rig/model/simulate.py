@@ -89,9 +89,8 @@ class Trajectory:
         return float(self.t[-1])
 
 
-def _check_status(status: int, rows: int, p: RigParams) -> None:
+def _check_status(status: int, p: RigParams) -> None:
     if status == K.END_STOP:
-        t = (rows - 1) * p.plc_period  # upper bound; rows counts substeps
         raise SimulationError(
             f"end stop reached: the piston travelled beyond ±{p.stroke / 2 * 1e3:g} mm; the run is not a result"
         )
@@ -124,7 +123,7 @@ def simulate_counts(
     state = initial_state(p) if state0 is None else np.array(state0, dtype=np.float64)
     rec = np.empty((u1.size * substeps + 1, 5))
     status, rows = K.integrate(state, u1, u2, param_vector(p), ideal, substeps, rec)
-    _check_status(status, rows, p)
+    _check_status(status, p)
     t = t0 + np.arange(rows) * (p.plc_period / substeps)
     return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain)
 
@@ -202,7 +201,7 @@ def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, r
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(specs):
         try:
-            _check_status(int(status[i]), int(rows[i]), s.params)
+            _check_status(int(status[i]), s.params)
         except SimulationError as err:
             if raise_errors:
                 raise
@@ -281,7 +280,7 @@ class RigStepper:
             raise SimulationError("valve command arrays differ in shape")
         rec = np.empty((u1.size * self.substeps + 1, 5))
         status, rows = K.integrate(self.state, u1, u2, self._pv, False, self.substeps, rec)
-        _check_status(status, rows, self.params)
+        _check_status(status, self.params)
         first = 0 if not self._v else 1  # row 0 repeats the previous end
         self._v.append(rec[first:rows, 1].copy())
         self._x.append(rec[first:rows, 0].copy())
