@@ -2,7 +2,7 @@
 whether the heartbeat and the PLC cycle kept time (issue 8).
 
 Three processes, loopback only, bounded in count and time:
-- the emulated PLC (tests/sim_plc) at time scale 1, in a process of its own: on the rig it is
+- the emulated PLC (rig/sim) at time scale 1, in a process of its own: on the rig it is
   separate hardware, so its cycle thread must not share the service's interpreter lock;
 - the service (store, PLC client with its heartbeat, runner, uvicorn) in this process;
 - the load: ``READERS`` tasks polling the API (the sweep, health, the list) with a
@@ -46,7 +46,7 @@ def _nice(n: int) -> None:
 
 
 def _emulator_main(conn, export_dir: str) -> None:
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
 
     _nice(-10)  # the PLC is hardware of its own: the load on the host's cores must not starve it
 

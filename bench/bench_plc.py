@@ -17,7 +17,7 @@ import time
 from rig.model import command_table, load_params, simulate_table, trajectory_harmonics
 from rig.plc.client import PlcClient
 from rig.vibxpert.parser import parse_export
-from tests.sim_plc.emulator import EmulatedPlc
+from rig.sim.emulator import EmulatedPlc
 
 
 def _estop_trials(n: int = 20) -> None:

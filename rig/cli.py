@@ -19,8 +19,9 @@ from rig.errors import RigError
 SUBCOMMAND_MODULES = [
     "rig.model.cli",  # simulate, paper
     "rig.vibxpert.cli",  # import
-    "rig.plc.cli",  # emulator
-    "rig.api.cli",  # serve, demo
+    "rig.sim.cli",  # emulator
+    "rig.api.cli",  # serve
+    "rig.sim.demo",  # demo
     "rig.store.cli",  # export
     "rig.diagnose.cli",  # diagnose
 ]

@@ -18,7 +18,7 @@ from rig.api.cli import build_service
 from rig.model.params import load_params
 from rig.settings import Settings, PlcSettings, ServiceSettings, SweepSettings
 from rig.sweep.plc_driver import PlcDriver
-from tests.sim_plc.emulator import EmulatedPlc
+from rig.sim.emulator import EmulatedPlc
 
 TOKEN = "test-token-0123456789"
 

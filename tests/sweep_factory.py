@@ -3,7 +3,7 @@
 Two ways to make one, both ending in a sweep folder in the spec layout
 (export files + sweep.csv, written with rig.vibxpert.sweep_folder.write_sweep):
 
-* ``backend="emulator"``: drive the emulated CPU 314 (tests/sim_plc) over
+* ``backend="emulator"``: drive the emulated CPU 314 (rig/sim) over
   S7 TCP with the project's PlcClient — upload the table, start the run, wait
   for it, collect the emulated VIBXPERT's export. The hidden extension is the
   emulator's ``effects``.
@@ -104,7 +104,7 @@ def emulator_sweep(folder: Path, effects: Mapping[str, float], seed: int, points
     """Write a sweep measured on the emulated PLC + rig + VIBXPERT over S7 TCP; returns the folder."""
     from rig.plc.client import PlcClient
     from rig.vibxpert.parser import parse_export
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
 
     folder = Path(folder)
     export_dir = folder.parent / f".{folder.name}_exports"

@@ -1,6 +1,6 @@
 """The diagnosis finds an effect hidden in a sweep (issue 7).
 
-Each sweep is measured on the emulated PLC + rig + VIBXPERT (tests/sim_plc)
+Each sweep is measured on the emulated PLC + rig + VIBXPERT (rig/sim)
 with one §6 extension at a seeded random magnitude that the diagnosis is not
 told; ``rig diagnose`` must name the cause, and the true value must lie in the
 reported 95 % interval. Set RIG_DIAGNOSE_SEED to draw other magnitudes.

@@ -17,12 +17,12 @@ import snap7
 from rig.errors import ConfigError
 from rig.model import command_table, expand_table
 from rig.plc import interface as I
-from rig.plc.cli import parse_effect
+from rig.sim.cli import parse_effect
 from rig.plc.client import PlcClient
 from rig.plc.interface import CommandResult, Fault, State
 from rig.vibxpert.parser import parse_export
-from tests.sim_plc.emulator import EmulatedPlc, describe_run
-from tests.sim_plc.testing import rig_session, wait_until
+from rig.sim.emulator import EmulatedPlc, describe_run
+from rig.sim.testing import rig_session, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 SCL = REPO / "rig" / "plc" / "s7" / "ehes_rig.scl"

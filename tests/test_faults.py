@@ -325,7 +325,7 @@ def test_read_only_database_stops_the_sweep_with_a_clear_error(tmp_path):
 def test_sigkill_of_the_service_mid_run(tmp_path):
     """The watchdog zeroes the outputs, the restart shows ``interrupted``, the running point is
     ``incomplete`` with its stored runs named, and the finished points are intact."""
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
 
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=1.0).start()
     port, db = free_port(), tmp_path / "rig.db"

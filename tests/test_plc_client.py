@@ -22,7 +22,7 @@ from rig.plc.errors import (
 )
 from rig.plc.interface import CpuMode, Fault, State
 from rig.vibxpert.parser import parse_export
-from tests.sim_plc.testing import rig_session, wait_until
+from rig.sim.testing import rig_session, wait_until
 
 
 def _tables(emu):
@@ -292,7 +292,7 @@ def test_a_run_may_start_right_after_connect(tmp_path):
     """The first heartbeat goes out inside connect(), so start_run is not refused for want of one."""
     from rig.model import command_table
     from rig.plc.client import PlcClient
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
 
     with EmulatedPlc(export_dir=tmp_path) as emu:
         client = PlcClient().connect("127.0.0.1", emu.port)

@@ -180,7 +180,7 @@ def test_the_token_is_never_logged(tmp_path):
     import subprocess
     import sys
 
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
     from tests.stack import free_port
 
     emu = EmulatedPlc(export_dir=tmp_path / "exports").start()

@@ -211,7 +211,7 @@ def test_hidden_effect_shows_as_a_clear_difference(tmp_path):
 
 
 def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
-    from tests.sim_plc.emulator import EmulatedPlc
+    from rig.sim.emulator import EmulatedPlc
 
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=0.3).start()
     port = free_port()

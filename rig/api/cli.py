@@ -1,9 +1,8 @@
-"""``rig serve`` (the service against a real or emulated PLC) and ``rig demo`` (the main job)."""
+"""``rig serve``: the service against a PLC (``rig demo``, the emulated rig beside it, is in ``rig.sim.demo``)."""
 
 from __future__ import annotations
 
 import logging
-import secrets
 import signal
 import sys
 import threading
@@ -111,65 +110,6 @@ def cmd_serve(args) -> int:
     return 0
 
 
-DEMO_FREQUENCIES = [5.0 * k for k in range(1, 11)]
-DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
-
-
-def cmd_demo(args) -> int:
-    from rig.api.app import create_app
-    from rig.api.auth import TokenGuard
-    from rig.model.params import load_params
-    from rig.plc.cli import _load_emulator_module, parse_effect
-    from rig.settings import load_settings
-    from rig.sweep.plc_driver import PlcDriver
-    from rig.sweep.request import SweepRequest
-
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    data = Path(args.data)
-    exports = data / "exports"
-    exports.mkdir(parents=True, exist_ok=True)
-    token = args.token or secrets.token_urlsafe(18)
-    effects = dict(parse_effect(e) for e in args.effect)
-    emu_mod = _load_emulator_module()
-    emulator = emu_mod.EmulatedPlc(port=args.plc_port, export_dir=exports, effects=effects,
-                                   time_scale=0.0 if args.fast else 1.0, seed=args.seed)
-    try:
-        emulator.start()
-    except Exception as err:
-        raise ConfigError(f"cannot start the emulated PLC on 127.0.0.1:{args.plc_port}: {err}") from err
-    base = load_settings(args.config)
-    settings = base.model_copy(update={
-        "plc": base.plc.model_copy(update={"host": "127.0.0.1", "port": emulator.port}),
-        "service": base.service.model_copy(update={
-            "host": args.host, "port": args.port, "database": str(data / "demo.db"),
-            "export_dir": str(exports), "export_root": str(data / "sweeps"),
-        }),
-    })
-    service = build_service(settings, load_params(args.config), PlcDriver(settings.plc))
-    app = create_app(service, TokenGuard(token, settings.service.token_lifetime_s))
-    url = f"http://{args.host}:{args.port}/"
-
-    def started():
-        print(f"\nEHES rig demo: emulated PLC on 127.0.0.1:{emulator.port} "
-              f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
-        print(f"  dashboard:  {url}", flush=True)
-        print(f"  API token:  {token}", flush=True)
-        if effects:
-            print(f"  hidden effect in the emulated rig: {effects}", flush=True)
-        if not args.fast:
-            req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
-            sid = service.start_sweep(req)
-            print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
-        print("  Ctrl-C stops the demo.", flush=True)
-
-    try:
-        _serve(app, args.host, args.port, on_started=started)
-    finally:
-        service.close()
-        emulator.stop()
-    return 0
-
-
 def register(sub) -> None:
     p = sub.add_parser("serve", help="run the sweep service (REST API and dashboard)")
     p.add_argument("--config", help="config file (default: config/rig.toml)")
@@ -179,15 +119,3 @@ def register(sub) -> None:
     p.add_argument("--export-dir", help="the VIBXPERT export folder")
     p.add_argument("--plc", metavar="HOST:PORT", help="PLC address (default from config)")
     p.set_defaults(func=cmd_serve)
-
-    p = sub.add_parser("demo", help="emulated rig + service + dashboard; starts the paper sweep at real time")
-    p.add_argument("--fast", action="store_true", help="emulator as fast as possible, and no sweep started")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--plc-port", type=int, default=0, help="emulated PLC port (default: a free one)")
-    p.add_argument("--token", help="API token (default: a random one, printed)")
-    p.add_argument("--data", default="var/demo", help="folder for the database and the exports")
-    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE", help="hidden effect in the emulated rig")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--config")
-    p.set_defaults(func=cmd_demo)

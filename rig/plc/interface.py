@@ -2,7 +2,7 @@
 
 This module is the single source of truth for DB numbers, byte offsets,
 command bits, states, fault codes and the table checksum. The client
-(``rig.plc.client``) and the emulator (``tests/sim_plc``) import it; the SCL
+(``rig.plc.client``) and the emulator (``rig/sim``) import it; the SCL
 source (``rig/plc/s7/ehes_rig.scl``) and ``docs/plc-interface.md`` mirror it
 and ``tests/test_emulator.py`` checks that the SCL declares the same offsets.
 

@@ -51,7 +51,7 @@ from rig.plc import interface as I
 from rig.plc.interface import Fault, State
 from rig.vibxpert.record import ExportRecord
 from rig.vibxpert.writer import write_export
-from tests.sim_plc.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, PlcProgram
+from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, PlcProgram
 
 log = logging.getLogger(__name__)
 

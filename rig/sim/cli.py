@@ -1,37 +1,15 @@
 """``rig emulator``: run the emulated PLC + rig + VIBXPERT on its own.
 
-The emulator lives in ``tests/sim_plc`` (it is test equipment, not part of
-the service), so this command finds it beside the installed package: with the
-editable install the repository root is not on ``sys.path`` (only ``rig`` is
-mapped), so the root is added when ``tests/sim_plc`` exists there.
+The emulator is test equipment, not part of the service; it ships in the package
+(``rig.sim``) so that ``rig emulator`` and ``rig demo`` work from an installed wheel.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 from rig.errors import ConfigError, RigError
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-def _load_emulator_module():
-    marker = REPO_ROOT / "tests" / "sim_plc" / "emulator.py"
-    if not marker.exists():
-        raise ConfigError(
-            f"the PLC emulator is test equipment in the source tree ({marker} is missing); "
-            "run `rig emulator` from a checkout of the repository (pip install -e .)"
-        )
-    if str(REPO_ROOT) not in sys.path:
-        sys.path.insert(0, str(REPO_ROOT))
-    import tests.sim_plc.emulator as emu  # noqa: PLC0415
-
-    if Path(emu.__file__).resolve() != marker.resolve():
-        raise ConfigError(f"a different 'tests' package shadows the emulator: imported {emu.__file__}, expected {marker}")
-    return emu
-
 
 def parse_effect(text: str) -> tuple[str, float]:
     """``NAME=VALUE`` with a model parameter name or symbol (tau, g2, x_d, C_ip, ...)."""
@@ -66,11 +44,12 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    emu_mod = _load_emulator_module()
+    from rig.sim.emulator import EmulatedPlc
+
     effects = dict(parse_effect(e) for e in args.effect)
     if not 0 < args.port < 65536:
         raise ConfigError(f"--port {args.port} must be 1..65535")
-    emu = emu_mod.EmulatedPlc(
+    emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
         time_scale=args.time_scale, seed=args.seed,
     )

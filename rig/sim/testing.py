@@ -6,7 +6,7 @@ import contextlib
 import time
 
 from rig.plc.client import PlcClient
-from tests.sim_plc.emulator import EmulatedPlc
+from rig.sim.emulator import EmulatedPlc
 
 
 def wait_until(predicate, timeout: float = 5.0, interval: float = 0.002, what: str = "condition"):

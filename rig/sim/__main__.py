@@ -1,4 +1,4 @@
-"""``python -m tests.sim_plc [options]`` = ``rig emulator [options]``."""
+"""``python -m rig.sim [options]`` = ``rig emulator [options]``."""
 
 import sys
 

@@ -1,0 +1,86 @@
+"""``rig demo``, the main job: the emulated PLC + rig + VIBXPERT and the service beside it.
+
+It lives with the emulator so that it travels with the installed package; ``rig.api``,
+``rig.sweep`` and ``rig.plc`` never import ``rig.sim`` (tests/test_import_contract.py).
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+from pathlib import Path
+
+from rig.errors import ConfigError
+
+DEMO_FREQUENCIES = [5.0 * k for k in range(1, 11)]
+DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
+
+
+def cmd_demo(args) -> int:
+    from rig.api.app import create_app
+    from rig.api.auth import TokenGuard
+    from rig.model.params import load_params
+    from rig.api.cli import _serve, build_service
+    from rig.sim.cli import parse_effect
+    from rig.sim.emulator import EmulatedPlc
+    from rig.settings import load_settings
+    from rig.sweep.plc_driver import PlcDriver
+    from rig.sweep.request import SweepRequest
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    data = Path(args.data)
+    exports = data / "exports"
+    exports.mkdir(parents=True, exist_ok=True)
+    token = args.token or secrets.token_urlsafe(18)
+    effects = dict(parse_effect(e) for e in args.effect)
+    emulator = EmulatedPlc(port=args.plc_port, export_dir=exports, effects=effects,
+                                   time_scale=0.0 if args.fast else 1.0, seed=args.seed)
+    try:
+        emulator.start()
+    except Exception as err:
+        raise ConfigError(f"cannot start the emulated PLC on 127.0.0.1:{args.plc_port}: {err}") from err
+    base = load_settings(args.config)
+    settings = base.model_copy(update={
+        "plc": base.plc.model_copy(update={"host": "127.0.0.1", "port": emulator.port}),
+        "service": base.service.model_copy(update={
+            "host": args.host, "port": args.port, "database": str(data / "demo.db"),
+            "export_dir": str(exports), "export_root": str(data / "sweeps"),
+        }),
+    })
+    service = build_service(settings, load_params(args.config), PlcDriver(settings.plc))
+    app = create_app(service, TokenGuard(token, settings.service.token_lifetime_s))
+    url = f"http://{args.host}:{args.port}/"
+
+    def started():
+        print(f"\nEHES rig demo: emulated PLC on 127.0.0.1:{emulator.port} "
+              f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
+        print(f"  dashboard:  {url}", flush=True)
+        print(f"  API token:  {token}", flush=True)
+        if effects:
+            print(f"  hidden effect in the emulated rig: {effects}", flush=True)
+        if not args.fast:
+            req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
+            sid = service.start_sweep(req)
+            print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
+        print("  Ctrl-C stops the demo.", flush=True)
+
+    try:
+        _serve(app, args.host, args.port, on_started=started)
+    finally:
+        service.close()
+        emulator.stop()
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="emulated rig + service + dashboard; starts the paper sweep at real time")
+    p.add_argument("--fast", action="store_true", help="emulator as fast as possible, and no sweep started")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--plc-port", type=int, default=0, help="emulated PLC port (default: a free one)")
+    p.add_argument("--token", help="API token (default: a random one, printed)")
+    p.add_argument("--data", default="var/demo", help="folder for the database and the exports")
+    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE", help="hidden effect in the emulated rig")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config")
+    p.set_defaults(func=cmd_demo)

@@ -1,0 +1,46 @@
+"""The emulator (rig.sim) is test equipment that ships with the package for `rig demo` and
+`rig emulator`; the service's own code must never depend on it.
+
+Checked by importing each service module in a fresh interpreter and looking at what got
+loaded, so an indirect import (a module that imports a module that imports rig.sim) is caught
+as well as a direct one.
+"""
+
+from __future__ import annotations
+
+import pkgutil
+import subprocess
+import sys
+
+import rig
+
+GUARDED = ("rig.api", "rig.sweep", "rig.plc", "rig.store", "rig.model", "rig.vibxpert", "rig.diagnose", "rig.dashboard")
+
+
+def _service_modules() -> list[str]:
+    names = []
+    for info in pkgutil.walk_packages(rig.__path__, "rig."):
+        if info.name.startswith(GUARDED) and not info.name.endswith("__main__"):
+            names.append(info.name)
+    return names
+
+
+def test_the_service_packages_never_import_the_emulator():
+    modules = _service_modules()
+    assert "rig.api.app" in modules and "rig.plc.client" in modules and "rig.sweep.runner" in modules
+    code = (
+        "import importlib, sys\n"
+        f"for name in {modules!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    bad = sorted(m for m in sys.modules if m == 'rig.sim' or m.startswith('rig.sim.'))\n"
+        "    if bad:\n"
+        "        print(name, bad); sys.exit(1)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, f"a service module pulls in the emulator: {proc.stdout}{proc.stderr}"
+
+
+def test_the_emulator_ships_inside_the_package():
+    import rig.sim.emulator
+
+    assert rig.sim.emulator.__file__.startswith(rig.__path__[0])
