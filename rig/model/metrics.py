@@ -6,8 +6,9 @@ measured bias gain are computed by one definition.
 Conventions:
 - Harmonic k of displacement is the complex number h_k with
   x̃(t) = Σ_k Re(h_k e^{j k ω t}), t = 0 at sample 0 of the command table.
-- The analysis window is the last ``periods - SETTLING_PERIODS`` of the run's
-  N nominal periods, half-open: [4/f, N/f).
+- The analysis window skips the 4 settling periods and ends where the run
+  ends, half-open: [4/f, min(N/f, T)) with T the played length
+  round(N/(f Ts))·Ts (``analysis_window``).
 """
 
 from __future__ import annotations
@@ -53,14 +54,15 @@ class Harmonics:
 
 
 def analysis_window(frequency_hz: float, run_duration_s: float | None = None, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:
-    """Window [4/f, N/f) holding the last ``periods - 4`` of the run's N nominal periods.
+    """The window [4/f, min(N/f, T)): the run's N nominal periods after the 4 settling ones, within what was played.
 
-    The run plays round(N/(f Ts)) samples, which can end a fraction of a PLC
-    sample before or after N/f (e.g. 533 ms for 8 periods at 15 Hz); the
-    window is anchored to the nominal periods, not to that rounded end, which
-    is what the golden implementation does (see tests/test_model_golden.py).
-    ``run_duration_s``, when given, is checked to cover the window to within
-    one PLC sample's worth (1 ms).
+    The PLC plays round(N/(f Ts)) samples, T = ``run_duration_s``, which ends up
+    to half a PLC sample before or after N/f (533 ms for 8 periods at 15 Hz,
+    0.33 ms short of 8/15 s). Where T falls short the window ends at T: what
+    was never played is never asked of a record (docs/model.md, "Analysis
+    window"). Without ``run_duration_s`` the window is the nominal [4/f, N/f).
+    A ``run_duration_s`` more than one PLC sample's worth (1 ms) short of N/f
+    is not the run of ``periods`` periods and is refused.
     """
     if periods <= SETTLING_PERIODS:
         raise MetricsError(
@@ -68,11 +70,13 @@ def analysis_window(frequency_hz: float, run_duration_s: float | None = None, pe
         )
     t0 = SETTLING_PERIODS / frequency_hz
     t1 = periods / frequency_hz
-    if run_duration_s is not None and run_duration_s < t1 - 1e-3:
-        raise MetricsError(
-            f"the record lasts {run_duration_s:.6g} s but {periods} periods at {frequency_hz:g} Hz "
-            f"need {t1:.6g} s"
-        )
+    if run_duration_s is not None:
+        if not run_duration_s >= t1 - 1e-3:
+            raise MetricsError(
+                f"the run lasts {run_duration_s:.6g} s but {periods} periods at {frequency_hz:g} Hz "
+                f"need {t1:.6g} s"
+            )
+        t1 = min(t1, run_duration_s)
     return t0, t1
 
 
