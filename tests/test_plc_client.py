@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -20,7 +21,7 @@ from rig.plc.errors import (
     PlcValueError,
     PlcVerifyError,
 )
-from rig.plc.interface import CpuMode, Fault, State
+from rig.plc.interface import CpuMode, Fault, State, StatusFlags
 from rig.vibxpert.parser import parse_export
 from rig.sim.testing import rig_session, wait_until
 
@@ -247,6 +248,73 @@ def test_run_in_stop_mode_is_refused_with_a_clear_error():
         assert cli.cpu_mode() == CpuMode.RUN
         rid = cli.start_run("single", 100)
         assert cli.wait_done(5.0).run_id == rid
+
+
+class _LateStartup:
+    """Stands in for the emulator's control-write event and keeps its cycle thread in STOP
+    (no OB100, no status update) until ``release()``, while the CPU already reports RUN.
+
+    This is the race of issue 11: right after STOP -> RUN the status DB still holds the last
+    block before the STOP (HEARTBEAT_OK set), but the restarted program has not yet seen the
+    heartbeat change, and discards commands written before its OB100.
+    """
+
+    def __init__(self, event):
+        self._event = event
+        self._released = threading.Event()
+
+    def release(self):
+        self._released.set()
+
+    def wait(self, timeout=None):
+        if not self._released.is_set():  # the cycle thread waits in STOP, whatever its timeout
+            self._released.wait(10.0)
+            return False
+        return self._event.wait(timeout)
+
+    def set(self):
+        self._event.set()
+
+    def clear(self):
+        self._event.clear()
+
+
+@pytest.mark.parametrize("late_s", [0.0, 0.3])
+def test_start_right_after_a_cpu_restart_waits_for_the_heartbeat(late_s):
+    with rig_session() as (emu, cli):
+        cli.upload_tables([0, 1000, 0, -1000])
+        stale = cli.status()
+        assert stale.flags & StatusFlags.HEARTBEAT_OK
+        emu.set_cpu_mode("STOP")
+        assert cli.cpu_mode() == CpuMode.STOP
+        gate = _LateStartup(emu._ctrl_event)
+        emu._ctrl_event = gate
+        emu.set_cpu_mode("RUN")
+        threading.Timer(late_s, gate.release).start()
+        t0 = time.monotonic()
+        rid = cli.start_run("single", 100)
+        waited = time.monotonic() - t0
+        st = cli.wait_done(5.0)
+        assert st.run_id == rid and st.state == State.DONE and st.sample_index == 100
+        assert waited >= late_s
+        assert waited < late_s + cli.start_heartbeat_wait_s
+
+
+def test_start_gives_up_with_a_clear_error_when_the_plc_never_sees_the_heartbeat():
+    with rig_session() as (emu, cli):
+        cli.upload_tables([0, 1000, 0, -1000])
+        emu.set_cpu_mode("STOP")
+        gate = _LateStartup(emu._ctrl_event)
+        emu._ctrl_event = gate
+        emu.set_cpu_mode("RUN")  # the program never starts up: no cycle sees the heartbeat
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(PlcStateError, match="has not seen the host's heartbeat within"):
+                cli.start_run("single", 100)
+            assert time.monotonic() - t0 < cli.start_heartbeat_wait_s + 1.0
+            assert emu.status().run_id == 0
+        finally:
+            gate.release()
 
 
 def test_stop_mode_during_a_run_zeroes_outputs_and_is_reported():

@@ -495,18 +495,48 @@ class PlcClient:
             raise PlcStateError(f"cannot start a run while the PLC is {st.state.name}")
         if not self.heartbeat_running:
             raise PlcStateError("cannot start a run: the heartbeat is not running")
-        if not st.flags & StatusFlags.HEARTBEAT_OK:  # e.g. just after a CPU restart: wait for the next beats
-            try:
-                self._wait_status("heartbeat check", lambda s: bool(s.flags & StatusFlags.HEARTBEAT_OK),
-                                  4 * self.heartbeat_period)
-            except PlcTimeout:
-                raise PlcStateError("cannot start a run: the PLC does not see the host's heartbeat") from None
         checksum, length = self._verified
         params = bytearray(struct.pack(">hhiI", mask, length, int(n_samples), checksum))
         self._io(self._main, "run parameters write", lambda c: c.db_write(I.DB_CONTROL, I.CTL_VALVE_MASK, params))
-        st = self._command(Command.START)
+        deadline = time.monotonic() + self.start_heartbeat_wait_s
+        while True:
+            self._wait_heartbeat_seen(st, deadline)
+            try:
+                st = self._command(Command.START)
+                break
+            except PlcCommandRejected as err:
+                # The PLC saw no heartbeat change in its last 500 ms (a stalled beat on a busy
+                # host). A rejected START changes nothing on the PLC, so wait for the beat and
+                # ask again, within the same bound.
+                if err.result != CommandResult.NO_HEARTBEAT or time.monotonic() >= deadline:
+                    raise
+                st = self.status()
         self._run_in_flight = st.run_id
         return st.run_id
+
+    # How long start_run waits for the PLC to see the host's heartbeat (after a CPU restart
+    # it needs a beat that changes after its OB100; under load a beat may come late).
+    start_heartbeat_wait_s = 2 * I.WATCHDOG_TIMEOUT_S
+
+    def _wait_heartbeat_seen(self, before: StatusBlock, deadline: float) -> None:
+        """Wait until a PLC cycle later than ``before`` reports the heartbeat as live.
+
+        A status block that merely shows HEARTBEAT_OK can be stale: after STOP -> RUN the CPU
+        reports RUN while the status DB still holds the last cycle before the STOP, and the
+        restarted program accepts START only once it has seen the heartbeat change again.
+        A later cycle count proves the block was written after ``before`` was read.
+        """
+        try:
+            self._wait_status(
+                "heartbeat check",
+                lambda s: s.cycle_count != before.cycle_count and bool(s.flags & StatusFlags.HEARTBEAT_OK),
+                max(deadline - time.monotonic(), 0.0),
+            )
+        except PlcTimeout:
+            raise PlcStateError(
+                f"cannot start a run: the PLC has not seen the host's heartbeat within "
+                f"{self.start_heartbeat_wait_s:g} s"
+            ) from None
 
     def wait_done(self, timeout: float, run_id: int | None = None) -> StatusBlock:
         """Wait until the run has played all its samples; any doubt zeroes the outputs.
