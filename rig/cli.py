@@ -2,14 +2,16 @@
 
 A subcommand module exposes ``register(subparsers)``; it adds its parser and
 sets ``func`` to a callable taking the parsed args and returning an exit code.
-``RigError`` becomes a one-line message on stderr and exit code 2, never a
-traceback.
+``RigError`` (and an ``OSError`` on a path or port the user gave) becomes a
+one-line message on stderr and exit code 2, never a traceback. Anything else is
+a bug: one line says so and where its traceback was saved, exit code 70.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from rig import __version__
@@ -36,20 +38,62 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Exit codes: 0 done, 2 the input or the environment is wrong (one line says what), 70 a bug
+# in rig itself (EX_SOFTWARE of sysexits.h); 1 is left to subcommands (``import --require-complete``).
+EXIT_USAGE = 2
+EXIT_INTERNAL = 70
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help/--version (0) or argparse's one-line usage error (2)
+        return stop.code if isinstance(stop.code, int) else EXIT_USAGE
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
-        return 2
+        return EXIT_USAGE
+    name = f"rig {args.subcommand}"
     try:
         return int(args.func(args) or 0)
     except RigError as err:
-        print(f"rig {args.subcommand}: error: {err}", file=sys.stderr)
-        return 2
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as err:  # a path the user gave cannot be read or written, a port is taken, ...
+        print(f"{name}: error: {_os_error_text(err)}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"rig {args.subcommand}: interrupted", file=sys.stderr)
+        print(f"{name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # noqa: BLE001 - a bug: say so in one line, keep the traceback for the report
+        print(f"{name}: internal error: {type(err).__name__}: {err}", file=sys.stderr)
+        print(f"{name}: this is a bug in rig {__version__}, not a problem with your input; please report it "
+              f"with the command line and {_save_traceback(err)}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _os_error_text(err: OSError) -> str:
+    what = err.strerror or str(err) or type(err).__name__
+    if err.filename is not None:
+        return f"{err.filename}: {what}"
+    return what
+
+
+def _save_traceback(err: BaseException) -> str:
+    """Write the traceback to a file (not onto the operator's terminal); return how to find it."""
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(err))
+    try:
+        fd, path = tempfile.mkstemp(prefix="rig-crash-", suffix=".txt")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError:
+        return "the traceback (set RIG_TRACEBACK=1 to print it)"
+    if os.environ.get("RIG_TRACEBACK"):
+        sys.stderr.write(text)
+    return f"the traceback in {path}"
 
 
 if __name__ == "__main__":

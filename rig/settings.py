@@ -71,3 +71,24 @@ def load_settings(path: str | Path | None = None) -> Settings:
             loc = ".".join(str(p) for p in e["loc"])
             msgs.append(f"{path}: [{loc.rsplit('.', 1)[0]}] {loc.rsplit('.', 1)[-1]} = {e.get('input')!r}: {e['msg']}")
         raise ConfigError("\n".join(msgs)) from None
+
+
+def with_overrides(settings: Settings, section: str, values: dict, names: dict[str, str] | None = None) -> Settings:
+    """``settings`` with keys of ``[section]`` replaced (a None value keeps the key), validated.
+
+    ``model_copy(update=...)`` does not validate; command-line overrides come through
+    here so that ``--port 70000`` is refused as clearly as ``port = 70000`` in the file.
+    ``names`` maps a key to what the user typed (e.g. ``{"port": "--port"}``) for the message.
+    """
+    current = getattr(settings, section)
+    merged = {**current.model_dump(), **{k: v for k, v in values.items() if v is not None}}
+    try:
+        new = type(current).model_validate(merged)
+    except ValidationError as err:
+        msgs = []
+        for e in err.errors():
+            key = ".".join(str(p) for p in e["loc"])
+            where = (names or {}).get(key, f"[{section}] {key}")
+            msgs.append(f"{where} {e.get('input')!r}: {e['msg']}")
+        raise ConfigError("; ".join(msgs)) from None
+    return settings.model_copy(update={section: new})

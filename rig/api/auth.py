@@ -18,13 +18,15 @@ import time
 
 from fastapi import HTTPException, Request
 
+from rig.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 
 class TokenGuard:
     def __init__(self, token: str, lifetime_s: float | None = None, clock=time.monotonic):
         if not token or len(token) < 8:
-            raise ValueError("the API token must be at least 8 characters (set RIG_API_TOKEN or [service] api_token)")
+            raise ConfigError("the API token must be at least 8 characters (set RIG_API_TOKEN or [service] api_token)")
         if lifetime_s is not None and not lifetime_s > 0:
             lifetime_s = None  # 0 = never expires
         self.lifetime_s = lifetime_s

@@ -69,14 +69,23 @@ def _serve(app, host: str, port: int, on_started=None) -> None:
     server.run()
 
 
+SERVE_OPTIONS = {"host": "--host", "port": "--port", "database": "--db", "export_dir": "--export-dir"}
+
+
 def _settings(args):
-    from rig.settings import load_settings
+    from rig.settings import load_settings, with_overrides
 
     settings = load_settings(args.config)
-    svc = settings.service.model_copy(update={k: v for k, v in {
+    settings = with_overrides(settings, "service", {
         "host": args.host, "port": args.port, "database": args.db, "export_dir": args.export_dir,
-    }.items() if v is not None})
-    return settings.model_copy(update={"service": svc})
+    }, SERVE_OPTIONS)
+    if args.plc:
+        host, _, port = args.plc.rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"--plc {args.plc!r} must be HOST:PORT")
+        settings = with_overrides(settings, "plc", {"host": host, "port": int(port)},
+                                  {"host": f"--plc {args.plc!r}: host", "port": f"--plc {args.plc!r}: port"})
+    return settings
 
 
 def cmd_serve(args) -> int:
@@ -87,11 +96,6 @@ def cmd_serve(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings(args)
-    if args.plc:
-        host, _, port = args.plc.rpartition(":")
-        if not host or not port.isdigit():
-            raise ConfigError(f"--plc {args.plc!r} must be HOST:PORT")
-        settings = settings.model_copy(update={"plc": settings.plc.model_copy(update={"host": host, "port": int(port)})})
     token = settings.token()
     if not token:
         raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")

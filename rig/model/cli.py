@@ -9,6 +9,7 @@ from rig.errors import ConfigError
 from rig.model.metrics import point_metrics
 from rig.model.params import load_params
 from rig.model.simulate import Mode, run_spec, simulate_batch
+from rig.model.table import SETTLING_PERIODS
 
 
 def parse_assignments(items: list[str] | None) -> dict[str, float]:
@@ -33,7 +34,14 @@ def _harmonics_row(h) -> dict:
     }
 
 
+# The service's sweeps allow the same (rig.sweep.request); more would only fill memory.
+MAX_PERIODS = 200
+
+
 def cmd_simulate(args) -> int:
+    if not SETTLING_PERIODS < args.periods <= MAX_PERIODS:
+        raise ConfigError(f"--periods {args.periods} must be {SETTLING_PERIODS + 1}..{MAX_PERIODS} "
+                          f"({SETTLING_PERIODS} of them settle)")
     params = load_params(args.config, parse_assignments(args.set))
     modes = [Mode(args.valves)] if args.valves else list(Mode)
     specs = [run_spec(params, args.frequency, args.command, m, args.periods) for m in modes]

@@ -6,6 +6,7 @@ The emulator is test equipment, not part of the service; it ships in the package
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -23,6 +24,17 @@ def parse_effect(text: str) -> tuple[str, float]:
     except ValueError:
         raise ConfigError(f"--effect {text!r}: {value.strip()!r} is not a number") from None
     return canonical_name(name), number
+
+
+def check_port(port: int, option: str, allow_zero: bool = False) -> None:
+    low = 0 if allow_zero else 1
+    if not low <= port <= 65535:
+        raise ConfigError(f"{option} {port} must be {low}..65535" + (" (0: a free one)" if allow_zero else ""))
+
+
+def check_seed(seed: int) -> None:
+    if not 0 <= seed < 2**63:
+        raise ConfigError(f"--seed {seed} must be a whole number from 0 to 2**63 - 1")
 
 
 def register(subparsers) -> None:
@@ -47,8 +59,10 @@ def run(args) -> int:
     from rig.sim.emulator import EmulatedPlc
 
     effects = dict(parse_effect(e) for e in args.effect)
-    if not 0 < args.port < 65536:
-        raise ConfigError(f"--port {args.port} must be 1..65535")
+    if not (math.isfinite(args.time_scale) and args.time_scale >= 0):
+        raise ConfigError(f"--time-scale {args.time_scale!r} must be 0 (as fast as possible) or a positive number")
+    check_seed(args.seed)
+    check_port(args.port, "--port")
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
         time_scale=args.time_scale, seed=args.seed,

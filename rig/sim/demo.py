@@ -21,53 +21,60 @@ def cmd_demo(args) -> int:
     from rig.api.auth import TokenGuard
     from rig.model.params import load_params
     from rig.api.cli import _serve, build_service
-    from rig.sim.cli import parse_effect
+    from rig.sim.cli import check_port, check_seed, parse_effect
     from rig.sim.emulator import EmulatedPlc
-    from rig.settings import load_settings
+    from rig.settings import load_settings, with_overrides
     from rig.sweep.plc_driver import PlcDriver
     from rig.sweep.request import SweepRequest
 
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # Every argument is checked before anything starts, so a bad one is a one-line error
+    # and leaves no emulator or server behind.
     data = Path(args.data)
+    effects = dict(parse_effect(e) for e in args.effect)
+    check_port(args.plc_port, "--plc-port", allow_zero=True)
+    check_seed(args.seed)
+    base = load_settings(args.config)
+    settings = with_overrides(base, "service", {
+        "host": args.host, "port": args.port, "database": str(data / "demo.db"),
+        "export_dir": str(data / "exports"), "export_root": str(data / "sweeps"),
+    }, {"host": "--host", "port": "--port", "database": "--data", "export_dir": "--data", "export_root": "--data"})
+    params = load_params(args.config)
+    token = args.token or secrets.token_urlsafe(18)
+    guard = TokenGuard(token, settings.service.token_lifetime_s)  # ConfigError for a short --token
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     exports = data / "exports"
     exports.mkdir(parents=True, exist_ok=True)
-    token = args.token or secrets.token_urlsafe(18)
-    effects = dict(parse_effect(e) for e in args.effect)
     emulator = EmulatedPlc(port=args.plc_port, export_dir=exports, effects=effects,
-                                   time_scale=0.0 if args.fast else 1.0, seed=args.seed)
+                           time_scale=0.0 if args.fast else 1.0, seed=args.seed)
     try:
         emulator.start()
     except Exception as err:
         raise ConfigError(f"cannot start the emulated PLC on 127.0.0.1:{args.plc_port}: {err}") from err
-    base = load_settings(args.config)
-    settings = base.model_copy(update={
-        "plc": base.plc.model_copy(update={"host": "127.0.0.1", "port": emulator.port}),
-        "service": base.service.model_copy(update={
-            "host": args.host, "port": args.port, "database": str(data / "demo.db"),
-            "export_dir": str(exports), "export_root": str(data / "sweeps"),
-        }),
-    })
-    service = build_service(settings, load_params(args.config), PlcDriver(settings.plc))
-    app = create_app(service, TokenGuard(token, settings.service.token_lifetime_s))
-    url = f"http://{args.host}:{args.port}/"
-
-    def started():
-        print(f"\nEHES rig demo: emulated PLC on 127.0.0.1:{emulator.port} "
-              f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
-        print(f"  dashboard:  {url}", flush=True)
-        print(f"  API token:  {token}", flush=True)
-        if effects:
-            print(f"  hidden effect in the emulated rig: {effects}", flush=True)
-        if not args.fast:
-            req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
-            sid = service.start_sweep(req)
-            print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
-        print("  Ctrl-C stops the demo.", flush=True)
-
+    service = None
     try:
+        settings = with_overrides(settings, "plc", {"host": "127.0.0.1", "port": emulator.port})
+        service = build_service(settings, params, PlcDriver(settings.plc))
+        app = create_app(service, guard)
+        url = f"http://{args.host}:{args.port}/"
+
+        def started():
+            print(f"\nEHES rig demo: emulated PLC on 127.0.0.1:{emulator.port} "
+                  f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
+            print(f"  dashboard:  {url}", flush=True)
+            print(f"  API token:  {token}", flush=True)
+            if effects:
+                print(f"  hidden effect in the emulated rig: {effects}", flush=True)
+            if not args.fast:
+                req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
+                sid = service.start_sweep(req)
+                print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
+            print("  Ctrl-C stops the demo.", flush=True)
+
         _serve(app, args.host, args.port, on_started=started)
     finally:
-        service.close()
+        if service is not None:
+            service.close()
         emulator.stop()
     return 0
 
