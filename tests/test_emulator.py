@@ -260,6 +260,16 @@ def _scl_offsets(block: str) -> dict[str, int]:
     return {m.group(1): int(m.group(2)) for m in re.finditer(r"^\s*(\w+)\s*:\s*\w+;\s*//\s*DB[WD](\d+)", body, re.M)}
 
 
+def _scl_constants() -> dict[str, int]:
+    """Every ``NAME := literal;`` of the SCL's CONST sections (decimal, 16#, W#16#, DW#16#)."""
+    out: dict[str, int] = {}
+    for block in re.findall(r"^CONST\n(.*?)^END_CONST", SCL.read_text(), re.S | re.M):
+        for name, lit in re.findall(r"\b([A-Z][A-Z0-9_]+) := ((?:D?W#)?16#[0-9A-F]+|\d+);", block):
+            value = int(lit.split("#")[-1], 16) if "#" in lit else int(lit)
+            assert out.setdefault(name, value) == value, f"{name} has two values in the SCL"
+    return out
+
+
 def test_scl_declares_the_interface_offsets_and_constants():
     ctl = _scl_offsets(f"DB{I.DB_CONTROL}")
     assert ctl == {"Command": I.CTL_COMMAND, "CommandSeq": I.CTL_COMMAND_SEQ, "Estop": I.CTL_ESTOP,
@@ -270,24 +280,40 @@ def test_scl_declares_the_interface_offsets_and_constants():
              "CycleCount": "CYCLE_COUNT", "RunId": "RUN_ID", "SampleIndex": "SAMPLE_INDEX", "RunSamples": "RUN_SAMPLES",
              "Checksum1": "CHECKSUM1", "Checksum2": "CHECKSUM2", "ChecksumLength": "CHECKSUM_LENGTH", "Flags": "FLAGS",
              "CpuMode": "CPU_MODE", "Out1": "OUT1", "Out2": "OUT2", "ValveMask": "VALVE_MASK",
-             "TableLength": "TABLE_LENGTH", "HeartbeatSeen": "HEARTBEAT_SEEN"}
+             "TableLength": "TABLE_LENGTH", "HeartbeatSeen": "HEARTBEAT_SEEN", "Overruns": "OVERRUNS",
+             "ProgramVersion": "PROGRAM_VERSION", "Magic": "MAGIC"}
     assert st == {k: getattr(I, f"ST_{v}") for k, v in names.items()}
+    assert max(st.values()) + 4 == I.STATUS_SIZE  # the last field is the DWORD Magic
     text = SCL.read_text()
-    const = {m.group(1): int(m.group(2).replace("16#", ""), 16 if "16#" in m.group(2) else 10)
-             for m in re.finditer(r"\b([A-Z][A-Z0-9_]+) := (16#[0-9A-F]+|\d+);", text)}
+    db102 = re.search(r"DATA_BLOCK DB102\b.*?END_DATA_BLOCK", text, re.S).group(0)
+    assert f"ProgramVersion := {I.PROGRAM_VERSION};" in db102  # the DB's initial values carry the signature
+    assert f"Magic := DW#16#{I.PROGRAM_MAGIC:08X};" in db102
+    const = _scl_constants()
     for st_ in State:
         assert const[f"S_{st_.name}"] == st_.value
     for f in Fault:
         if f is not Fault.INTERNAL:
             assert const[f"F_{f.name}"] == f.value
+    assert "F_INTERNAL" not in const  # the emulator's own failure code is not the program's
     for r in CommandResult:
         assert const[f"R_{r.name}"] == r.value
     for c in I.Command:
         assert const[f"C_{c.name}"] == c.value
-    assert const["WATCHDOG_MS"] == I.WATCHDOG_TIMEOUT_S * 1000
-    assert const["CHECKSUM_WORDS"] == I.CHECKSUM_WORDS_PER_CYCLE
-    assert const["HOMING_MIN"] == I.HOMING_MIN_CYCLES
-    assert const["MAX_TABLE"] == 2000 and const["ADLER_MOD"] == 65521
+    expected = {
+        "PROGRAM_VERSION": I.PROGRAM_VERSION, "MAGIC": I.PROGRAM_MAGIC,
+        "WATCHDOG_MS": I.WATCHDOG_MS, "CHECKSUM_WORDS": I.CHECKSUM_WORDS_PER_PASS,
+        "HOMING_MIN": I.HOMING_MIN_CYCLES, "HOMING_MAX": I.HOMING_MAX_CYCLES,
+        "HOMING_CENTRED": I.HOMING_CENTRED_CYCLES, "HOMING_TOL": I.HOMING_TOL_COUNTS,
+        "HOMING_GAIN": I.HOMING_GAIN, "HOMING_CLAMP": I.HOMING_CLAMP_COUNTS,
+        "TRIGGER_CYCLES": I.TRIGGER_CYCLES, "AI_OVERFLOW": I.AI_OVERFLOW, "AI_UNDERFLOW": I.AI_UNDERFLOW & 0xFFFF,
+        "MAX_TABLE": I.MAX_TABLE_SAMPLES, "ADLER_MOD": 65521,
+    }
+    assert {k: const.get(k) for k in expected} == expected
+    assert I.WATCHDOG_MS == I.WATCHDOG_TIMEOUT_S * 1000
+    assert I.HOMING_CLAMP_COUNTS == round(27648 / 10)  # 1 V
+    assert "OB35" in text and "ORGANIZATION_BLOCK OB80" in text and "ORGANIZATION_BLOCK OB1 " in text
+    for ob in ("OB85", "OB86", "OB121", "OB122"):  # decided: not loaded, the CPU stops (docs/plc-interface.md)
+        assert f"ORGANIZATION_BLOCK {ob}" not in text
 
 
 def test_checksum_is_the_byte_wise_adler32_the_scl_computes():

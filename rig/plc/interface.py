@@ -31,8 +31,21 @@ CPU_PDU_BYTES = 240  # what a CPU 314 negotiates
 CYCLE_S = 1e-3  # OB35 period, T_s
 HEARTBEAT_PERIOD_S = 0.100  # host increments the heartbeat this often
 WATCHDOG_TIMEOUT_S = 0.500  # PLC trips when the heartbeat is unchanged for longer
-CHECKSUM_WORDS_PER_CYCLE = 32  # per table: the PLC spreads the checksum over cycles
+TICK_MODULUS_MS = 2**31  # SFC64 TIME_TCK counts 0..2**31-1 ms, then wraps to 0
+TICK_RESOLUTION_MS = 10  # TIME_TCK resolution on most S7-300 CPUs: the watchdog trips after 500..510 ms
+WATCHDOG_MS = 500  # WATCHDOG_TIMEOUT_S as the SCL's integer constant
+CHECKSUM_WORDS_PER_PASS = 64  # per table and OB1 cycle: the checksum engine runs in OB1, not in OB35
+EMULATED_CHECKSUM_WORDS_PER_CYCLE = 32  # the twin's assumption for the OB1 engine's rate (per table and ms)
 HOMING_MIN_CYCLES = 100  # homing lasts at least this long (and until the checksums are done)
+HOMING_MAX_CYCLES = 10000  # then Fault.HOMING_TIMEOUT
+HOMING_CENTRED_CYCLES = 50  # consecutive cycles within HOMING_TOL_COUNTS before the run may start
+HOMING_TOL_COUNTS = 277  # of the position transducer (about 0.5 mm)
+HOMING_GAIN = 4  # P controller on valve 1: out = -HOMING_GAIN * position, computed in DINT
+HOMING_CLAMP_COUNTS = 2765  # |out| <= 1 V while homing
+TRIGGER_CYCLES = 10  # the VIBXPERT trigger (Q4.0) is held high for the first 10 ms of a run
+AI_OVERFLOW = 0x7FFF  # SM331: value beyond the measuring range
+AI_UNDERFLOW = -0x8000  # SM331: below it, or wire break (8000H as an INT)
+POSITION_FULL_SCALE_COUNTS = 27648  # the position transducer: +-27648 counts = +-stroke/2
 
 # --- data blocks -------------------------------------------------------------
 DB_CONTROL = 100
@@ -74,9 +87,16 @@ ST_OUT2 = 40  # INT  counts on SM332 channel 1 (valve 2) this cycle
 ST_VALVE_MASK = 42  # INT  accepted valve mask
 ST_TABLE_LENGTH = 44  # INT  accepted table length
 ST_HEARTBEAT_SEEN = 46  # INT  last heartbeat value the PLC saw
-STATUS_SIZE = 48
+ST_OVERRUNS = 48  # INT  OB80 (time error) calls, saturating at 32767
+ST_PROGRAM_VERSION = 50  # INT  PROGRAM_VERSION of the program that writes this DB
+ST_MAGIC = 52  # DWORD PROGRAM_MAGIC
+STATUS_SIZE = 56
 
-_STATUS_FMT = ">hhhhiiiiIIhhhhhhhh"
+# The program signature: the client writes nothing to a PLC whose DB102 does not carry both.
+PROGRAM_VERSION = 2
+PROGRAM_MAGIC = 0x45484553  # 'EHES'
+
+_STATUS_FMT = ">hhhhiiiiIIhhhhhhhhhhI"
 assert struct.calcsize(_STATUS_FMT) == STATUS_SIZE
 
 
@@ -107,7 +127,9 @@ class Fault(IntEnum):
     CPU_RESTART = 4  # the CPU went through STOP while homing or running
     HOMING_TIMEOUT = 5
     END_STOP = 6  # a limit switch: the piston reached the end of stroke
-    INTERNAL = 7
+    INTERNAL = 7  # the emulator's own failure; the SCL has no such code
+    SENSOR = 8  # the position transducer reads SM331 overflow 7FFFH or underflow/wire break 8000H
+    OVERRUN = 9  # OB80: OB35 overran its 1 ms cycle, so the run's timing is not what was asked
 
 
 FAULT_TEXT = {
@@ -119,6 +141,8 @@ FAULT_TEXT = {
     Fault.HOMING_TIMEOUT: "homing did not centre the piston in time",
     Fault.END_STOP: "end stop reached: the piston hit the end of stroke",
     Fault.INTERNAL: "internal PLC program error",
+    Fault.SENSOR: "position transducer out of range or wire break (SM331 7FFFH/8000H)",
+    Fault.OVERRUN: "the PLC's 1 ms cycle overran (OB80); the run's timing cannot be trusted",
 }
 
 
@@ -210,6 +234,9 @@ class StatusBlock:
     valve_mask: int
     table_length: int
     heartbeat_seen: int
+    overruns: int = 0
+    program_version: int = PROGRAM_VERSION
+    magic: int = PROGRAM_MAGIC
 
     @property
     def watchdog_tripped(self) -> bool:
@@ -254,6 +281,9 @@ def decode_status(raw: bytes) -> StatusBlock:
         valve_mask=v[15],
         table_length=v[16],
         heartbeat_seen=v[17],
+        overruns=v[18],
+        program_version=v[19],
+        magic=v[20],
     )
 
 
@@ -268,6 +298,7 @@ def encode_status(s: StatusBlock) -> bytes:
         int(s.state), int(s.fault), s.command_ack, int(s.command_result), wrap_dint(s.cycle_count),
         wrap_dint(s.run_id), s.sample_index, s.run_samples, s.checksum1, s.checksum2, s.checksum_length, int(s.flags),
         s.cpu_mode_word, s.out1, s.out2, s.valve_mask, s.table_length, s.heartbeat_seen,
+        s.overruns, s.program_version, s.magic,
     )
 
 

@@ -51,7 +51,7 @@ from rig.plc import interface as I
 from rig.plc.interface import Fault, State
 from rig.vibxpert.record import ExportRecord
 from rig.vibxpert.writer import write_export
-from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, PlcProgram
+from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, Inputs, PlcProgram
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +180,9 @@ class EmulatedPlc:
         time_scale: float = 0.0,
         seed: int = 0,
         homing_cycles: int = I.HOMING_MIN_CYCLES,
+        checksum_words_per_cycle: int = I.EMULATED_CHECKSUM_WORDS_PER_CYCLE,
+        tick_offset_ms: int = 0,
+        tick_resolution_ms: int = I.TICK_RESOLUTION_MS,
         substeps: int = 32,
         max_chunk: int = 50,
         noise: bool = True,
@@ -206,7 +209,15 @@ class EmulatedPlc:
         self.stepper = RigStepper(self.params, substeps=substeps)
         self.stepper.advance([0], [0])  # load the compiled kernel now, not in the first run's first cycle
         self.stepper.reset()
-        self.program = PlcProgram(homing_cycles=homing_cycles)
+        self.program = PlcProgram(homing_cycles=homing_cycles, checksum_words_per_cycle=checksum_words_per_cycle)
+        # SFC64 TIME_TCK: wall-clock ms modulo 2**31, restarting at 0 (+ the offset) after a warm restart
+        self.tick_offset_ms = int(tick_offset_ms)
+        self.tick_resolution_ms = max(1, int(tick_resolution_ms))
+        self._tick_epoch = time.monotonic()
+        # what OB35 reads from the modules, and test hooks to make them lie
+        self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
+        self.end_stop_open = False  # a limit switch opened (I0.0/I0.1)
+        self.overruns = 0  # DB103.Overruns, as OB80 would count them (inject_overrun())
         self.program.run_id = self._first_run_id() - 1
         # the three DBs: retentive, they survive kill()/restart()
         self._ctrl = bytearray(I.CONTROL_SIZE)
@@ -307,6 +318,35 @@ class EmulatedPlc:
             return "OFF"
         return "RUN" if self.server.cpu_state == CPUState.RUN else "STOP"
 
+    def tick(self) -> int:
+        """TIME_TCK now: ms since the last warm restart (+ tick_offset_ms), at its resolution, modulo 2**31."""
+        ms = self.tick_offset_ms + int((time.monotonic() - self._tick_epoch) * 1000)
+        return (ms - ms % self.tick_resolution_ms) % I.TICK_MODULUS_MS
+
+    def position_counts(self) -> int:
+        """PIW260 as the SM331 reads the model's piston position (+-27648 = +-stroke/2)."""
+        if self.position_override is not None:
+            return int(self.position_override)
+        x = float(self.stepper.state[0]) / (0.5 * self.params.stroke) * I.POSITION_FULL_SCALE_COUNTS
+        if not math.isfinite(x) or x > 32511:  # beyond the SM331's overrange: overflow code
+            return I.AI_OVERFLOW
+        if x < -32512:
+            return I.AI_UNDERFLOW
+        return int(round(x))
+
+    def inputs(self) -> Inputs:
+        return Inputs(self.position_counts(), not self.end_stop_open, self.overruns)
+
+    def inject_overrun(self) -> None:
+        """What OB80 does when OB35 overruns its 1 ms (the emulator itself never overruns)."""
+        self.overruns = min(self.overruns + 1, 32767)
+        self._ctrl_event.set()
+
+    @property
+    def trigger(self) -> bool:
+        """Q4.0, the VIBXPERT trigger, after the last cycle played."""
+        return self.program.trigger
+
     @property
     def outputs(self) -> tuple[int, int]:
         """Counts on the two SM332 channels now."""
@@ -399,8 +439,9 @@ class EmulatedPlc:
                 self._ctrl_event.clear()
                 continue
             if not was_running:  # OB100
+                self._tick_epoch = time.monotonic()  # TIME_TCK restarts at 0
                 with self._ctrl_lock:
-                    events = self.program.startup(Control.decode(bytes(self._ctrl)), time.monotonic())
+                    events = self.program.startup(Control.decode(bytes(self._ctrl)), self.tick(), self.inputs())
                 self._handle_events(events)
                 self._write_status()
                 was_running = True
@@ -432,7 +473,7 @@ class EmulatedPlc:
         prog = self.program
         with self._ctrl_lock:
             ctrl = Control.decode(bytes(self._ctrl))
-            events = prog.begin_cycle(ctrl, time.monotonic(), self._read_tables)
+            events = prog.begin_cycle(ctrl, self.tick(), self._read_tables, self.inputs())
             k = prog.cycles_available(n)
             first = prog.cycle_count
             self._next_ctrl_cycle = first + k
@@ -452,12 +493,25 @@ class EmulatedPlc:
             except SimulationError as err:
                 log.warning("emulated rig: %s", err)
                 fault = Fault.END_STOP
+        elif prog.state == State.HOMING:  # k == 1: valve 1 follows the P controller on the model's position
+            u1 = np.array([prog.homing_output], np.int16)
+            u2 = np.zeros(1, np.int16)
+            try:
+                self.stepper.advance(u1, u2)
+                fault = None
+            except SimulationError as err:
+                log.warning("emulated rig while homing: %s", err)
+                fault = Fault.END_STOP
         else:
             u1 = u2 = np.zeros(k, np.int16)
             fault = None
-        prog.end_cycles(k, u1[-1], u2[-1])
+        prog.end_cycles(k, u1[-1], u2[-1], self._read_tables)
         if fault is not None:
+            # the piston crossed the end of stroke inside this step: the limit switch. The model
+            # cannot go on from there, so the emulator puts it back at the centre (an operator's job
+            # on the real rig, where homing refuses to start on an open limit switch).
             self._handle_events(prog.raise_fault(fault))
+            self.stepper.reset()
         self._trace_add(first, u1, u2)
         self._write_status()
         with self._cond:

@@ -1,17 +1,27 @@
 """The PLC program's state machine, as pure logic (no sockets, no model).
 
-This is the Python twin of ``rig/plc/s7/ehes_rig.scl`` (FB "EhesRig" in
-OB35); both follow ``docs/plc-interface.md``. One call of ``begin_cycle``
-is the part of an OB35 cycle that reads the control DB and decides; the
-emulator then plays ``cycles_available`` cycles in which nothing can change
-(outputs from the table, or 0) and calls ``end_cycles``. With n = 1 this is
-exactly one OB35 cycle; larger n is the emulator's fast path.
+This is the Python twin of ``rig/plc/s7/ehes_rig.scl``: FB "EhesRig" in
+OB35 and OB100, and the checksum engine FB101 in OB1. Both follow
+``docs/plc-interface.md``; the sections below carry the SCL's step numbers.
+
+One call of ``begin_cycle`` is the part of an OB35 cycle that reads the
+control DB and the inputs and decides (steps 1 to 5, and step 6 while
+homing); the emulator then plays ``cycles_available`` cycles in which nothing
+can change (outputs from the table, or 0) and calls ``end_cycles``. With n = 1
+this is exactly one OB35 cycle; larger n is the emulator's fast path. Homing
+is always played cycle by cycle, because its output follows the position.
+
+``tick`` is SFC64 TIME_TCK: integer milliseconds modulo 2**31.
+
+The OB1 engine's speed on the real CPU is whatever time OB35 leaves; the twin
+assumes ``checksum_words_per_cycle`` words of each table per 1 ms cycle.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -42,19 +52,92 @@ class Control:
         return self.estop != 0 or bool(self.command & Command.ESTOP)
 
 
+@dataclass(frozen=True)
+class Inputs:
+    """What OB35 reads from the modules: PIW260 as an INT and the end stops (PIB0, NC contacts)."""
+
+    position: int = 0
+    end_stop_ok: bool = True
+    overruns: int = 0  # DB103.Overruns, counted by OB80
+
+
 # Events the emulator acts on
 RUN_STARTED = "run_started"  # first RUNNING cycle follows: centre the model, trigger the VIBXPERT
 RUN_DONE = "run_done"  # the run played all its samples
 RUN_ABORTED = "run_aborted"  # homing or running ended early (stop, e-stop, watchdog, fault)
 
+# What the checksum job is for (FB100's CsJob)
+JOB_NONE, JOB_VERIFY, JOB_HOMING = 0, 1, 2
+
 TableReader = Callable[[int], tuple[bytes, bytes]]  # length -> raw bytes of table 1 and table 2
+
+
+def tick_age(now: int, then: int) -> int:
+    """``now - then`` in TIME_TCK milliseconds, modulo 2**31 as the SCL takes it (TIME_TCK wraps)."""
+    return (int(now) - int(then)) % I.TICK_MODULUS_MS
+
+
+class ChecksumEngine:
+    """FB101 in OB1: Adler-32 of both tables, a bounded number of words per pass, with DB103's handshake."""
+
+    def __init__(self, words_per_cycle: int):
+        self.words_per_cycle = int(words_per_cycle)
+        self.req_seq = 0  # DB103
+        self.req_len = 0
+        self.done_seq = 0
+        self.done_len = 0
+        self.cs1 = 0
+        self.cs2 = 0
+        self._seq = 0  # DB111
+        self._len = 0
+        self._idx = 0
+        self._a1 = 1
+        self._a2 = 1
+        self._busy = False
+
+    def request(self, seq: int, length: int) -> None:
+        """FB100's side: DoneSeq := 0, ReqLen, then ReqSeq."""
+        self.done_seq = 0
+        self.req_len = int(length)
+        self.req_seq = int(seq)
+
+    def cycles_left(self) -> int:
+        """OB35 cycles until the current request is published (0 if nothing is being summed)."""
+        if self.req_seq != self._seq:
+            return math.ceil(max(0, min(self.req_len, MAX_TABLE_SAMPLES)) / self.words_per_cycle) or 1
+        if not self._busy:
+            return 0
+        return math.ceil((self._len - self._idx) / self.words_per_cycle) or 1
+
+    def run(self, cycles: int, tables: TableReader) -> None:
+        """The OB1 passes that fit into ``cycles`` OB35 cycles; the tables are read as the engine goes."""
+        if self.req_seq != self._seq:
+            self._seq = self.req_seq
+            self._len = max(0, min(self.req_len, MAX_TABLE_SAMPLES))
+            self._idx = 0
+            self._a1 = self._a2 = 1
+            self._busy = self._seq != 0
+        if not self._busy:
+            return
+        end = min(self._len, self._idx + max(int(cycles), 1) * self.words_per_cycle)
+        t1, t2 = tables(end)
+        self._a1 = zlib.adler32(t1[2 * self._idx:2 * end], self._a1)
+        self._a2 = zlib.adler32(t2[2 * self._idx:2 * end], self._a2)
+        self._idx = end
+        if self._idx >= self._len:
+            self.cs1, self.cs2 = self._a1 & 0xFFFFFFFF, self._a2 & 0xFFFFFFFF
+            self.done_len = self._len
+            self.done_seq = self._seq
+            self._busy = False
 
 
 class PlcProgram:
     """State of FB EhesRig (its instance DB is retentive, like the DBs)."""
 
-    def __init__(self, homing_cycles: int = I.HOMING_MIN_CYCLES):
+    def __init__(self, homing_cycles: int = I.HOMING_MIN_CYCLES,
+                 checksum_words_per_cycle: int = I.EMULATED_CHECKSUM_WORDS_PER_CYCLE):
         self.homing_cycles = int(homing_cycles)
+        self.engine = ChecksumEngine(checksum_words_per_cycle)
         self.state = State.IDLE
         self.fault = Fault.NONE
         self.command_ack = 0
@@ -71,85 +154,120 @@ class PlcProgram:
         self.heartbeat_ok = False
         self.out1 = 0
         self.out2 = 0
+        self.trigger = False
+        self.homing_output = 0
         self.valve_mask = 0
         self.table_length = 0
         self.expected_checksum = 0
         self.heartbeat_seen = 0
-        self._hb_changed_at = -math.inf
+        self.overruns = 0
+        self._hb_tick = 0
+        self._hb_ever = False
         self._seq_seen = 0
         self._homing_left = 0
-        self._verify_left = 0
-        self._verify_busy = False
+        self._homing_centred = 0
+        self._homing_time = 0
+        self._trigger_left = 0
+        self._job = JOB_NONE
+        self._cs_seq = 0
         self._verify_seq = 0
-        self._verify_length = 0
+        self._overruns_seen = 0
 
     # ------------------------------------------------------------------ OB100
-    def startup(self, ctrl: Control, now: float) -> list[str]:  # noqa: ARG002 - same signature as begin_cycle
+    def startup(self, ctrl: Control, tick: int, inputs: Inputs = Inputs()) -> list[str]:  # noqa: ARG002
         """Warm restart after STOP or power-up: nothing that was moving keeps moving."""
         events = []
         if self.state in (State.HOMING, State.RUNNING):
             self._to_fault(Fault.CPU_RESTART)
             events.append(RUN_ABORTED)
-        self._verify_busy = False
-        self._verify_left = 0
-        self.out1 = self.out2 = 0
+        self._job = JOB_NONE  # an interrupted VERIFY is dropped, never acknowledged
         self.heartbeat_seen = ctrl.heartbeat
         self.heartbeat_ok = False
-        self._hb_changed_at = -math.inf  # no START until the host's heartbeat is seen changing again
+        self._hb_ever = False  # no START until the host's heartbeat is seen changing again
         self._seq_seen = ctrl.command_seq  # commands written during STOP are not executed
+        self._overruns_seen = inputs.overruns
+        self.overruns = inputs.overruns
+        self._trigger_left = 0
+        self.out1 = self.out2 = 0
+        self.trigger = False
         return events
 
     # ------------------------------------------------------------------ OB35
     @property
+    def verify_busy(self) -> bool:
+        return self._job == JOB_VERIFY
+
+    @property
     def busy(self) -> bool:
         """True while cycles do work (homing, running, verifying); else cycles only wait."""
-        return self.state in (State.HOMING, State.RUNNING) or self._verify_busy
+        return self.state in (State.HOMING, State.RUNNING) or self._job == JOB_VERIFY
 
-    def begin_cycle(self, ctrl: Control, now: float, tables: TableReader) -> list[str]:
+    def begin_cycle(self, ctrl: Control, tick: int, tables: TableReader, inputs: Inputs = Inputs()) -> list[str]:  # noqa: ARG002
         events: list[str] = []
-        # 1. heartbeat supervision
+        # 1. heartbeat supervision, the age modulo 2**31 (TIME_TCK wraps)
         if ctrl.heartbeat != self.heartbeat_seen:
             self.heartbeat_seen = ctrl.heartbeat
-            self._hb_changed_at = now
-        self.heartbeat_ok = (now - self._hb_changed_at) <= I.WATCHDOG_TIMEOUT_S
-        # 2. e-stop (level)
+            self._hb_tick = int(tick)
+            self._hb_ever = True
+        self.heartbeat_ok = self._hb_ever and tick_age(tick, self._hb_tick) <= I.WATCHDOG_MS
+        if not self.heartbeat_ok:
+            self._hb_ever = False  # stale stays stale until the heartbeat changes again
+        # 2. e-stop (level), in every state
         self.estop_active = ctrl.estop_requested
-        if self.estop_active and self.state != State.FAULT:
-            if self.state in (State.HOMING, State.RUNNING):
-                events.append(RUN_ABORTED)
-            self._to_fault(Fault.ESTOP)
-        elif self.estop_active and self.fault == Fault.NONE:
-            self.fault = Fault.ESTOP
-        # 3. watchdog: only where outputs may be non-zero
-        if self.state in (State.HOMING, State.RUNNING) and not self.heartbeat_ok:
+        if self.estop_active:
+            self._fault_now(Fault.ESTOP, events)
+        # 3. faults where the outputs may be non-zero
+        moving = self.state in (State.HOMING, State.RUNNING)
+        if moving and not self.heartbeat_ok:
             self.watchdog_tripped = True
-            self._to_fault(Fault.WATCHDOG)
-            events.append(RUN_ABORTED)
-        # 4. phase ends
-        if self.state == State.HOMING and self._homing_left <= 0:
-            t1, t2 = tables(self.table_length)
-            self.checksum1, self.checksum2 = I.checksum_bytes(t1), I.checksum_bytes(t2)
-            self.checksum_length = self.table_length
+            self._fault_now(Fault.WATCHDOG, events)
+        if moving and not inputs.end_stop_ok:
+            self._fault_now(Fault.END_STOP, events)
+        if moving and inputs.position in (I.AI_OVERFLOW, I.AI_UNDERFLOW):
+            self._fault_now(Fault.SENSOR, events)
+        if moving and inputs.overruns != self._overruns_seen:
+            self._fault_now(Fault.OVERRUN, events)
+        self._overruns_seen = self.overruns = inputs.overruns
+        # 4. phase ends; the OB1 engine has published our request when DoneSeq = CsSeq
+        eng = self.engine
+        cs_done = self._job != JOB_NONE and eng.done_seq == self._cs_seq
+        if cs_done:
+            self.checksum1, self.checksum2, self.checksum_length = eng.cs1, eng.cs2, eng.done_len
+        if (self.state == State.HOMING and self._homing_left <= 0 and cs_done
+                and self._homing_centred >= I.HOMING_CENTRED_CYCLES):
+            self._job = JOB_NONE
             if self.checksum1 == self.expected_checksum and self.checksum2 == self.expected_checksum:
                 self.state = State.RUNNING
                 self.sample_index = 0
+                self._trigger_left = I.TRIGGER_CYCLES
                 events.append(RUN_STARTED)
             else:
-                self._to_fault(Fault.CHECKSUM)
-                events.append(RUN_ABORTED)
+                self._fault_now(Fault.CHECKSUM, events)
+        elif self.state == State.HOMING and self._homing_time >= I.HOMING_MAX_CYCLES:
+            self._fault_now(Fault.HOMING_TIMEOUT, events)
         elif self.state == State.RUNNING and self.sample_index >= self.run_samples:
             self.state = State.DONE
             events.append(RUN_DONE)
-        if self._verify_busy and self._verify_left <= 0:
-            t1, t2 = tables(self._verify_length)
-            self.checksum1, self.checksum2 = I.checksum_bytes(t1), I.checksum_bytes(t2)
-            self.checksum_length = self._verify_length
-            self._verify_busy = False
+        if self._job == JOB_VERIFY and cs_done:
+            self._job = JOB_NONE
             self._ack(self._verify_seq, CommandResult.OK)
         # 5. a new command
         if ctrl.command_seq != self._seq_seen:
             self._seq_seen = ctrl.command_seq
             events += self._execute(ctrl)
+        if self._job == JOB_HOMING and self.state != State.HOMING:
+            self._job = JOB_NONE  # homing ended: nobody waits for that checksum pass
+        # 6. while homing, this cycle's output: P controller on valve 1, in DINT, clamped to 1 V
+        if self.state == State.HOMING:
+            u = -I.HOMING_GAIN * int(inputs.position)
+            self.homing_output = max(-I.HOMING_CLAMP_COUNTS, min(I.HOMING_CLAMP_COUNTS, u))
+            self._homing_centred = self._homing_centred + 1 if abs(int(inputs.position)) <= I.HOMING_TOL_COUNTS else 0
+            self._homing_left -= 1
+            self._homing_time += 1
+        else:
+            self.homing_output = 0
+        if self.state != State.RUNNING:
+            self._trigger_left = 0
         return events
 
     def cycles_available(self, n: int) -> int:
@@ -157,27 +275,35 @@ class PlcProgram:
         k = max(int(n), 1)
         if self.state == State.RUNNING:
             k = min(k, self.run_samples - self.sample_index)
+            if self._trigger_left > 0:
+                k = min(k, self._trigger_left)
         elif self.state == State.HOMING:
-            k = min(k, self._homing_left)
-        if self._verify_busy:
-            k = min(k, self._verify_left)
+            k = 1  # its output follows the position cycle by cycle
+        if self._job != JOB_NONE:
+            left = self.engine.cycles_left()
+            if left > 0:
+                k = min(k, left)
         return max(k, 1)
 
-    def end_cycles(self, k: int, out1: int, out2: int) -> None:
+    def end_cycles(self, k: int, out1: int, out2: int, tables: TableReader | None = None) -> None:
+        """``k`` cycles were played with these last outputs; OB1 ran the checksum engine meanwhile."""
         self.cycle_count += k
         if self.state == State.RUNNING:
             self.sample_index += k
-        elif self.state == State.HOMING:
-            self._homing_left -= k
-        if self._verify_busy:
-            self._verify_left -= k
+            self.trigger = self._trigger_left > 0
+            self._trigger_left = max(0, self._trigger_left - k)
+        else:
+            self.trigger = False
+        if tables is not None:
+            self.engine.run(k, tables)
         self.out1, self.out2 = int(out1), int(out2)
 
     def raise_fault(self, fault: Fault) -> list[str]:
-        """A fault detected outside the program logic (limit switch, internal error)."""
+        """A fault detected outside the program logic (the emulator's own failure)."""
         events = [RUN_ABORTED] if self.state in (State.HOMING, State.RUNNING) else []
         self._to_fault(fault)
         self.out1 = self.out2 = 0
+        self.trigger = False
         return events
 
     # ------------------------------------------------------------------ helpers
@@ -186,14 +312,24 @@ class PlcProgram:
         if self.fault == Fault.NONE:
             self.fault = fault
 
+    def _fault_now(self, fault: Fault, events: list[str]) -> None:
+        if self.state in (State.HOMING, State.RUNNING):
+            events.append(RUN_ABORTED)
+        self._to_fault(fault)
+
     def _ack(self, seq: int, result: CommandResult) -> None:
         self.command_ack = seq
         self.command_result = result
 
+    def _new_job(self, job: int, length: int) -> None:
+        self._cs_seq = 1 if self._cs_seq >= 32767 else self._cs_seq + 1
+        self._job = job
+        self.engine.request(self._cs_seq, length)
+
     def _execute(self, ctrl: Control) -> list[str]:
         seq = ctrl.command_seq
         bits = Command(ctrl.command & I.SEQUENCED_COMMANDS)
-        if bin(int(bits)).count("1") != 1:
+        if bits not in (Command.START, Command.STOP, Command.RESET, Command.VERIFY):
             self._ack(seq, CommandResult.BAD_COMMAND)
             return []
         if bits == Command.START:
@@ -216,22 +352,20 @@ class PlcProgram:
                 self.watchdog_tripped = False
                 self._ack(seq, CommandResult.OK)
             return []
-        # VERIFY
-        if self.state in (State.HOMING, State.RUNNING) or self._verify_busy:
+        # VERIFY: acknowledged when the OB1 engine has published the checksums
+        if self.state in (State.HOMING, State.RUNNING) or self._job == JOB_VERIFY:
             self._ack(seq, CommandResult.BAD_STATE)
         elif not 1 <= ctrl.table_length <= MAX_TABLE_SAMPLES:
             self._ack(seq, CommandResult.BAD_TABLE_LENGTH)
         else:
-            self._verify_busy = True
             self._verify_seq = seq
-            self._verify_length = ctrl.table_length
-            self._verify_left = math.ceil(ctrl.table_length / I.CHECKSUM_WORDS_PER_CYCLE)
+            self._new_job(JOB_VERIFY, ctrl.table_length)
         return []
 
     def _start(self, ctrl: Control, seq: int) -> list[str]:
         if ctrl.estop_requested:
             result = CommandResult.ESTOP_ACTIVE
-        elif self.state not in (State.IDLE, State.DONE) or self._verify_busy:
+        elif self.state not in (State.IDLE, State.DONE) or self._job == JOB_VERIFY:
             result = CommandResult.BAD_STATE
         elif not 1 <= ctrl.table_length <= MAX_TABLE_SAMPLES:
             result = CommandResult.BAD_TABLE_LENGTH
@@ -248,7 +382,10 @@ class PlcProgram:
             self.expected_checksum = ctrl.expected_checksum
             self.run_id = I.wrap_dint(self.run_id + 1)
             self.sample_index = 0
-            self._homing_left = max(self.homing_cycles, math.ceil(ctrl.table_length / I.CHECKSUM_WORDS_PER_CYCLE))
+            self._homing_left = self.homing_cycles
+            self._homing_centred = 0
+            self._homing_time = 0
+            self._new_job(JOB_HOMING, ctrl.table_length)
             self.state = State.HOMING
             self._ack(seq, CommandResult.OK)
             return []
@@ -261,7 +398,7 @@ class PlcProgram:
             flags |= StatusFlags.WATCHDOG_TRIPPED
         if self.estop_active:
             flags |= StatusFlags.ESTOP_ACTIVE
-        if self._verify_busy:
+        if self._job == JOB_VERIFY:
             flags |= StatusFlags.VERIFY_BUSY
         if self.heartbeat_ok:
             flags |= StatusFlags.HEARTBEAT_OK
@@ -271,5 +408,6 @@ class PlcProgram:
             run_samples=self.run_samples, checksum1=self.checksum1, checksum2=self.checksum2,
             checksum_length=self.checksum_length, flags=flags, cpu_mode_word=int(I.CpuMode.RUN),
             out1=self.out1, out2=self.out2, valve_mask=self.valve_mask, table_length=self.table_length,
-            heartbeat_seen=self.heartbeat_seen,
+            heartbeat_seen=self.heartbeat_seen, overruns=self.overruns,
+            program_version=I.PROGRAM_VERSION, magic=I.PROGRAM_MAGIC,
         )
