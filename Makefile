@@ -8,10 +8,13 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	# python-snap7 2.x (native snap7) as a foreign S7 server/client for tests/test_plc_identify.py;
+	# it cannot share an environment with 3.x, so it lives in a folder of its own (PYTHONPATH)
+	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/snap7v2 'python-snap7>=2,<3'
 	touch $(STAMP)
 
 # The main job: emulated rig + service on SQLite + dashboard, paper sweep at real time.

@@ -6,6 +6,7 @@ from rig.plc.errors import (
     PlcConnectionError,
     PlcError,
     PlcFault,
+    PlcProgramMismatch,
     PlcProtocolError,
     PlcRunAborted,
     PlcStateError,
@@ -17,7 +18,7 @@ from rig.plc.errors import (
 from rig.plc.interface import CpuMode, Fault, State, StatusBlock
 
 __all__ = [
-    "PlcClient", "UploadResult", "validate_counts", "PlcError", "PlcConnectionError", "PlcProtocolError",
+    "PlcClient", "UploadResult", "validate_counts", "PlcError", "PlcConnectionError", "PlcProgramMismatch", "PlcProtocolError",
     "PlcTimeout", "PlcStopMode", "PlcStateError", "PlcValueError", "PlcVerifyError", "PlcCommandRejected",
     "PlcFault", "PlcRunAborted", "CpuMode", "Fault", "State", "StatusBlock",
 ]

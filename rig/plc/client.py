@@ -14,6 +14,11 @@ Safety rules this client keeps (docs/plc-interface.md, "Host side"):
   reconnect is the e-stop: a run the host lost sight of is never resumed.
 - ``outputs_zero(reason)`` is the one safety path (used on timeouts and
   unexpected errors); it never raises.
+- Nothing is written to a PLC before it is identified (``rig.plc.identify``):
+  the DB sizes and the program signature are read at every (re)connect, the
+  signature again before every heartbeat and every command. On a mismatch
+  the client writes nothing, drops the link with the reason
+  (``program_problem``) and keeps checking, reading only.
 
 The library's own auto-reconnect and heartbeat are not used: they retry
 inside the caller's call (sleeping up to 30 s) and would resume silently.
@@ -34,12 +39,14 @@ from snap7.error import S7ConnectionError, S7Error, S7TimeoutError
 
 from rig.errors import TableError
 from rig.model.table import MAX_TABLE_SAMPLES, volts_to_counts
+from rig.plc import identify
 from rig.plc import interface as I
 from rig.plc.errors import (
     PlcCommandRejected,
     PlcConnectionError,
     PlcError,
     PlcFault,
+    PlcProgramMismatch,
     PlcProtocolError,
     PlcRunAborted,
     PlcStateError,
@@ -171,6 +178,7 @@ class PlcClient:
         self._run_in_flight: int | None = None
         self.last_safety_reason: str | None = None
         self._pdu = I.CPU_PDU_BYTES
+        self._program_problem: str | None = None  # why the PLC is not (or no longer) taken for the rig's
 
     # ------------------------------------------------------------------ connection
     def connect(self, host: str, port: int = I.DEFAULT_PORT, rack: int = I.RACK, slot: int = I.SLOT) -> "PlcClient":
@@ -179,6 +187,7 @@ class PlcClient:
         self.host, self.port, self.rack, self.slot = host, int(port), int(rack), int(slot)
         try:
             self._open_links()
+            self._identify()  # reads only; nothing is written before it passes
         except PlcConnectionError:
             self._close_links()
             raise
@@ -219,6 +228,11 @@ class PlcClient:
         return self._down_reason
 
     @property
+    def program_problem(self) -> str | None:
+        """Why the PLC at the address does not run this program (None: identified, or not checked yet)."""
+        return self._program_problem
+
+    @property
     def pdu_length(self) -> int:
         return self._pdu
 
@@ -251,6 +265,37 @@ class PlcClient:
         self._main.close()
         self._safety.close()
 
+    def _identify(self) -> None:
+        """DB sizes and the program signature, read on the main link; PlcProgramMismatch if they differ."""
+        with self._main.lock:
+            try:
+                problem = identify.program_problem(self._main.cli)
+            except identify.LINK_ERRORS as err:
+                raise PlcConnectionError(f"cannot identify the program of the PLC at {self.host}:{self.port}: {err}") from err
+        self._program_problem = problem
+        if problem is not None:
+            msg = (f"the PLC at {self.host}:{self.port} does not run the EHES rig program: {problem}; "
+                   "nothing was written to it")
+            log.error(msg)
+            raise PlcProgramMismatch(msg, problem)
+
+    def _program_changed(self, problem: str, where: str) -> PlcProgramMismatch:
+        """The signature went wrong on a live link: stop writing, drop the link, re-identify (reading only)."""
+        self._program_problem = problem
+        msg = (f"{where}: the PLC at {self.host}:{self.port} no longer runs the EHES rig program: {problem}; "
+               "nothing more is written to it")
+        log.error(msg)
+        self._up = False
+        self._down_reason = msg
+        self._wake.set()
+        return PlcProgramMismatch(msg, problem)
+
+    def _require_program(self, where: str) -> None:
+        """Read the signature (main link) before a command writes anything."""
+        problem = self._io(self._main, f"{where}: program signature read", identify.signature_problem_of)
+        if problem is not None:
+            raise self._program_changed(problem, where)
+
     def _link_lost(self, err: BaseException, where: str) -> None:
         if self._up:
             log.warning("PLC link lost during %s: %s", where, err)
@@ -263,6 +308,8 @@ class PlcClient:
         if self._closed:
             raise PlcStateError("client is closed; connect() first")
         if not self._up:
+            if self._program_problem is not None:
+                raise PlcProgramMismatch(f"{where}: refused, nothing written: {self._down_reason}", self._program_problem)
             raise PlcConnectionError(
                 f"{where}: no link to the PLC at {self.host}:{self.port} ({self._down_reason}); reconnecting"
             )
@@ -300,7 +347,7 @@ class PlcClient:
                 self._wake.clear()
                 continue
             # link down: a run in flight is lost; try to zero it on whatever still works, then reconnect
-            if self._run_in_flight is not None and self._safety.cli is not None:
+            if self._run_in_flight is not None and self._safety.cli is not None and self._program_problem is None:
                 if self._safety.lock.acquire(timeout=0.005):
                     try:
                         self._write_fast(self._safety.cli, I.DB_CONTROL, I.CTL_ESTOP, bytearray(struct.pack(">h", 1)))
@@ -314,7 +361,9 @@ class PlcClient:
                 break
             try:
                 self._open_links()
+                self._identify()  # reads only, again after every reconnect
             except PlcConnectionError as err:
+                self._close_links()
                 self._down_reason = str(err)
                 self._wake.wait(delay)
                 self._wake.clear()
@@ -332,10 +381,20 @@ class PlcClient:
     def _beat(self) -> None:
         value = self._hb_value % 32767 + 1
         data = bytearray(struct.pack(">h", value))
+
+        def beat(c):
+            problem = identify.signature_problem_of(c)  # the program is still ours: then, and only then, write
+            if problem is None:
+                c.db_write(I.DB_CONTROL, I.CTL_HEARTBEAT, data)
+            return problem
+
         try:
-            self._io(self._safety, "heartbeat", lambda c: c.db_write(I.DB_CONTROL, I.CTL_HEARTBEAT, data))
+            problem = self._io(self._safety, "heartbeat", beat)
         except PlcError as err:
             log.warning("heartbeat not delivered: %s", err)
+            return
+        if problem is not None:
+            self._program_changed(problem, "heartbeat")
             return
         self._hb_value = value
         self._hb_last_ok = time.monotonic()
@@ -353,9 +412,13 @@ class PlcClient:
     def status(self) -> StatusBlock:
         raw = self._io(self._main, "status read", lambda c: c.db_read(I.DB_STATUS, 0, I.STATUS_SIZE))
         try:
-            return I.decode_status(bytes(raw))
+            st = I.decode_status(bytes(raw))
         except ValueError as err:
             raise PlcProtocolError(f"status DB {I.DB_STATUS}: {err}") from err
+        problem = identify.signature_problem(struct.pack(">hI", st.program_version, st.magic))
+        if problem is not None:
+            raise self._program_changed(problem, "status read")
+        return st
 
     def cpu_mode(self) -> CpuMode:
         """RUN/STOP from SZL 0x0424 (the status DB cannot say STOP: the program is not running then)."""
@@ -410,6 +473,7 @@ class PlcClient:
 
     def _command(self, bits: Command, timeout: float | None = None) -> StatusBlock:
         with self._cmd_lock:
+            self._require_program(f"{bits.name} command")
             raw = self._io(self._main, "command sequence read", lambda c: c.db_read(I.DB_CONTROL, I.CTL_COMMAND_SEQ, 2))
             seq = I.next_seq(struct.unpack(">h", bytes(raw))[0])
             word = bytearray(struct.pack(">h", int(bits)))
@@ -548,6 +612,7 @@ class PlcClient:
     def reset(self) -> StatusBlock:
         """Clear the e-stop request and a fault (the PLC refuses while an e-stop is still requested)."""
         with self._cmd_lock:
+            self._require_program("reset")
             raw = self._io(self._main, "e-stop word read", lambda c: c.db_read(I.DB_CONTROL, I.CTL_ESTOP, 2))
             if struct.unpack(">h", bytes(raw))[0] != 0:
                 # never clear an e-stop the program has not seen yet (it is read once per cycle)
@@ -563,6 +628,8 @@ class PlcClient:
         zeroes the outputs in the next cycle) or raises PlcConnectionError
         within about ``estop_budget`` + 5 ms; then the heartbeat is stopped so
         the watchdog zeroes the outputs."""
+        if self._program_problem is not None and not self._up:
+            raise PlcProgramMismatch(f"e-stop: refused, nothing written: {self._down_reason}", self._program_problem)
         data = bytearray(struct.pack(">h", 1))
         errors = []
         for link in (self._safety, self._main):

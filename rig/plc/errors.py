@@ -5,6 +5,9 @@ Each one means something different to the caller:
 - ``PlcConnectionError``: the link is down or broke mid-call; the client is
   reconnecting in the background. A run in flight is lost (the client
   e-stops it on reconnect, the PLC's watchdog zeroes the outputs meanwhile).
+- ``PlcProgramMismatch`` (a ``PlcConnectionError``): the PLC answers, but its
+  DB sizes or its program signature are not this program's. Nothing was
+  written; the client keeps checking, reading only.
 - ``PlcStopMode``: the CPU is in STOP; nothing runs until someone puts it in RUN.
 - ``PlcFault``: the PLC is in its FAULT state (e-stop, watchdog, checksum,
   end stop, ...); its outputs are 0. ``reset()`` clears it.
@@ -28,6 +31,12 @@ class PlcError(RigError):
 
 class PlcConnectionError(PlcError, ConnectionError):
     pass
+
+
+class PlcProgramMismatch(PlcConnectionError):
+    def __init__(self, message: str, reason: str = ""):
+        super().__init__(message)
+        self.reason = reason or message
 
 
 class PlcProtocolError(PlcError):

@@ -92,6 +92,8 @@ ST_PROGRAM_VERSION = 50  # INT  PROGRAM_VERSION of the program that writes this 
 ST_MAGIC = 52  # DWORD PROGRAM_MAGIC
 STATUS_SIZE = 56
 
+DB_SIZES = {DB_CONTROL: CONTROL_SIZE, DB_WAVEFORM: WAVEFORM_SIZE, DB_STATUS: STATUS_SIZE}
+
 # The program signature: the client writes nothing to a PLC whose DB102 does not carry both.
 PROGRAM_VERSION = 2
 PROGRAM_MAGIC = 0x45484553  # 'EHES'

@@ -27,6 +27,7 @@ so an e-stop zeroes the outputs in that very cycle (the budget is 2).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 import queue
@@ -218,6 +219,7 @@ class EmulatedPlc:
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
         self.end_stop_open = False  # a limit switch opened (I0.0/I0.1)
         self.overruns = 0  # DB103.Overruns, as OB80 would count them (inject_overrun())
+        self.signature_override: tuple[int, int] | None = None  # (version, magic): another program's DB102
         self.program.run_id = self._first_run_id() - 1
         # the three DBs: retentive, they survive kill()/restart()
         self._ctrl = bytearray(I.CONTROL_SIZE)
@@ -532,7 +534,11 @@ class EmulatedPlc:
         self.program.out1 = self.program.out2 = 0
 
     def _write_status(self) -> None:
-        raw = I.encode_status(self.program.status_block())
+        block = self.program.status_block()
+        if self.signature_override is not None:
+            version, magic = self.signature_override
+            block = dataclasses.replace(block, program_version=int(version), magic=int(magic))
+        raw = I.encode_status(block)
         srv = self.server
         lock = srv.area_locks.get((S7Area.DB, I.DB_STATUS)) if srv is not None else None
         if lock is None:

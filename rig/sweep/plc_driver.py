@@ -103,7 +103,8 @@ class PlcDriver:
     def status(self) -> dict:
         out = {"address": self.address, "connected": self.client.connected, "pdu": self.client.pdu_length,
                "heartbeat_running": self.client.heartbeat_running, "heartbeat": self.client.heartbeats_sent,
-               "reconnects": self.client.reconnects, "last_error": self.last_error}
+               "reconnects": self.client.reconnects, "last_error": self.last_error,
+               "program_problem": self.client.program_problem}  # not None: a foreign or other-version program
         if not self.client.connected:
             return out
         try:

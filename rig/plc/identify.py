@@ -1,0 +1,83 @@
+"""Is this PLC running the EHES rig program? Read-only checks, before anything is written.
+
+On a plant network a wrong address can point at another machine's PLC. The
+client therefore writes nothing, not even a heartbeat, until the checks here
+pass (docs/plc-interface.md, "Host side"):
+
+1. DB100, DB101 and DB102 exist with exactly the sizes of ``interface``: the
+   last byte of each can be read and the byte after it cannot;
+2. DB102 carries the program signature, ``PROGRAM_MAGIC`` and
+   ``PROGRAM_VERSION`` (``signature_problem``).
+
+Every function here only reads. A link failure is raised as it is (the link
+is down, nothing is known about the program); any other refusal of a read is
+an answer: the DB is not what this program declares.
+"""
+
+from __future__ import annotations
+
+import struct
+
+from snap7.error import S7ConnectionError, S7Error, S7TimeoutError
+
+from rig.plc import interface as I
+
+LINK_ERRORS = (S7ConnectionError, S7TimeoutError, OSError, ConnectionError)
+DB_NAMES = {I.DB_CONTROL: "control", I.DB_WAVEFORM: "waveform", I.DB_STATUS: "status"}
+SIGNATURE_START = I.ST_PROGRAM_VERSION
+SIGNATURE_SIZE = 6  # INT version + DWORD magic
+assert I.ST_MAGIC == SIGNATURE_START + 2
+
+
+def _readable(cli, db: int, start: int) -> bool:
+    try:
+        cli.db_read(db, start, 1)
+    except LINK_ERRORS:
+        raise
+    except (S7Error, RuntimeError, ValueError):
+        return False
+    return True
+
+
+def size_problem(cli, db: int, size: int) -> str | None:
+    name = f"DB{db} ({DB_NAMES.get(db, 'data')} DB)"
+    if not _readable(cli, db, size - 1):
+        return f"{name} is missing or shorter than the {size} bytes this program declares"
+    if _readable(cli, db, size):
+        return f"{name} is longer than the {size} bytes this program declares"
+    return None
+
+
+def signature_problem(raw: bytes) -> str | None:
+    """The reason the 6 signature bytes of DB102 (version INT, magic DWORD) are not this program's."""
+    version, magic = struct.unpack(">hI", bytes(raw[:SIGNATURE_SIZE]))
+    if magic != I.PROGRAM_MAGIC:
+        return (f"DB{I.DB_STATUS} carries no EHES rig program signature (magic {magic:#010x} at byte "
+                f"{I.ST_MAGIC}, expected {I.PROGRAM_MAGIC:#010x})")
+    if version != I.PROGRAM_VERSION:
+        return f"the PLC runs EHES rig program version {version}; this service speaks version {I.PROGRAM_VERSION}"
+    return None
+
+
+def read_signature(cli) -> bytes:
+    return bytes(cli.db_read(I.DB_STATUS, SIGNATURE_START, SIGNATURE_SIZE))
+
+
+def signature_problem_of(cli) -> str | None:
+    """Read the signature and judge it; a refused read is a problem, a broken link is raised."""
+    try:
+        raw = read_signature(cli)
+    except LINK_ERRORS:
+        raise
+    except (S7Error, RuntimeError, ValueError) as err:
+        return f"the program signature in DB{I.DB_STATUS} cannot be read: {err}"
+    return signature_problem(raw)
+
+
+def program_problem(cli) -> str | None:
+    """None if the PLC behind ``cli`` (a connected snap7 client) runs this program, else the reason."""
+    for db in (I.DB_CONTROL, I.DB_WAVEFORM, I.DB_STATUS):
+        problem = size_problem(cli, db, I.DB_SIZES[db])
+        if problem:
+            return problem
+    return signature_problem_of(cli)
