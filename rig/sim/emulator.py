@@ -217,7 +217,8 @@ class EmulatedPlc:
         self._tick_epoch = time.monotonic()
         # what OB35 reads from the modules, and test hooks to make them lie
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
-        self.end_stop_open = False  # a limit switch opened (I0.0/I0.1)
+        self._end_stop_open = False  # a limit switch opened (I0.0/I0.1): the end_stop_open property
+        self.end_stop_changed_cycle = 0  # the first cycle that read the last change of it
         self.overruns = 0  # DB103.Overruns, as OB80 would count them (inject_overrun())
         self.signature_override: tuple[int, int] | None = None  # (version, magic): another program's DB102
         self.program.run_id = self._first_run_id() - 1
@@ -336,8 +337,20 @@ class EmulatedPlc:
             return I.AI_UNDERFLOW
         return int(round(x))
 
+    @property
+    def end_stop_open(self) -> bool:
+        return self._end_stop_open
+
+    @end_stop_open.setter
+    def end_stop_open(self, value: bool) -> None:
+        """Open (True) or close a limit switch; stamped like a control write with the first cycle that reads it."""
+        with self._ctrl_lock:
+            self._end_stop_open = bool(value)
+            self.end_stop_changed_cycle = self._next_ctrl_cycle
+        self._ctrl_event.set()
+
     def inputs(self) -> Inputs:
-        return Inputs(self.position_counts(), not self.end_stop_open, self.overruns)
+        return Inputs(self.position_counts(), not self._end_stop_open, self.overruns)
 
     def inject_overrun(self) -> None:
         """What OB80 does when OB35 overruns its 1 ms (the emulator itself never overruns)."""
