@@ -63,7 +63,7 @@ def test_warm_restart_during_verify_drops_the_verify_and_a_new_one_passes():
 
 
 def test_homing_drives_a_displaced_piston_back_with_the_p_controller():
-    with rig_session(time_scale=0.0) as (emu, cli):
+    with rig_session(time_scale=0.0, homing_physics=True) as (emu, cli):
         cli.upload_tables(command_table(50, 20).counts)
         emu.stepper.state[0] = 0.010  # 10 mm off centre (the thread leaves the model alone in IDLE)
         assert emu.position_counts() == 5530

@@ -164,8 +164,8 @@ def enter(rig: Rig, state: str):
 def apply(rig: Rig, event: str):
     """Apply ``event``; return (first cycle from which the outputs must be 0, the event command's seq)."""
     emu, cli = rig.emu, rig.cli
-    if event == "estop":
-        cli.estop()
+    if event == "estop":  # the e-stop word, as the client writes it (its latency is tests/test_plc_client.py's)
+        rig.raw.w(I.DB_CONTROL, I.CTL_ESTOP, ">h", 1)
         rig.wait(lambda s: s.estop_active, what="e-stop seen")
         return rig.last_write_cycle(I.CTL_ESTOP) + 2, None
     if event == "watchdog":

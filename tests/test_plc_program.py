@@ -288,3 +288,31 @@ def test_warm_restart_while_homing_faults_cpu_restart_and_needs_a_new_heartbeat(
     st = b.prog.status_block()  # OB100 writes the status too
     assert st.state == State.FAULT and st.fault == Fault.CPU_RESTART and not st.flags & StatusFlags.HEARTBEAT_OK
     assert st.magic == I.PROGRAM_MAGIC and st.program_version == I.PROGRAM_VERSION
+
+
+@pytest.mark.parametrize("positions", [[0] * 400, [400] * 60 + [100] * 400, [3000] * 10500])
+def test_chunked_homing_with_a_constant_position_plays_the_same_cycles(positions):
+    """The emulator's fast path (cycles_available(n, inputs_constant=True)) against cycle by cycle."""
+    def run(chunked: bool):
+        b = Bench()
+        b.start()
+        trace = []
+        i = 0
+        while b.prog.state == State.HOMING and i < len(positions):
+            b.inputs = Inputs(position=positions[i])
+            b.beat()  # a live host: only the homing decides here
+            b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+            if b.prog.state != State.HOMING:
+                trace.append((0, b.prog.state))  # the cycle that ended the homing
+                break
+            k = b.prog.cycles_available(50, inputs_constant=True) if chunked else 1
+            k = min(k, next((j for j in range(i + 1, len(positions)) if positions[j] != positions[i]),
+                            len(positions)) - i)  # the emulator chunks only while the position holds
+            out = b.prog.homing_output if b.prog.state == State.HOMING else 0
+            b.prog.end_cycles(k, out, 0, tables)
+            trace += [(out, b.prog.state)] * k
+            b.tick += k
+            i += k
+        return trace, b.prog.state, b.prog.fault
+    fast, exact = run(True), run(False)
+    assert fast == exact and fast[0][-1][1] != State.HOMING  # same cycles, and the homing did end

@@ -184,6 +184,7 @@ class EmulatedPlc:
         checksum_words_per_cycle: int = I.EMULATED_CHECKSUM_WORDS_PER_CYCLE,
         tick_offset_ms: int = 0,
         tick_resolution_ms: int = I.TICK_RESOLUTION_MS,
+        homing_physics: bool = False,
         substeps: int = 32,
         max_chunk: int = 50,
         noise: bool = True,
@@ -215,6 +216,10 @@ class EmulatedPlc:
         self.tick_offset_ms = int(tick_offset_ms)
         self.tick_resolution_ms = max(1, int(tick_resolution_ms))
         self._tick_epoch = time.monotonic()
+        # Homing. False: an ideal homing, the transducer reads the centre while homing and the model
+        # is held (it is reset when the run starts anyway). True: the SCL's P controller drives the
+        # model's valve 1 on the model's position, cycle by cycle (slow; see docs/plc-interface.md).
+        self.homing_physics = bool(homing_physics)
         # what OB35 reads from the modules, and test hooks to make them lie
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
         self._end_stop_open = False  # a limit switch opened (I0.0/I0.1): the end_stop_open property
@@ -330,6 +335,8 @@ class EmulatedPlc:
         """PIW260 as the SM331 reads the model's piston position (+-27648 = +-stroke/2)."""
         if self.position_override is not None:
             return int(self.position_override)
+        if not self.homing_physics and self.program.state != State.RUNNING:
+            return 0  # the ideal homing: outside a run the piston is taken to be where homing puts it
         x = float(self.stepper.state[0]) / (0.5 * self.params.stroke) * I.POSITION_FULL_SCALE_COUNTS
         if not math.isfinite(x) or x > 32511:  # beyond the SM331's overrange: overflow code
             return I.AI_OVERFLOW
@@ -489,7 +496,7 @@ class EmulatedPlc:
         with self._ctrl_lock:
             ctrl = Control.decode(bytes(self._ctrl))
             events = prog.begin_cycle(ctrl, self.tick(), self._read_tables, self.inputs())
-            k = prog.cycles_available(n)
+            k = prog.cycles_available(n, inputs_constant=not self.homing_physics or self.position_override is not None)
             first = prog.cycle_count
             self._next_ctrl_cycle = first + k
         self._handle_events(events)
@@ -508,15 +515,16 @@ class EmulatedPlc:
             except SimulationError as err:
                 log.warning("emulated rig: %s", err)
                 fault = Fault.END_STOP
-        elif prog.state == State.HOMING:  # k == 1: valve 1 follows the P controller on the model's position
-            u1 = np.array([prog.homing_output], np.int16)
-            u2 = np.zeros(1, np.int16)
-            try:
-                self.stepper.advance(u1, u2)
-                fault = None
-            except SimulationError as err:
-                log.warning("emulated rig while homing: %s", err)
-                fault = Fault.END_STOP
+        elif prog.state == State.HOMING:
+            u1 = np.full(k, prog.homing_output, np.int16)
+            u2 = np.zeros(k, np.int16)
+            fault = None
+            if self.homing_physics and self.position_override is None:  # k == 1: the loop closes on the model
+                try:
+                    self.stepper.advance(u1, u2)
+                except SimulationError as err:
+                    log.warning("emulated rig while homing: %s", err)
+                    fault = Fault.END_STOP
         else:
             u1 = u2 = np.zeros(k, np.int16)
             fault = None

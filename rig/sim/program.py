@@ -9,7 +9,9 @@ control DB and the inputs and decides (steps 1 to 5, and step 6 while
 homing); the emulator then plays ``cycles_available`` cycles in which nothing
 can change (outputs from the table, or 0) and calls ``end_cycles``. With n = 1
 this is exactly one OB35 cycle; larger n is the emulator's fast path. Homing
-is always played cycle by cycle, because its output follows the position.
+is played cycle by cycle when its output follows a moving position
+(``inputs_constant=False``); with a constant position it is chunked up to the
+next cycle in which the program could decide, which gives the same cycles.
 
 ``tick`` is SFC64 TIME_TCK: integer milliseconds modulo 2**31.
 
@@ -167,6 +169,7 @@ class PlcProgram:
         self._homing_left = 0
         self._homing_centred = 0
         self._homing_time = 0
+        self._homing_centred_now = False
         self._trigger_left = 0
         self._job = JOB_NONE
         self._cs_seq = 0
@@ -261,7 +264,8 @@ class PlcProgram:
         if self.state == State.HOMING:
             u = -I.HOMING_GAIN * int(inputs.position)
             self.homing_output = max(-I.HOMING_CLAMP_COUNTS, min(I.HOMING_CLAMP_COUNTS, u))
-            self._homing_centred = self._homing_centred + 1 if abs(int(inputs.position)) <= I.HOMING_TOL_COUNTS else 0
+            self._homing_centred_now = abs(int(inputs.position)) <= I.HOMING_TOL_COUNTS
+            self._homing_centred = self._homing_centred + 1 if self._homing_centred_now else 0
             self._homing_left -= 1
             self._homing_time += 1
         else:
@@ -270,15 +274,28 @@ class PlcProgram:
             self._trigger_left = 0
         return events
 
-    def cycles_available(self, n: int) -> int:
-        """How many of the next ``n`` cycles can be played before the program must decide again."""
+    def cycles_available(self, n: int, inputs_constant: bool = False) -> int:
+        """How many of the next ``n`` cycles can be played before the program must decide again.
+
+        While homing that is 1, unless the inputs stay as they are (``inputs_constant``): then up
+        to the first cycle in which a homing condition (minimum, centred count, checksum,
+        timeout) can change."""
         k = max(int(n), 1)
         if self.state == State.RUNNING:
             k = min(k, self.run_samples - self.sample_index)
             if self._trigger_left > 0:
                 k = min(k, self._trigger_left)
         elif self.state == State.HOMING:
-            k = 1  # its output follows the position cycle by cycle
+            if not inputs_constant:
+                return 1
+            horizons = [I.HOMING_MAX_CYCLES - self._homing_time]
+            if self._homing_left > 0:
+                horizons.append(self._homing_left)
+            if self._homing_centred_now and self._homing_centred < I.HOMING_CENTRED_CYCLES:
+                horizons.append(I.HOMING_CENTRED_CYCLES - self._homing_centred)
+            if self._job != JOB_NONE and self.engine.cycles_left() > 0:
+                horizons.append(self.engine.cycles_left() - 1)
+            k = min(k, 1 + max(0, min(horizons)))
         if self._job != JOB_NONE:
             left = self.engine.cycles_left()
             if left > 0:
@@ -294,6 +311,10 @@ class PlcProgram:
             self._trigger_left = max(0, self._trigger_left - k)
         else:
             self.trigger = False
+        if self.state == State.HOMING and k > 1:  # step 6 of the k - 1 further cycles, same position
+            self._homing_centred = self._homing_centred + (k - 1) if self._homing_centred_now else 0
+            self._homing_left -= k - 1
+            self._homing_time += k - 1
         if tables is not None:
             self.engine.run(k, tables)
         self.out1, self.out2 = int(out1), int(out2)
