@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test lint mutate bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,11 +18,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/rig demo
 
-test: $(STAMP)
+test: $(STAMP) lint
 	$(PY) -m pytest -q
+
+# Lint (ruff: pyflakes, statement errors, bugbear) and type-check rig/ (mypy); config in pyproject.toml.
+lint: $(STAMP)
+	$(PY) -m ruff check rig tests bench
+	$(PY) -m mypy
+
+# Mutation testing (slow, not part of `make test`): docs/reliability.md, "Mutation testing".
+mutate: $(STAMP)
+	nice -n 10 $(PY) -m tests.mutation
 
 bench: $(STAMP)
 	$(PY) -m bench
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache mutants

@@ -97,7 +97,7 @@ def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
         assert bias["simulated bias gain"]["y"] == pytest.approx(point["simulated"]["bias_gain"], abs=1e-12)
         assert {t["name"] for t in _traces(page, "plot-gains")} >= {"measured gain_s", "measured gain_d", "simulated gain_d"}
         assert len(page.query_selector_all("#points-table tbody tr")) == 4
-        page.wait_for_function(f"() => document.querySelector('#history-table tbody').textContent.includes('browser test')")
+        page.wait_for_function("() => document.querySelector('#history-table tbody').textContent.includes('browser test')")
         assert page.text_content("#export-last").endswith(".txt")
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "dashboard_finished_sweep.png"), full_page=True)

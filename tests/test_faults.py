@@ -43,7 +43,7 @@ def start_and_reach_point1_running(st):
     r = st.post("/api/sweeps", SWEEP)
     assert r.status_code == 202, r.text
     sid = r.json()["id"]
-    s = st.wait_points_done(sid, 1, timeout=60)
+    st.wait_points_done(sid, 1, timeout=60)
     wait_until(lambda: st.emulator.status().state == State.RUNNING and st.emulator.outputs != (0, 0)
                and st.emulator.status().run_samples == 1600, 30, "point 1 running")
     return sid, next(p for p in st.sweep(sid)["points"] if p["index"] == 0)

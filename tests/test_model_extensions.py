@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.model import Mode, command_table, load_params, run_spec, simulate_batch, simulate_table
+from rig.model import command_table, load_params, run_spec, simulate_batch, simulate_table
 
 BASE = load_params()
 

@@ -57,7 +57,7 @@ def test_emulator_refuses_requests_beyond_the_pdu():
         try:
             assert raw.pdu_length == 240
             raw.pdu_length = 480  # pretend the CPU had negotiated more: the library stops chunking
-            with pytest.raises(Exception):
+            with pytest.raises(Exception):  # noqa: B017 - any refusal; the lines below check nothing was written
                 raw.db_write(I.DB_WAVEFORM, 0, bytearray(400))
             assert emu.server.oversized_requests == 1
             assert bytes(emu._wave[:400]) == bytes(400)

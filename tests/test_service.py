@@ -1,7 +1,6 @@
 """The sweep service over real TCP, real SQLite and the emulator (issue 5)."""
 
 import io
-import json
 import os
 import signal
 import subprocess
@@ -9,7 +8,6 @@ import sys
 import threading
 import time
 import zipfile
-from pathlib import Path
 
 import httpx
 import pytest

@@ -1,6 +1,5 @@
 """POST /api/sweeps/{id}/diagnose on a sweep the service ran against an emulated rig with a hidden effect."""
 
-import pytest
 
 from tests.stack import rig_stack
 

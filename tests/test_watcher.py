@@ -122,9 +122,13 @@ def test_callback_failure_is_reported_not_swallowed(tmp_path):
 def test_rewritten_file_is_processed_again(tmp_path):
     w, clock, got, _, _ = make_watcher(tmp_path, settle=0.0)
     write_export(tmp_path / "a.txt", record(n=100))
-    w.poll_once(); clock.now += 0.1; w.poll_once()
+    w.poll_once()
+    clock.now += 0.1
+    w.poll_once()
     write_export(tmp_path / "a.txt", record(n=300))
-    w.poll_once(); clock.now += 0.1; w.poll_once()
+    w.poll_once()
+    clock.now += 0.1
+    w.poll_once()
     assert [r.values.size for _, r in got] == [100, 300]
 
 

@@ -243,7 +243,9 @@ class PlcClient:
             raise PlcConnectionError(
                 f"cannot connect to the PLC at {self.host}:{self.port} (rack {self.rack}, slot {self.slot}): {err}"
             ) from err
-        self._pdu = min(self._main.cli.pdu_length, self._safety.cli.pdu_length)
+        main, safety = self._main.cli, self._safety.cli
+        assert main is not None and safety is not None  # open() set both or raised
+        self._pdu = min(main.pdu_length, safety.pdu_length)
         if self._pdu < 64:
             raise PlcConnectionError(f"PLC negotiated an unusable PDU of {self._pdu} bytes")
 

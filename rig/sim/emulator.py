@@ -274,6 +274,7 @@ class EmulatedPlc:
         srv.register_area(SrvArea.DB, I.DB_STATUS, self._stat)
         srv.host = self.host
         srv.start(tcp_port=self.port)
+        assert srv.server_socket is not None  # start() bound it or raised
         self.port = srv.server_socket.getsockname()[1]
         self.server = srv
 

@@ -692,7 +692,7 @@ class Store:
             rows = conn.execute(f"SELECT {self._SWEEP_COLS} FROM sweeps ORDER BY id DESC").fetchall()
             counts = conn.execute("SELECT sweep_id, state, count(*) FROM points GROUP BY sweep_id, state").fetchall()
         out = [self._sweep_dict(r) for r in rows]
-        per = {}
+        per: dict[int, dict[str, int]] = {}
         for sid, state, n in counts:
             per.setdefault(sid, {})[state] = n
         for s in out:
