@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 
 from rig.plc.client import PlcClient
+from rig.plc import interface as I
+from rig.plc.interface import Command
 from rig.sim.emulator import EmulatedPlc
+from rig.sim.program import Control
 
 
 def wait_until(predicate, timeout: float = 5.0, interval: float = 0.002, what: str = "condition"):
@@ -35,3 +39,102 @@ def rig_session(tmp_path=None, client: bool = True, **emu_kwargs):
         if cli is not None:
             cli.close()
         emu.stop()
+
+
+# ---------------------------------------------------------------------------- making the PLC disagree
+# Each hook below is a context manager that makes the emulated CPU misbehave in one precise way
+# while it is active, so the client's checks can be shown to catch it (tests/test_plc_upload_checks.py).
+
+
+@contextlib.contextmanager
+def corrupt_table_writes(emu: EmulatedPlc, table_start: int, sample: int, value: int):
+    """S7 writes into the waveform DB land with ``sample`` of the table at ``table_start`` set to ``value``.
+
+    A faulty writer, a bad CP, another host: the DB then holds something other than what was sent."""
+    srv = emu.server
+    if srv is None:
+        raise RuntimeError("emulator is not running")
+    orig = srv._write_to_memory_area
+    offset = table_start + 2 * sample
+
+    def corrupting(area, db, start, data):
+        if db == I.DB_WAVEFORM and start <= offset < start + len(data):
+            data = bytearray(data)
+            data[offset - start:offset - start + 2] = int(value).to_bytes(2, "big", signed=True)
+        return orig(area, db, start, data)
+
+    srv._write_to_memory_area = corrupting  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        srv._write_to_memory_area = orig  # type: ignore[method-assign]
+
+
+@contextlib.contextmanager
+def program_reads_tables(emu: EmulatedPlc, changes: dict[int, dict[int, int]]):
+    """The PLC program sees table 1 and/or 2 with samples changed (``{table: {sample: value}}``).
+
+    S7 reads of the DB still return what the host wrote: the program's view and the DB disagree
+    (a memory fault, a wrong pointer in the SCL). Affects the VERIFY and homing checksums."""
+    orig = emu._read_tables
+
+    def reading(length: int) -> tuple[bytes, bytes]:
+        out = [bytearray(t) for t in orig(length)]
+        for table, samples in changes.items():
+            for i, v in samples.items():
+                if 2 * i + 2 <= len(out[table - 1]):
+                    out[table - 1][2 * i:2 * i + 2] = int(v).to_bytes(2, "big", signed=True)
+        return bytes(out[0]), bytes(out[1])
+
+    emu._read_tables = reading  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        del emu._read_tables  # back to the class's method
+
+
+@contextlib.contextmanager
+def program_reports(emu: EmulatedPlc, **fields):
+    """The status DB the PLC publishes has ``fields`` (StatusBlock names) replaced."""
+    prog = emu.program
+    orig = prog.status_block
+
+    def reporting() -> I.StatusBlock:
+        return dataclasses.replace(orig(), **fields)
+
+    prog.status_block = reporting  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        del prog.status_block
+
+
+@contextlib.contextmanager
+def program_receives(emu: EmulatedPlc, on: Command, /, *, before=None, clock_offset: float = 0.0, **fields):
+    """In the cycle that executes the next new ``on`` command, the program reads the control DB with
+    ``fields`` (``Control`` names) replaced and its clock ``clock_offset`` s ahead; ``before(program)``
+    runs just before that cycle (e.g. a limit switch trips). Once only; later cycles are untouched."""
+    prog = emu.program
+    orig = prog.begin_cycle
+    last_seq = Control.decode(bytes(emu._ctrl)).command_seq
+    fired: list[int] = []
+
+    def cycle(ctrl: Control, now: float, tables):
+        nonlocal last_seq
+        new = ctrl.command_seq != last_seq
+        last_seq = ctrl.command_seq
+        if new and not fired and ctrl.command & on:
+            fired.append(ctrl.command_seq)
+            if before is not None:
+                before(prog)
+            changes = dict(fields)
+            if clock_offset:
+                changes.setdefault("heartbeat", prog.heartbeat_seen)  # no beat seen in this cycle either
+            return orig(dataclasses.replace(ctrl, **changes), now + clock_offset, tables)
+        return orig(ctrl, now, tables)
+
+    prog.begin_cycle = cycle  # type: ignore[method-assign]
+    try:
+        yield fired
+    finally:
+        del prog.begin_cycle
