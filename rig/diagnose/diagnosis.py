@@ -133,6 +133,11 @@ def _reduction(before: float, after: float) -> float:
     return 100.0 * (1.0 - after / before)
 
 
+def significant_reduction(reduction_pct: float) -> bool:
+    """The issue's practical threshold: a cut of the validated error counts from MIN_REDUCTION on (nan never)."""
+    return reduction_pct >= 100 * MIN_REDUCTION
+
+
 # --------------------------------------------------------------------------- candidates
 
 
@@ -229,11 +234,11 @@ def diagnose(runs: Iterable[Any], params: RigParams | None = None, causes: Seque
     best = cands[order[0]] if order else None
     tie_note = None
     winner = None
-    if not agrees and best is not None and best["validated_reduction_pct"] >= 100 * MIN_REDUCTION:
+    if not agrees and best is not None and significant_reduction(best["validated_reduction_pct"]):
         winner = best
         if len(order) > 1:
             second = cands[order[1]]
-            if second["validated_error"] <= TIE_FACTOR * best["validated_error"] and second["validated_reduction_pct"] >= 100 * MIN_REDUCTION:
+            if second["validated_error"] <= TIE_FACTOR * best["validated_error"] and significant_reduction(second["validated_reduction_pct"]):
                 # Not told apart by validation: the information criterion decides.
                 if second["bic"] < best["bic"]:
                     winner = second
