@@ -36,3 +36,8 @@ def test_an_undefined_reduction_never_names_a_cause(before, after):
     red = _reduction(before, after)
     assert math.isnan(red)
     assert significant_reduction(red) is False
+
+
+def test_exactly_the_threshold_is_enough():
+    assert significant_reduction(30.0) is True
+    assert significant_reduction(math.nextafter(30.0, 0.0)) is False
