@@ -104,9 +104,9 @@ def test_supply_droop_is_a_dual_deficit_growing_with_command():
     for f in (5, 50):
         dual_small, dual_large = _amp(r[(f, 20, "dual")]), _amp(r[(f, 100, "dual")])
         # At 20 % the pump out-delivers the valves and the relief valve holds p_S
-        # a little above p_s (q_r = 1e-8 (p_S - p_s)), so the small-command run
-        # is at most slightly faster; at full command the supply sags.
-        assert dual_large < -0.02 and abs(dual_small) < 5e-3
+        # at p_s (docs/model.md: an ideal relief, not §6's 1e-8 law), so the
+        # small-command run is the baseline; at full command the supply sags.
+        assert dual_large < -0.02 and abs(dual_small) < 1e-12
         assert dual_large < _amp(r[(f, 100, "single")])  # the dual run draws more than the pump gives
 
 

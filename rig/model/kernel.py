@@ -1,10 +1,12 @@
 """The compiled hot loop: right-hand side and fixed-step RK4 (spec model.md §2–4, §6).
 
 Everything here works on flat float64 arrays so that numba compiles it once.
-State vector (7): x, v, p1, p2, x_v1, x_v2, p_S. The spool states are used
-only when tau > 0 (valve_dynamics) and p_S only when the pump flow is finite
-(supply_droop); otherwise they stay at their initial values and the
-baseline equations run unchanged.
+State vector (7): x, v, p1, p2, x_v1, x_v2, p_S. A spool state is used
+only when that valve's lag is > 0 (valve_dynamics, valve2_lag) and p_S only
+when the pump flow is finite (supply_droop); otherwise they stay at their
+initial values and the baseline equations run unchanged. The external load
+(k_L, m_L) and the tank pressure p_T enter so that their null value 0 gives
+the baseline's floating-point operations exactly.
 """
 
 from __future__ import annotations
@@ -20,12 +22,14 @@ P_TAU, P_G2, P_XD, P_CIP, P_FC, P_QP, P_VS, P_ZETA = range(15, 23)
 # Derived constants, filled in by rig.model.simulate.param_vector so the
 # right-hand side does not recompute them at every call.
 P_KOR, P_KB, P_KM = range(23, 26)  # C_d W sqrt(2/rho); rho/(2 A_p^2); (1 + zeta) k_b
-N_PARAMS = 26
+# The wider catalogue (docs/model.md): load stiffness, moving mass m + m_L (derived),
+# tank pressure, valve 2's spool lag tau + tau_2 (derived).
+P_KL, P_MTOT, P_PT, P_TAU2 = range(26, 30)
+N_PARAMS = 30
 N_STATE = 7
 X, V, P1, P2, XV1, XV2, PSUP = range(7)
 
 COUNTS_TO_VOLTS = 10.0 / 27648.0
-RELIEF_COEFFICIENT = 1e-8  # q_r = 1e-8 * max(p_S - p_s, 0), spec §6 supply_droop
 FRICTION_VELOCITY = 1e-3  # F_f = F_c tanh(v / 1 mm/s)
 
 # Kernel status codes.
@@ -76,6 +80,7 @@ def rhs(s, u1, u2, P, ideal, ds):
     a2 = P[P_A2]
     beta = P[P_BETA]
     tau = P[P_TAU]
+    tau2 = P[P_TAU2]
     p_tr = P[P_PTR]
 
     x = s[X]
@@ -83,16 +88,19 @@ def rhs(s, u1, u2, P, ideal, ds):
     p1 = s[P1] if s[P1] > 0.0 else 0.0
     p2 = s[P2] if s[P2] > 0.0 else 0.0
 
-    # Spool openings: algebraic in the baseline, first-order lag with valve_dynamics.
+    # Spool openings: algebraic in the baseline, first-order lag with valve_dynamics
+    # (valve 1: tau, valve 2: tau + tau_2).
     if tau > 0.0:
         xv1 = s[XV1]
-        xv2 = s[XV2]
         ds[XV1] = (kv * u1 - xv1) / tau
-        ds[XV2] = (P[P_G2] * kv * u2 - xv2) / tau
     else:
         xv1 = kv * u1
-        xv2 = P[P_G2] * kv * u2
         ds[XV1] = 0.0
+    if tau2 > 0.0:
+        xv2 = s[XV2]
+        ds[XV2] = (P[P_G2] * kv * u2 - xv2) / tau2
+    else:
+        xv2 = P[P_G2] * kv * u2
         ds[XV2] = 0.0
     e1 = _opening(xv1, P[P_XD])
     e2 = _opening(xv2, P[P_XD])
@@ -101,7 +109,10 @@ def rhs(s, u1, u2, P, ideal, ds):
     if stiff_supply:
         p_sup = P[P_PS]
     else:
+        # An ideal relief valve holds p_S at or below its setting p_s (docs/model.md).
         p_sup = s[PSUP] if s[PSUP] > 0.0 else 0.0
+        if p_sup > P[P_PS]:
+            p_sup = P[P_PS]
 
     k_or = P[P_KOR]
     c1 = k_or * abs(e1)
@@ -116,9 +127,11 @@ def rhs(s, u1, u2, P, ideal, ds):
     f2b = c2 if e2 < 0.0 else 0.0
     s1 = _feed(f1a, f1b, p_sup - p1, kb, km, p_tr, ideal)
     s2 = _feed(f2a, f2b, p_sup - p2, kb, km, p_tr, ideal)
-    # Draining branches: chamber 1 drains through valves with e < 0, chamber 2 through e > 0.
-    q1 = s1 - (f2a + f2b) * _reg_root(p1, p_tr)
-    q2 = s2 - (f1a + f1b) * _reg_root(p2, p_tr)
+    # Draining branches: chamber 1 drains through valves with e < 0, chamber 2 through
+    # e > 0, against the tank (return-line) pressure p_T (0 in the baseline: p - 0.0 == p).
+    p_t = P[P_PT]
+    q1 = s1 - (f2a + f2b) * _reg_root(p1 - p_t, p_tr)
+    q2 = s2 - (f1a + f1b) * _reg_root(p2 - p_t, p_tr)
 
     qL = P[P_CIP] * (p1 - p2)
     v1 = P[P_V0] + a1 * (0.5 * P[P_LS] + x)
@@ -132,7 +145,10 @@ def rhs(s, u1, u2, P, ideal, ds):
         dp2 = 0.0
 
     ff = P[P_FC] * math.tanh(v / FRICTION_VELOCITY) if P[P_FC] != 0.0 else 0.0
-    acc = (a1 * p1 - a2 * p2 - P[P_BP] * v - ff) / P[P_M]
+    force = a1 * p1 - a2 * p2 - P[P_BP] * v - ff
+    if P[P_KL] != 0.0:
+        force -= P[P_KL] * x  # external load F_L = k_L x (a specimen clamped at mid-stroke)
+    acc = force / P[P_MTOT]  # m + m_L; m + 0.0 is m exactly
 
     ds[X] = v
     ds[V] = acc
@@ -141,9 +157,13 @@ def rhs(s, u1, u2, P, ideal, ds):
     if stiff_supply:
         ds[PSUP] = 0.0
     else:
-        excess = s[PSUP] - P[P_PS]
-        q_r = RELIEF_COEFFICIENT * excess if excess > 0.0 else 0.0
-        ds[PSUP] = beta / P[P_VS] * (P[P_QP] - (s1 + s2) - q_r)
+        # The relief passes whatever the pump delivers beyond the demand once p_S
+        # reaches p_s: p_S cannot rise above p_s (clipped after every step, like
+        # the chamber pressures at 0), so a pump larger than the demand is the baseline.
+        dps = beta / P[P_VS] * (P[P_QP] - (s1 + s2))
+        if s[PSUP] >= P[P_PS] and dps > 0.0:
+            dps = 0.0
+        ds[PSUP] = dps
     return acc
 
 
@@ -205,6 +225,8 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
                 state[P2] = 0.0
             if state[PSUP] < 0.0:
                 state[PSUP] = 0.0
+            elif state[PSUP] > P[P_PS]:
+                state[PSUP] = P[P_PS]
             # The acceleration recorded at a boundary uses the command of the
             # sample just finished (the acceleration itself is continuous).
             if ncol >= 5:

@@ -51,6 +51,11 @@ class Harmonics:
     def scaled(self, gain: float) -> "Harmonics":
         return Harmonics(self.frequency_hz, self.coeffs * gain)
 
+    def delayed(self, delay_s: float) -> "Harmonics":
+        """The same periodic signal seen ``delay_s`` later: x(t - tau) has h_k e^{-j k w tau}."""
+        k = np.arange(1, len(self.coeffs) + 1)
+        return Harmonics(self.frequency_hz, self.coeffs * np.exp(-1j * k * 2 * np.pi * self.frequency_hz * delay_s))
+
 
 def analysis_window(frequency_hz: float, run_duration_s: float | None = None, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:
     """Window [4/f, N/f) holding the last ``periods - 4`` of the run's N nominal periods.

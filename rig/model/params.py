@@ -20,6 +20,9 @@ from rig.errors import ConfigError
 # it; see find_config() for where a config is looked for.
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "rig.toml"
 CONFIG_ENV = "RIG_CONFIG"
+# A spool lag is 0 (ideal valve) or at least this [s]. Below it no fixed step is
+# both fast and accurate (rig.model.numerics), and no real servo valve is that fast.
+MIN_SPOOL_LAG = 1e-5
 
 
 class RigParams(BaseModel):
@@ -55,8 +58,27 @@ class RigParams(BaseModel):
     junction_loss: float = Field(0.0, ge=0, le=10.0, description="junction_loss: zeta [-]")
     sensor_gain: float = Field(1.0, ge=0.2, le=5.0, description="sensor_gain: g_s [-]")
 
+    # --- the project's wider catalogue (docs/model.md); each default is the null value ---
+    measurement_delay: float = Field(0.0, ge=0, le=0.02, description="measurement_delay: tau_m [s]")
+    load_stiffness: float = Field(0.0, ge=0, le=1e8, description="external_load: k_L [N/m]")
+    load_mass: float = Field(0.0, ge=0, le=1e3, description="external_load: m_L [kg]")
+    tank_pressure: float = Field(0.0, ge=0, le=4.0e7, description="tank_pressure: p_T [Pa]")
+    valve2_lag: float = Field(0.0, ge=0, le=0.05, description="valve2_lag: extra spool lag of valve 2, tau_2 [s]")
+
     @model_validator(mode="after")
     def _physical(self) -> "RigParams":
+        for name in ("valve_time_constant", "valve2_lag"):
+            tau = getattr(self, name)
+            if 0.0 < tau < MIN_SPOOL_LAG:
+                raise ValueError(
+                    f"{name} = {tau:g} s is below the smallest spool lag the model integrates "
+                    f"({MIN_SPOOL_LAG:g} s, far faster than any servo valve); use 0 for an ideal valve"
+                )
+        if self.tank_pressure >= self.supply_pressure:
+            raise ValueError(
+                f"tank_pressure = {self.tank_pressure:g} Pa must be below supply_pressure = "
+                f"{self.supply_pressure:g} Pa: no flow could leave the supply"
+            )
         if self.rod_diameter >= self.piston_diameter:
             raise ValueError(
                 f"rod_diameter = {self.rod_diameter:g} m must be smaller than piston_diameter = "
@@ -122,6 +144,11 @@ ALIASES = {
     "V_s": "supply_volume",
     "zeta": "junction_loss",
     "g_s": "sensor_gain",
+    "tau_m": "measurement_delay",
+    "k_L": "load_stiffness",
+    "m_L": "load_mass",
+    "p_T": "tank_pressure",
+    "tau_2": "valve2_lag",
 }
 
 

@@ -17,12 +17,14 @@ import numpy as np
 from rig.errors import SimulationError
 from rig.model import kernel as K
 from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, fit_harmonics_many, point_metrics
+from rig.model.numerics import DEFAULT_SUBSTEPS, substeps_for  # noqa: F401 - DEFAULT_SUBSTEPS re-exported
 from rig.model.params import RigParams
 from rig.model.table import DEFAULT_PERIODS, PointTable, command_table, expand_table
 
-# RK4 substeps per PLC sample. 10 (dt = 0.1 ms) meets the golden grid to
-# better than 0.01 % in amplitude; see tests/test_model_golden.py and make bench.
-DEFAULT_SUBSTEPS = 10
+# RK4 substeps per PLC sample: ``substeps=None`` (the default everywhere) takes
+# rig.model.numerics.substeps_for(params), which is DEFAULT_SUBSTEPS = 10
+# (dt = 0.1 ms, the golden grid to better than 0.01 % in amplitude) for the
+# baseline and more where an extension makes the system stiff.
 
 
 class Mode(str, Enum):
@@ -59,6 +61,10 @@ def param_vector(p: RigParams) -> np.ndarray:
     v[K.P_KOR] = p.discharge_coefficient * p.area_gradient * math.sqrt(2.0 / p.density)
     v[K.P_KB] = p.density / (2.0 * p.tee_area * p.tee_area)
     v[K.P_KM] = (1.0 + p.junction_loss) * v[K.P_KB]
+    v[K.P_KL] = p.load_stiffness
+    v[K.P_MTOT] = p.mass + p.load_mass
+    v[K.P_PT] = p.tank_pressure
+    v[K.P_TAU2] = p.valve_time_constant + p.valve2_lag
     return v
 
 
@@ -83,6 +89,7 @@ class Trajectory:
     a: np.ndarray
     final_state: np.ndarray
     sensor_gain: float = 1.0
+    measurement_delay: float = 0.0
 
     @property
     def duration(self) -> float:
@@ -112,10 +119,14 @@ def simulate_counts(
     *,
     ideal: bool = False,
     state0: np.ndarray | None = None,
-    substeps: int = DEFAULT_SUBSTEPS,
+    substeps: int | None = None,
     t0: float = 0.0,
 ) -> Trajectory:
-    """Simulate the outputs the PLC played, one INT count per valve and PLC sample."""
+    """Simulate the outputs the PLC played, one INT count per valve and PLC sample.
+
+    ``substeps=None`` chooses them for ``p`` (rig.model.numerics.substeps_for)."""
+    if substeps is None:
+        substeps = substeps_for(p)
     u1 = np.ascontiguousarray(u1_counts, dtype=np.int16)
     u2 = np.ascontiguousarray(u2_counts, dtype=np.int16)
     if u1.shape != u2.shape or u1.ndim != 1:
@@ -125,7 +136,8 @@ def simulate_counts(
     status, rows = K.integrate(state, u1, u2, param_vector(p), ideal, substeps, rec)
     _check_status(status, p)
     t = t0 + np.arange(rows) * (p.plc_period / substeps)
-    return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain)
+    return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain,
+                      p.measurement_delay)
 
 
 def simulate_table(
@@ -133,7 +145,7 @@ def simulate_table(
     table: PointTable,
     mode: Mode | str,
     periods: int = DEFAULT_PERIODS,
-    substeps: int = DEFAULT_SUBSTEPS,
+    substeps: int | None = None,
 ) -> Trajectory:
     """One run of a point: the table played cyclically for round(N/(f Ts)) samples."""
     mode = Mode(mode)
@@ -143,10 +155,30 @@ def simulate_table(
 
 
 def trajectory_harmonics(traj: Trajectory, frequency_hz: float, periods: int = DEFAULT_PERIODS, run_duration_s: float | None = None) -> Harmonics:
-    """Periodic displacement of a simulated run (times the sensor gain, as the rig would report it)."""
+    """Periodic displacement of a simulated run as the rig's measurement chain reports it
+    (sensor gain and measurement delay applied, see ``as_measured``)."""
     dur = traj.duration if run_duration_s is None else run_duration_s
     h = fit_harmonics(traj.t, traj.x, frequency_hz, analysis_window(frequency_hz, dur, periods))
-    return h.scaled(traj.sensor_gain) if traj.sensor_gain != 1.0 else h
+    return _measured(h, traj.sensor_gain, traj.measurement_delay)
+
+
+def _measured(h: Harmonics, gain: float, delay_s: float) -> Harmonics:
+    if gain != 1.0:
+        h = h.scaled(gain)
+    if delay_s != 0.0:
+        h = h.delayed(delay_s)
+    return h
+
+
+def as_measured(h: Harmonics, p: RigParams) -> Harmonics:
+    """The measurement chain on the model side: what the rig reports of true motion ``h``.
+
+    sensor_gain scales every harmonic; measurement_delay tau_m shifts harmonic k by
+    -k w tau_m. That phase shift is exact for the periodic part of the signal; the
+    settling transient, which the analysis window skips, is what it leaves out
+    (docs/model.md). The physics is never changed by either.
+    """
+    return _measured(h, p.sensor_gain, p.measurement_delay)
 
 
 @dataclass(frozen=True)
@@ -166,13 +198,34 @@ def run_spec(p: RigParams, frequency_hz: float, command_pct: float, mode: Mode |
     return RunSpec(p, table.counts, table.run_samples(periods), table.frequency_hz, Mode(mode), periods)
 
 
-def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True) -> list[Harmonics | SimulationError]:
-    """Simulate many runs in one call on all cores; return each run's periodic displacement.
+def simulate_batch(specs: Sequence[RunSpec], substeps: int | None = None, raise_errors: bool = True) -> list[Harmonics | SimulationError]:
+    """Simulate many runs in one call on all cores; return each run's periodic displacement
+    as the measurement chain reports it (``as_measured``).
 
-    With ``raise_errors=False`` a failed run (end stop, divergence) yields its
-    SimulationError in place of the result, so one bad candidate does not
-    sink a whole fit.
+    ``substeps=None`` integrates each run with ``substeps_for`` its parameters (runs
+    needing the same number go in one parallel batch); an int forces it for all.
+    With ``raise_errors=False`` a failed run (end stop, divergence, parameters too
+    stiff) yields its SimulationError in place of the result, so one bad candidate
+    does not sink a whole fit.
     """
+    if substeps is not None:
+        return _batch(list(specs), int(substeps), raise_errors)
+    out: list[Harmonics | SimulationError | None] = [None] * len(specs)
+    by_n: dict[int, list[int]] = {}
+    for i, s in enumerate(specs):
+        try:
+            by_n.setdefault(substeps_for(s.params), []).append(i)
+        except SimulationError as err:
+            if raise_errors:
+                raise
+            out[i] = err
+    for n, idx in sorted(by_n.items()):
+        for i, h in zip(idx, _batch([specs[i] for i in idx], n, raise_errors)):
+            out[i] = h
+    return out  # type: ignore[return-value]
+
+
+def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harmonics | SimulationError]:
     r = len(specs)
     if r == 0:
         return []
@@ -214,8 +267,7 @@ def simulate_batch(specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, r
         window = analysis_window(f, n_samples * ts, periods)
         hs = fit_harmonics_many(t, rec[idx, :n, 0].T, f, window)
         for i, h in zip(idx, hs):
-            g = specs[i].params.sensor_gain
-            out[i] = h.scaled(g) if g != 1.0 else h
+            out[i] = as_measured(h, specs[i].params)
     return out  # type: ignore[return-value]
 
 
@@ -236,7 +288,7 @@ def simulate_points(
     p: RigParams,
     points: Sequence[tuple[float, float]],
     periods: int = DEFAULT_PERIODS,
-    substeps: int = DEFAULT_SUBSTEPS,
+    substeps: int | None = None,
 ) -> list[PointResult]:
     """single, dual and ideal runs of every point, simulated in one parallel batch."""
     specs = [run_spec(p, f, c, m, periods) for f, c in points for m in Mode]
@@ -253,13 +305,16 @@ class RigStepper:
 
     ``reset()`` centres the piston (the rig's homing), ``advance()`` plays
     held outputs, and ``acceleration_record()`` resamples what the
-    accelerometer saw since the last reset. ``sensor_gain`` scales only what
-    the accelerometer reports, never the physics.
+    accelerometer saw since the last reset. ``sensor_gain`` and
+    ``measurement_delay`` act only on what the accelerometer reports, never the
+    physics. ``substeps=None``: 32, or more where ``substeps_for`` asks for more.
     """
 
-    def __init__(self, params: RigParams, substeps: int = 32):
+    STEPPER_SUBSTEPS = 32
+
+    def __init__(self, params: RigParams, substeps: int | None = None):
         self.params = params
-        self.substeps = substeps
+        self.substeps = max(self.STEPPER_SUBSTEPS, substeps_for(params)) if substeps is None else int(substeps)
         self._pv = param_vector(params)
         self.reset()
 
@@ -305,5 +360,13 @@ class RigStepper:
         end = t_sim[-1] if duration_s is None else min(duration_s, t_sim[-1])
         n = int(math.floor(end * sample_rate_hz + 1e-9)) + 1
         t = np.arange(n) / sample_rate_hz
-        a = CubicSpline(t_sim, v).derivative()(t)
+        # The measurement chain: the analyser sees the motion tau_m late (before the
+        # trigger the homed piston is at rest), scaled by the sensor gain.
+        delay = self.params.measurement_delay
+        if delay == 0.0:
+            a = CubicSpline(t_sim, v).derivative()(t)
+        else:
+            a = np.zeros_like(t)
+            seen = t >= delay
+            a[seen] = CubicSpline(t_sim, v).derivative()(t[seen] - delay)
         return t, a * self.params.sensor_gain

@@ -36,7 +36,8 @@ def register(subparsers) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--export-dir", type=Path, default=None, help="folder for the VIBXPERT export files")
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE",
-                   help="switch on a model extension of spec §6, e.g. tau=0.002, g2=0.9, zeta=0.5 (repeatable)")
+                   help="switch on a model extension (spec §6 and docs/model.md), e.g. tau=0.002, g2=0.9, zeta=0.5, "
+                   "tau_m=0.0015, k_L=1e6, m_L=50, p_T=5e5, tau_2=0.002 (repeatable)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="wall seconds per emulated second: 1 real time (default), 0 as fast as possible")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")

@@ -180,7 +180,7 @@ class EmulatedPlc:
         time_scale: float = 0.0,
         seed: int = 0,
         homing_cycles: int = I.HOMING_MIN_CYCLES,
-        substeps: int = 32,
+        substeps: int | None = None,  # None: RigStepper's 32, more where the effects are stiff
         max_chunk: int = 50,
         noise: bool = True,
         export_decimal: str = ",",
