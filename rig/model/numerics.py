@@ -11,7 +11,11 @@ some extensions make that mode very fast:
 - the oil column: the hydraulic natural frequency sqrt(k_h / (m + m_L)),
   k_h = beta_e (A1^2/V1 + A2^2/V2) + k_L at mid-stroke (2.5e3 rad/s at the defaults);
 - the supply volume (supply_droop): beta_e / V_s times the valves' largest
-  flow-pressure slope C_max / sqrt(p_tr).
+  flow-pressure slope C_max / sqrt(p_tr); the chambers: beta_e / V times 2 C_ip.
+
+Not covered: a much smaller orifice_transition or dead_volume than the spec's
+(neither is a diagnosis cause); the rates are at mid-stroke, so a run that
+nears the end stop is integrated with the mid-stroke step.
 
 ``substeps_for`` returns the smallest n that keeps every one of these rates
 times h below a fraction of RK4's stability limit, chosen so that harmonic 1
@@ -34,14 +38,18 @@ DEFAULT_SUBSTEPS = 10
 MAX_SUBSTEPS = 2000  # 0.5 us steps; beyond this a parameter set is rejected as too stiff
 
 # Largest |rate| * h per kind of mode (RK4's stability limit is 2.79 on the
-# real axis and 2.83 on the imaginary one). DECAY_STEP and SPOOL_STEP are set
-# by tests/test_model_numerics.py's accuracy sweep; OSCILLATION_STEP is the
-# baseline's own omega_h * h at 10 substeps (2.51 rad/ms * 0.1 ms), rounded up,
-# so that stiffer oil, a lighter piston or a specimen spring get proportionally
-# more substeps than the validated baseline.
-DECAY_STEP = 0.5
-SPOOL_STEP = 0.5
-OSCILLATION_STEP = 0.26
+# real axis and 2.83 on the imaginary one), from the convergence sweep of
+# tests/test_model_numerics.py against runs with 4x the substeps:
+# - DECAY_STEP (friction, viscous damping, supply, chamber): the tanh friction
+#   saturates, so 2.0 is accurate (1 kN: 50 substeps, 2e-5 %; 5 kN: 250, 8e-6 %);
+# - SPOOL_STEP: the spool lag is linear and its error in the flow grows fast
+#   above 1 (tau = 30 us at lambda h = 1.67: 0.016 %, too much; at 1.0: 0.001 %);
+# - OSCILLATION_STEP: the oil column at omega_h h = 1 (a 1 kg piston, or
+#   beta_e = 3e9 Pa with k_L = 1e8 N/m) stays within 0.004 %; the baseline's 0.25
+#   is far inside.
+DECAY_STEP = 2.0
+SPOOL_STEP = 1.0
+OSCILLATION_STEP = 1.0
 
 
 def stiff_rates(p: RigParams) -> dict[str, float]:
@@ -53,6 +61,7 @@ def stiff_rates(p: RigParams) -> dict[str, float]:
         "spool": 0.0,
         "hydraulic": 0.0,
         "supply": 0.0,
+        "chamber": 0.0,
     }
     lags = [t for t in (p.valve_time_constant, p.valve_time_constant + p.valve2_lag) if t > 0]
     if lags:
@@ -61,9 +70,15 @@ def stiff_rates(p: RigParams) -> dict[str, float]:
     v2 = p.dead_volume + p.rod_area * p.stroke / 2
     k_h = p.bulk_modulus * (p.cap_area**2 / v1 + p.rod_area**2 / v2) + p.load_stiffness
     rates["hydraulic"] = math.sqrt(k_h / m)
+    # The valves' largest flow-pressure slope: both fully open at the regularised
+    # orifice's steepest point (dr/dp = 1/sqrt(p_tr) at dp = 0).
+    c_max = p.discharge_coefficient * p.area_gradient * math.sqrt(2 / p.density) * p.valve_gain * 10.0
+    slope = c_max * (1.0 + p.valve2_gain_ratio) / math.sqrt(p.orifice_transition)
+    # The chambers' own pressure rate, from the leakage only: the orifice slope above
+    # applies at dp = 0, which a fully open valve never sees (its 2.3e4 1/s at the
+    # defaults would ask 12 substeps where 5 are converged).
+    rates["chamber"] = p.bulk_modulus / min(v1, v2) * 2 * p.leakage_coefficient
     if math.isfinite(p.pump_flow):
-        c_max = p.discharge_coefficient * p.area_gradient * math.sqrt(2 / p.density) * p.valve_gain * 10.0
-        slope = c_max * (1.0 + p.valve2_gain_ratio) / math.sqrt(p.orifice_transition)
         rates["supply"] = p.bulk_modulus / p.supply_volume * slope
     return rates
 
@@ -75,6 +90,7 @@ def substeps_for(p: RigParams) -> int:
         r["friction"] * p.plc_period / DECAY_STEP,
         r["viscous_damping"] * p.plc_period / DECAY_STEP,
         r["supply"] * p.plc_period / DECAY_STEP,
+        r["chamber"] * p.plc_period / DECAY_STEP,
         r["spool"] * p.plc_period / SPOOL_STEP,
         r["hydraulic"] * p.plc_period / OSCILLATION_STEP,
     )
