@@ -185,7 +185,7 @@ class EmulatedPlc:
         tick_offset_ms: int = 0,
         tick_resolution_ms: int = I.TICK_RESOLUTION_MS,
         homing_physics: bool = False,
-        substeps: int = 32,
+        substeps: int | None = None,  # None: RigStepper's 32, more where the effects are stiff
         max_chunk: int = 50,
         noise: bool = True,
         export_decimal: str = ",",
