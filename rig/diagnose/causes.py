@@ -1,13 +1,15 @@
-"""The §6 extension catalogue as the diagnosis sees it: one parameter per cause.
+"""The extension catalogue as the diagnosis sees it: each cause has one or two parameters.
 
-Each cause names one ``RigParams`` field, its SI unit, the null value at which
-the model is exactly the baseline, and the search range. A parameter whose
-plausible values span decades is fitted on a log scale: Q_p, beta_e and g_s on
-log10(value); tau, x_d, C_ip and F_c, whose null is 0, on log10(1 + value/ref),
-which is linear below ``ref`` and logarithmic above, so the null value is
-inside the range. g2 and zeta are fitted on a linear scale. The fit works in
-the coordinate ``z``.
+Each parameter names one ``RigParams`` field, its SI unit, the null value at
+which the model is exactly the baseline, and the search range. A parameter
+whose plausible values span decades is fitted on a log scale: ``log`` is
+z = log10(value); ``log1p`` is z = log10(1 + value/ref), linear below ``ref``
+and logarithmic above, so that a null of 0 is inside the range; ``lin`` is
+z = value. The fit works in the coordinate ``z``.
 
+The first parameter of a cause is its primary one: the screening grid runs
+over it with the others at their null values; the joint fit then moves all.
+Causes whose field the model does not have (an older rig/model) are left out.
 The ranges are the physically plausible span of each effect, deliberately
 wider than any magnitude used in the tests (docs/diagnosis.md).
 """
@@ -15,32 +17,23 @@ wider than any magnitude used in the tests (docs/diagnosis.md).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from rig.errors import ConfigError
 from rig.model.params import RigParams
 
 
 @dataclass(frozen=True)
-class Cause:
-    name: str  # the §6 name, part of the interface
+class Param:
     field: str  # RigParams field
     symbol: str
     unit: str
     low: float  # search range [low, high] in SI units
     high: float
-    scale: str  # "lin": z = value; "log": z = log10(value); "log1p": z = log10(1 + value/ref)
+    scale: str  # "lin" | "log" | "log1p"
     null: float  # value at which the model is the baseline (may be outside the range)
-    physics: str
-    ref: float = 1.0  # for "log1p": below ref the scale is about linear, above it logarithmic
-    min_positive: float = 0.0  # smallest non-null value the fixed-step integrator handles accurately
-    # RK4 substeps per PLC sample: screening grid / refinement and validation.
-    screen_substeps: int = 10
-    fit_substeps: int = 10
-
-    @property
-    def log(self) -> bool:
-        return self.scale != "lin"
+    ref: float = 1.0  # for "log1p"
+    min_positive: float = 0.0  # smallest non-null value the fixed-step integrator runs accurately
 
     def to_z(self, value: float) -> float:
         if self.scale == "log":
@@ -67,67 +60,107 @@ class Cause:
     def z_bounds(self) -> tuple[float, float]:
         return self.to_z(self.low), self.to_z(self.high)
 
+    def clip(self, z: float) -> float:
+        lo, hi = self.z_bounds
+        return self.snap(min(max(z, lo), hi))
+
     def null_z(self) -> float | None:
-        """The null value in the fit coordinate, or None if it lies outside the search range."""
+        """The null value in z, or None if it lies outside the search range."""
         if not math.isfinite(self.null) or (self.scale == "log" and self.null <= 0):
             return None
         z = self.to_z(self.null)
         lo, hi = self.z_bounds
         return z if lo - 1e-12 <= z <= hi + 1e-12 else None
 
+    def start_z(self) -> float:
+        """Where a fit of this parameter starts when nothing better is known: the null, else mid-range."""
+        nz = self.null_z()
+        if nz is not None:
+            return nz
+        lo, hi = self.z_bounds
+        return 0.5 * (lo + hi)
 
-def catalogue(p: RigParams) -> list[Cause]:
-    """The nine causes of model.md §6 with ranges scaled to the rig's parameters."""
-    full_opening = p.valve_gain * 10.0  # spool opening at 10 V
-    causes = [
-        # Fixed-step RK4 on the spool lag diverges for tau < ~2.8 dt and is inaccurate
-        # just above; at 20 substeps (dt = 50 us) tau >= 50 us is accurate (docs/diagnosis.md).
-        # The screening grid's smallest non-zero tau is ~0.1 ms, where 10 substeps suffice.
-        Cause("valve_dynamics", "valve_time_constant", "tau", "s", 0.0, 2e-2, "log1p", 0.0,
-              "first-order spool lag on both valves", ref=1e-4, min_positive=5e-5,
-              screen_substeps=10, fit_substeps=20),
-        Cause("valve_mismatch", "valve2_gain_ratio", "g2", "-", 0.3, 1.5, "lin", 1.0,
-              "valve 2 opens g2 times valve 1"),
-        Cause("overlap", "spool_overlap", "x_d", "m", 0.0, 0.3 * full_opening, "log1p", 0.0,
-              "spool overlap (dead band) on both valves", ref=1e-3 * full_opening),
-        Cause("leakage", "leakage_coefficient", "C_ip", "m^3/(s Pa)", 0.0, 1e-10, "log1p", 0.0,
-              "cross-piston leakage", ref=1e-13),
-        # The friction regularisation tanh(v / 1 mm/s) is stiff: F_c/(m * 1 mm/s) reaches
-        # 1e5 1/s at 1 kN, so this cause is fitted with finer RK4 steps (20 substeps keep
-        # 600 N within 1e-5 of a 64-substep run; docs/diagnosis.md).
-        Cause("friction", "coulomb_friction", "F_c", "N", 0.0, 1000.0, "log1p", 0.0,
-              "Coulomb friction on the piston", ref=5.0, fit_substeps=20),
-        # Q_p = inf (stiff supply) is not the limit of large Q_p: a pump larger than the
-        # demand lifts p_S through the relief law, so the null is outside the range.
-        Cause("supply_droop", "pump_flow", "Q_p", "m^3/s", 5e-5, 2e-3, "log", math.inf,
-              "finite pump flow into a 0.5 L supply volume"),
-        Cause("junction_loss", "junction_loss", "zeta", "-", 0.0, 5.0, "lin", 0.0,
-              "loss on the dynamic head of the tee's main pipe"),
-        Cause("bulk_modulus", "bulk_modulus", "beta_e", "Pa", 1e8, 2e9, "log", p.bulk_modulus,
-              "effective bulk modulus differs from the nominal value"),
-        Cause("sensor_gain", "sensor_gain", "g_s", "-", 0.5, 2.0, "log", p.sensor_gain,
-              "accelerometer calibration error (pure output scale)"),
-    ]
-    return [_clip_to_valid(c, p) for c in causes]
+
+@dataclass(frozen=True)
+class Cause:
+    name: str  # part of the interface (JSON, CLI --cause)
+    params: tuple[Param, ...]
+    physics: str
+    words: str  # what it means, in an engineer's words
+
+    @property
+    def primary(self) -> Param:
+        return self.params[0]
+
+    @property
+    def fields(self) -> list[str]:
+        return [p.field for p in self.params]
+
+    # one-parameter compatibility (old JSON keys)
+    @property
+    def field(self) -> str:
+        return self.primary.field
 
 
 def _clip_to_valid(c: Cause, p: RigParams) -> Cause:
-    """Shrink the upper bound until the model accepts it (e.g. g2 is limited by C_d W x_v < A_p)."""
-    high = c.high
-    for _ in range(200):
-        try:
-            p.with_updates(**{c.field: high})
-            break
-        except ConfigError:
-            high = high * 0.995
-    else:  # pragma: no cover - would mean a broken parameter set
-        raise ConfigError(f"no valid value of {c.field} in [{c.low:g}, {c.high:g}]")
-    if high == c.high:
-        return c
-    return Cause(**{**c.__dict__, "high": high})
+    """Shrink each upper bound until the model accepts it (e.g. g2 is limited by C_d W x_v < A_p)."""
+    out = []
+    for q in c.params:
+        high = q.high
+        for _ in range(200):
+            try:
+                p.with_updates(**{q.field: high})
+                break
+            except ConfigError:
+                high = high * 0.995
+        else:  # pragma: no cover - would mean a broken parameter set
+            raise ConfigError(f"no valid value of {q.field} in [{q.low:g}, {q.high:g}]")
+        out.append(q if high == q.high else replace(q, high=high))
+    return replace(c, params=tuple(out))
+
+
+def catalogue(p: RigParams) -> list[Cause]:
+    """Every cause the model can express, with ranges scaled to the rig's parameters."""
+    full_opening = p.valve_gain * 10.0
+    fields = set(RigParams.model_fields)
+    causes = [
+        Cause("valve_dynamics", (Param("valve_time_constant", "tau", "s", 0.0, 2e-2, "log1p", 0.0, ref=1e-4, min_positive=2.5e-5),),
+              "first-order spool lag on both valves", "the spools lag the command"),
+        Cause("valve_mismatch", (Param("valve2_gain_ratio", "g2", "-", 0.3, 1.5, "lin", 1.0),),
+              "valve 2 opens g2 times valve 1", "valve 2 delivers a different flow than valve 1"),
+        Cause("overlap", (Param("spool_overlap", "x_d", "m", 0.0, 0.3 * full_opening, "log1p", 0.0, ref=1e-3 * full_opening),),
+              "spool overlap (dead band) on both valves", "the spools have a dead band around centre"),
+        Cause("leakage", (Param("leakage_coefficient", "C_ip", "m^3/(s Pa)", 0.0, 1e-10, "log1p", 0.0, ref=1e-13),),
+              "cross-piston leakage", "oil leaks across the piston"),
+        Cause("friction", (Param("coulomb_friction", "F_c", "N", 0.0, 1000.0, "log1p", 0.0, ref=5.0),),
+              "Coulomb friction on the piston", "the piston sees Coulomb friction"),
+        Cause("supply_droop", (Param("pump_flow", "Q_p", "m^3/s", 5e-5, 2e-3, "log", math.inf),),
+              "finite pump flow into a 0.5 L supply volume", "the pump cannot hold the supply pressure"),
+        Cause("junction_loss", (Param("junction_loss", "zeta", "-", 0.0, 5.0, "lin", 0.0),),
+              "loss on the dynamic head of the tee's main pipe", "the tees lose pressure on the merged flow"),
+        Cause("bulk_modulus", (Param("bulk_modulus", "beta_e", "Pa", 1e8, 2e9, "log", p.bulk_modulus),),
+              "effective bulk modulus differs from the nominal value", "the oil is softer or stiffer than nominal"),
+        Cause("sensor_gain", (Param("sensor_gain", "g_s", "-", 0.5, 2.0, "log", p.sensor_gain),),
+              "accelerometer calibration error (pure output scale)", "the accelerometer's calibration is off"),
+    ]
+    if "measurement_delay" in fields:
+        causes.append(Cause("measurement_delay", (Param("measurement_delay", "t_d", "s", 0.0, 5e-3, "log1p", 0.0, ref=1e-5),),
+                            "pure delay in the measurement chain (analyser filter group delay, trigger latency)",
+                            "the measurement is late against the command (a lag growing linearly with frequency)"))
+    if "load_stiffness" in fields and "load_mass" in fields:
+        causes.append(Cause("external_load", (Param("load_stiffness", "k_L", "N/m", 0.0, 2e7, "log1p", 0.0, ref=1e4),
+                                              Param("load_mass", "m_L", "kg", 0.0, 50.0, "lin", 0.0)),
+                            "a specimen on the rod: spring k_L and added mass m_L (F_L of the paper's Eq. 8)",
+                            "the rod pushes against a specimen (stiffness and added mass)"))
+    if "tank_pressure" in fields:
+        causes.append(Cause("tank_pressure", (Param("tank_pressure", "p_T", "Pa", 0.0, 1.5e6, "lin", 0.0),),
+                            "back-pressure in the return line", "the return line to the tank holds pressure"))
+    ps = p.supply_pressure  # a baseline parameter: always a cause
+    causes.append(Cause("supply_pressure", (Param("supply_pressure", "p_s", "Pa", 0.7 * ps, 1.3 * ps, "lin", ps),),
+                            "the supply pressure differs from the configured value",
+                            "the supply pressure is not the configured one"))
+    return [_clip_to_valid(c, p) for c in causes]
 
 
 def cause_names() -> list[str]:
-    from rig.model.params import RigParams as _P
-
-    return [c.name for c in catalogue(_P())]
+    return [c.name for c in catalogue(RigParams())]

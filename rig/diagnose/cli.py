@@ -13,11 +13,12 @@ log = logging.getLogger("rig.diagnose")
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "diagnose",
-        help="find which model extension (model.md §6) explains a measured sweep",
+        help="find which model extensions explain a measured sweep, and how well",
         description=(
-            "Compare every run of a sweep folder with the baseline model, fit each extension of "
-            "model.md §6 by simulating the runs, validate by leaving one frequency out and name the "
-            "cause (or none). Exit 0 for a diagnosis (none included), 2 for unusable data."
+            "Compare every run of a sweep folder with the baseline model, search sets of up to 3 "
+            "model extensions fitted jointly by simulating the runs, validate by leaving one frequency "
+            "out, and give a verdict (agrees, explained, partly_explained, unexplained) with the causes, "
+            "outliers and what to measure next. Exit 0 for a diagnosis, 2 for unusable data."
         ),
     )
     p.add_argument("folder", metavar="DIR", help="the sweep folder (sweep.csv + VIBXPERT exports)")
@@ -25,30 +26,39 @@ def register(subparsers) -> None:
     p.add_argument("--report", metavar="FILE.html", default=None, help="also write a standalone HTML report")
     p.add_argument("--config", metavar="PATH", default=None, help="rig config file (the baseline); default: the bundled one")
     p.add_argument("--cause", action="append", default=None, metavar="NAME",
-                   help="restrict the candidates to this cause (repeatable); default: all of §6")
+                   help="restrict the candidates to this cause (repeatable); default: the whole catalogue")
     p.set_defaults(func=run)
 
 
 def _human(d) -> str:
-    out = [f"cause: {d.cause}"]
-    for name, v in d.parameters.items():
-        lo, hi = d.interval[name]
-        info = d.parameter_info.get(name, {})
-        out.append(f"  {name} ({info.get('symbol', '')}) = {v:.4g} {info.get('unit', '')}  95 % interval [{lo:.4g}, {hi:.4g}]")
+    out = [f"verdict: {d.verdict}"]
+    for c in d.causes:
+        out.append(f"cause: {c['cause']}")
+        for name, v in c["parameters"].items():
+            lo, hi = c["interval"][name]
+            info = c["parameter_info"][name]
+            out.append(f"  {name} ({info['symbol']}) = {v:.4g} {info['unit']}  95 % interval [{lo:.4g}, {hi:.4g}]")
+    for a in d.ambiguous:
+        out.append("ambiguous with: " + ", ".join(
+            f"{c['cause']} (" + ", ".join(f"{k} = {v:.4g}" for k, v in c["parameters"].items()) + ")" for c in a["causes"]))
+    for o in d.outliers:
+        out.append(f"outlier: {o['file']} ({o['frequency_hz']:g} Hz, {o['command_pct']:g} %, {o['valves']}): {o['why']}")
+    for p in d.next_experiment:
+        out.append(f"measure next: {p['frequency_hz']:g} Hz, {p['command_pct']:g} %, {p['valves']}: {p['why']}")
     out.append(f"decision: {d.decision['rule']}")
     out.append(f"validated error reduction: {d.gain['error_reduction_pct']:.1f} %")
+    if d.verdict in ("partly_explained", "unexplained"):
+        out.append(f"still unexplained: {d.unexplained['text']}")
     out.append("")
-    out.append(f"{'rank':>4}  {'cause':<15} {'value':>11} {'95 % interval':>25} {'validated':>10} {'reduction':>10} {'BIC':>9}  status")
+    out.append(f"{'rank':>4}  {'cause':<18} {'value':>11} {'validated':>10} {'reduction':>10}  fit")
     for c in d.candidates:
-        lo, hi = c["interval"]
-        out.append(f"{c['rank']:>4}  {c['cause']:<15} {c['value']:>11.4g} [{lo:>10.4g}, {hi:>10.4g}] "
-                   f"{c['validated_error']:>10.3g} {c['validated_reduction_pct']:>9.1f}% {c['bic']:>9.1f}  {c['status']}")
+        out.append(f"{c['rank']:>4}  {c['cause']:<18} {c['value']:>11.4g} {c['validated_error']:>10.3g} "
+                   f"{c['validated_reduction_pct']:>9.1f}%  {c['fit']}")
     out.append("")
     out.append(d.summary)
     t = d.timing
     out.append("")
-    out.append(f"time: {t['total_s']:.1f} s, {t['model_runs']} model runs; per candidate: "
-               + ", ".join(f"{k} {v:.2f} s" for k, v in t["per_candidate_s"].items()))
+    out.append(f"time: {t['total_s']:.1f} s, {t['model_runs']} model runs in {t['batch_calls']} batch calls")
     return "\n".join(out)
 
 
@@ -64,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     runs = load_sweep(args.folder)
     log.info("diagnosing %d runs", len(runs))
     d = diagnose(runs, params, causes=args.cause)
-    log.info("cause: %s (%.1f s)", d.cause, d.timing["total_s"])
+    log.info("verdict: %s, causes: %s (%.1f s)", d.verdict, ", ".join(c["cause"] for c in d.causes) or "none", d.timing["total_s"])
     if args.report:
         from rig.diagnose.report import write_report
 

@@ -61,6 +61,11 @@ class MeasuredRun:
     periods: int
     harmonics: Harmonics
     source: str = "<memory>"
+    noise: np.ndarray | None = None  # standard errors of the 6 components (noise.py), natural units
+
+    @property
+    def key(self) -> tuple[float, float, str]:
+        return (self.frequency_hz, self.command_pct, self.mode)
 
     @property
     def point(self) -> tuple[float, float]:
@@ -106,16 +111,22 @@ def measured_runs(runs: Iterable[Any], p: RigParams) -> list[MeasuredRun]:
         rec = _get(r, "record")
         h = _get(r, "harmonics")
         source = str(_get(r, "source", "file", default=None) or getattr(rec, "source", "<memory>"))
+        noise = None
         if h is None:
             if rec is None:
                 raise DiagnosisInputError(f"run {i + 1} ({source}) has neither a record nor harmonics")
             try:
-                h = rec.harmonics(float(f), run_duration_s(p, float(f), float(c), periods), periods)
+                dur = run_duration_s(p, float(f), float(c), periods)
+                h = rec.harmonics(float(f), dur, periods)
             except RigError as err:
                 raise DiagnosisInputError(f"{source}: {err}") from None
+            if np.all(np.isfinite(h.coeffs[:3])) and abs(h.coeffs[0]) > 0:
+                from rig.diagnose.noise import record_noise
+
+                noise = record_noise(rec, h, float(f), dur, periods)
         if not np.all(np.isfinite(h.coeffs[:3])) or abs(h.coeffs[0]) == 0:
             raise DiagnosisInputError(f"{source}: the record has no periodic motion at {f:g} Hz")
-        out.append(MeasuredRun(float(f), float(c), mode, periods, h, source))
+        out.append(MeasuredRun(float(f), float(c), mode, periods, h, source, noise))
     return out
 
 

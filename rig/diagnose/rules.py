@@ -1,0 +1,110 @@
+"""The decision rules of the diagnosis, as pure functions (docs/diagnosis.md §5).
+
+Nothing here simulates: each rule takes numbers and returns a decision and
+the reason in words, so that the thresholds can be tested directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# The chain's accuracy (issue 16): a model agrees with a run within these.
+ACCURACY_AMPLITUDE_PCT = 0.5
+ACCURACY_PHASE_DEG = 0.5
+ACCURACY_DISTORTION_PCT = 0.5  # harmonics 2-3, % of the fundamental
+ACCURACY_PEAK_BIAS_GAIN = 0.01  # absolute; about 0.5 % of a peak bias gain of ~2
+# A metric is "made worse beyond accuracy" when the baseline was within the accuracy and
+# the extended model is beyond WORSE_FACTOR x accuracy and worse by WORSE_MARGIN x accuracy.
+WORSE_FACTOR = 1.25
+WORSE_MARGIN = 0.25
+
+MIN_REDUCTION = 0.30  # the causes must cut the validated error by at least 30 % (partly_explained)
+MIN_STEP_REDUCTION = 0.20  # each further cause must cut the validated error of the set without it by 20 %
+MIN_DELTA_BIC = 6.0  # ... and lower the BIC by at least 6 ("strong" evidence)
+NOISE_FLOOR = 2.0  # validated RMS in noise units below which nothing is left to explain
+FIT_FLOOR_FACTOR = 2.0  # "explained" also needs the fitted residual within 2x the chain floor
+TIE_FACTOR = 1.15  # explanations whose validated errors are within 15 % ...
+TIE_DELTA_BIC = 6.0  # ... and whose BIC differ by less than this are not told apart
+
+
+@dataclass(frozen=True)
+class Decision:
+    ok: bool
+    reason: str
+
+
+def reduction(before: float, after: float) -> float:
+    """Fraction by which ``after`` is below ``before`` (nan if undefined)."""
+    if not (math.isfinite(before) and math.isfinite(after)) or before <= 0:
+        return math.nan
+    return 1.0 - after / before
+
+
+def accept_first(val_baseline: float, val_with: float, bic_baseline: float, bic_with: float) -> Decision:
+    """The first cause: the validated error must fall by MIN_REDUCTION and the BIC must agree."""
+    red = reduction(val_baseline, val_with)
+    if not math.isfinite(red) or red < MIN_REDUCTION:
+        return Decision(False, f"validated error falls by {100 * red:.1f} %, less than {100 * MIN_REDUCTION:.0f} %")
+    if not bic_with <= bic_baseline - MIN_DELTA_BIC:
+        return Decision(False, f"BIC falls by {bic_baseline - bic_with:.1f}, less than {MIN_DELTA_BIC:g}")
+    return Decision(True, f"validated error falls by {100 * red:.1f} % and BIC by {bic_baseline - bic_with:.1f}")
+
+
+def accept_addition(val_before: float, val_after: float, bic_before: float, bic_after: float) -> Decision:
+    """A further cause: something must be left to explain, the held-out error must drop clearly
+    (MIN_STEP_REDUCTION) and the information criterion must agree (MIN_DELTA_BIC)."""
+    if val_before <= NOISE_FLOOR:
+        return Decision(False, f"the set already fits to the noise (validated RMS {val_before:.2f} <= {NOISE_FLOOR:g} noise units)")
+    red = reduction(val_before, val_after)
+    if not math.isfinite(red) or red < MIN_STEP_REDUCTION:
+        return Decision(False, f"validated error falls by {100 * red:.1f} %, less than {100 * MIN_STEP_REDUCTION:.0f} %")
+    if not bic_after <= bic_before - MIN_DELTA_BIC:
+        return Decision(False, f"BIC falls by {bic_before - bic_after:.1f}, less than {MIN_DELTA_BIC:g}")
+    return Decision(True, f"validated error falls by {100 * red:.1f} % and BIC by {bic_before - bic_after:.1f}")
+
+
+def keep_member(val_without: float, val_with: float, bic_without: float, bic_with: float, first: bool,
+                val_baseline: float = math.nan, bic_baseline: float = math.nan) -> Decision:
+    """Backward elimination: a member stays only if adding it to the set without it would pass."""
+    if first:
+        return accept_first(val_baseline, val_with, bic_baseline, bic_with)
+    return accept_addition(val_without, val_with, bic_without, bic_with)
+
+
+def indistinguishable(val_a: float, val_b: float, bic_a: float, bic_b: float) -> bool:
+    """Two explanations the data cannot tell apart."""
+    if not all(math.isfinite(x) for x in (val_a, val_b, bic_a, bic_b)):
+        return False
+    lo, hi = sorted((val_a, val_b))
+    return hi <= TIE_FACTOR * lo and abs(bic_a - bic_b) < TIE_DELTA_BIC
+
+
+def worse_beyond_accuracy(before: float, after: float, accuracy: float) -> bool:
+    """|before| within accuracy, |after| beyond it (by the factor and margin above)."""
+    b, a = abs(before), abs(after)
+    if not (math.isfinite(b) and math.isfinite(a)):
+        return False
+    return b <= accuracy and a > WORSE_FACTOR * accuracy and a - b > WORSE_MARGIN * accuracy
+
+
+def verdict(baseline_within: bool, extended_within: bool, n_causes: int, validated_reduction: float,
+                 worsened: list[str], fit_to_floor: float) -> str:
+    """The verdict from the facts (all over runs that are not outliers):
+
+    * ``agrees``: the baseline is within the chain's accuracy on every run;
+    * ``explained``: a set of causes brings every run within the accuracy, its fitted residual is
+      within FIT_FLOOR_FACTOR x the chain floor, and it makes no metric worse beyond accuracy;
+    * ``partly_explained``: the causes cut the validated error by MIN_REDUCTION or more, but the
+      model still misses somewhere (and makes no metric worse beyond accuracy);
+    * ``unexplained``: otherwise.
+    """
+    if baseline_within:
+        return "agrees"
+    if n_causes == 0 or worsened:
+        return "unexplained"
+    if extended_within and fit_to_floor <= FIT_FLOOR_FACTOR:
+        return "explained"
+    if math.isfinite(validated_reduction) and validated_reduction >= MIN_REDUCTION:
+        return "partly_explained"
+    return "unexplained"

@@ -1,0 +1,296 @@
+"""Which set of causes (up to 3) explains the runs: forward selection, backward elimination, swaps.
+
+The FAMoS idea (Gabel et al. 2019): never try every subset. From the
+baseline, add the cause that helps most, then try dropping each member and
+swapping each member for another cause, and repeat until nothing passes the
+rules (rules.py).
+
+1. Screening: every cause on a grid of its primary parameter (the others at
+   null), all runs, one batch. Each cause gets a validated error from the grid
+   itself (for each held-out frequency the grid value that fits the others).
+2. A step: for every cause not in the set, an additive surrogate (the set's
+   residual plus that cause's screened change, with the set's parameters
+   re-adjusted on their Jacobian) ranks the candidates; the best
+   ``candidates_per_step`` are fitted jointly with the set by simulation (joint.py)
+   and validated by leaving one frequency out.
+3. A cause enters only if the rules accept it; after each entry every member
+   must still earn its place (backward elimination), and each member is
+   offered a swap for the best alternative cause.
+
+Every joint fit tried is kept: explanations the data cannot tell apart from
+the chosen one are reported as ambiguous.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from rig.diagnose import rules
+from rig.diagnose.causes import Cause
+from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
+from rig.diagnose.joint import JointFit, lm, lofo, profile
+
+GRID_POINTS = 7
+SURROGATE_FACTOR = 3.0  # candidates whose surrogate sum of squares is within this factor of the best are fitted
+
+
+def bic(fit_ss: float, n_obs: int, k: int) -> float:
+    """BIC with unknown variance; the sum of squares is floored at the noise (n_obs noise units)."""
+    s = max(fit_ss, n_obs)
+    return n_obs * math.log(s / n_obs) + k * math.log(n_obs)
+
+
+@dataclass
+class Screen:
+    cause: Cause
+    z: np.ndarray  # grid of the primary parameter
+    evals: list[Eval]
+    val_w: float = math.nan  # validated RMS from the grid (noise units)
+    best: int = -1
+
+    def delta(self, base: Eval) -> list[tuple[float, np.ndarray]]:
+        return [(float(z), ev.Rw - base.Rw) for z, ev in zip(self.z, self.evals) if ev.valid]
+
+
+@dataclass
+class SearchResult:
+    baseline: JointFit
+    final: JointFit
+    tried: list[JointFit]
+    screens: dict[str, Screen]
+    steps: list[dict] = field(default_factory=list)
+    ambiguous: list[JointFit] = field(default_factory=list)
+    stage_s: dict = field(default_factory=dict)
+
+
+class Search:
+    def __init__(self, evaluator: Evaluator, causes: Sequence[Cause], max_causes: int = 3, candidates_per_step: int = 3,
+                 grid_points: int = GRID_POINTS):
+        self.ev = evaluator
+        self.causes = list(causes)
+        self.max_causes = max_causes
+        self.per_step = candidates_per_step
+        self.grid_points = grid_points
+        self.n = evaluator.n
+        self.n_obs = self.n * 6
+        freqs = sorted({r.frequency_hz for r in evaluator.runs})
+        self.fold_of = np.array([freqs.index(r.frequency_hz) for r in evaluator.runs])
+        self.all_runs = list(range(self.n))
+        self.tried: dict[tuple, JointFit] = {}
+        self.steps: list[dict] = []
+
+    # ------------------------------------------------------------------ helpers
+    def bic(self, fit: JointFit) -> float:
+        return bic(fit.ss, self.n_obs, fit.k) if fit.ev is not None and fit.ev.valid else math.inf
+
+    def _key(self, causes) -> tuple:
+        return tuple(sorted(c.name for c in causes))
+
+    def fit_sets(self, starts: list[tuple[tuple[Cause, ...], np.ndarray]]) -> list[JointFit]:
+        """Fit (or recall) each set from its start, with held-out validation; all in lockstep."""
+        new = [(cs, z) for cs, z in starts if self._key(cs) not in self.tried]
+        seen = set()
+        uniq = []
+        for cs, z in new:
+            if self._key(cs) not in seen:
+                seen.add(self._key(cs))
+                uniq.append((cs, z))
+        fits = drive([lm(cs, z) for cs, z in uniq], self.ev)
+        drive([lofo(f, self.fold_of, self.all_runs) for f in fits], self.ev)
+        for f in fits:
+            self.tried[self._key(f.causes)] = f
+        return [self.tried[self._key(cs)] for cs, _ in starts]
+
+    # ------------------------------------------------------------------ stages
+    def run(self) -> SearchResult:
+        t0 = time.perf_counter()
+        (base_ev,) = self.ev.evaluate([Request({})])
+        base = JointFit((), np.zeros(0), base_ev)
+        base.heldout_Rw, base.heldout_R = base_ev.Rw.copy(), base_ev.R.copy()
+        self.base = base
+        stage = {"baseline": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        screens = self.screen(base_ev)
+        stage["screening"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        current = base
+        for _ in range(3 * self.max_causes):  # bounded: each pass adds, drops or swaps
+            if len(current.causes) >= self.max_causes:
+                break
+            nxt = self.forward(current, screens)
+            if nxt is None:
+                break
+            current = self.backward(nxt)
+            current = self.swaps(current, screens)
+        stage["search"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if current.k:
+            drive([profile(current, self.ev.W)], self.ev)
+        stage["intervals"] = time.perf_counter() - t0
+        ambiguous = self.alternatives(current)
+        for alt in ambiguous:
+            if alt.k and not alt.interval_z:
+                drive([profile(alt, self.ev.W)], self.ev)
+        return SearchResult(base, current, list(self.tried.values()), screens, self.steps, ambiguous, stage)
+
+    def screen(self, base_ev: Eval) -> dict[str, Screen]:
+        reqs, meta = [], []
+        for c in self.causes:
+            q = c.primary
+            lo, hi = q.z_bounds
+            zs = [q.snap(float(z)) for z in np.linspace(lo, hi, self.grid_points)]
+            nz = q.null_z()
+            zs = sorted({round(z, 12) for z in zs if nz is None or abs(z - nz) > 1e-9})
+            for z in zs:
+                reqs.append(Request({q.field: q.from_z(z)}))
+                meta.append((c.name, z))
+        evs = self.ev.evaluate(reqs)
+        grid: dict[str, list] = {c.name: [] for c in self.causes}
+        for (name, z), ev in zip(meta, evs):
+            grid[name].append((z, ev))
+        out = {}
+        for c in self.causes:
+            pts = grid[c.name]
+            nz = c.primary.null_z()
+            if nz is not None:
+                pts.append((nz, base_ev))
+            pts.sort(key=lambda x: x[0])
+            sc = Screen(c, np.array([z for z, _ in pts]), [e for _, e in pts])
+            self._grid_validation(sc)
+            out[c.name] = sc
+        return out
+
+    def _grid_validation(self, sc: Screen) -> None:
+        valid = [i for i, e in enumerate(sc.evals) if e.valid]
+        if not valid:
+            return
+        per_run = np.array([np.sum(sc.evals[i].Rw ** 2, axis=1) for i in valid])  # (G, n)
+        sc.best = valid[int(np.argmin(per_run.sum(axis=1)))]
+        held = np.zeros(self.n)
+        for f in set(self.fold_of.tolist()):
+            m = self.fold_of == f
+            g = int(np.argmin(per_run[:, ~m].sum(axis=1)))
+            held[m] = per_run[g, m]
+        sc.val_w = float(np.sqrt(held.sum() / self.n_obs))
+
+    def _surrogate(self, current: JointFit, sc: Screen) -> tuple[float, float]:
+        """(approximate SS of current + this cause, start z of its primary)."""
+        r0 = current.ev.Rw.ravel()
+        J = current.J if current.k else None
+        best = (math.inf, sc.cause.primary.start_z())
+        for z, d in sc.delta(self.base.ev):
+            r = r0 + d.ravel()
+            if J is not None and J.size:
+                coef, *_ = np.linalg.lstsq(J, -r, rcond=None)
+                r = r + J @ coef
+            ss = float(r @ r)
+            if ss < best[0]:
+                best = (ss, z)
+        return best
+
+    def forward(self, current: JointFit, screens: dict[str, Screen]) -> JointFit | None:
+        names = {c.name for c in current.causes}
+        ranked = []
+        for c in self.causes:
+            if c.name in names:
+                continue
+            ss, z = self._surrogate(current, screens[c.name])
+            ranked.append((ss, c, z))
+        ranked.sort(key=lambda x: x[0])
+        if current.k and current.validated_w() <= rules.NOISE_FLOOR:
+            d = rules.accept_addition(current.validated_w(), 0.0, self.bic(current), -math.inf)
+            self.steps.append({"step": "add", "from": list(current.names), "tried": [], "best": None,
+                               "accepted": False, "reason": d.reason})
+            return None
+        starts = []
+        for ss, c, z in ranked[: self.per_step]:
+            # only candidates the surrogate puts near the best are worth a joint fit
+            if not math.isfinite(ss) or ss > SURROGATE_FACTOR * ranked[0][0]:
+                continue
+            z0 = np.concatenate([current.z, [z], [q.start_z() for q in c.params[1:]]])
+            starts.append((current.causes + (c,), z0))
+        if not starts:
+            return None
+        fits = self.fit_sets(starts)
+        best = min(fits, key=lambda f: f.validated_w())
+        d = self._accept(current, best)
+        self.steps.append({"step": "add", "from": list(current.names), "tried": [list(f.names) for f in fits],
+                           "best": list(best.names), "accepted": d.ok, "reason": d.reason})
+        return best if d.ok else None
+
+    def _accept(self, before: JointFit, after: JointFit) -> rules.Decision:
+        if before.k == 0:
+            return rules.accept_first(before.validated_w(), after.validated_w(), self.bic(before), self.bic(after))
+        return rules.accept_addition(before.validated_w(), after.validated_w(), self.bic(before), self.bic(after))
+
+    def backward(self, current: JointFit) -> JointFit:
+        while current.k and len(current.causes) >= 2:
+            starts = []
+            for m in current.causes:
+                rest = tuple(c for c in current.causes if c is not m)
+                z0 = np.concatenate([current.z[self._slice(current, c)] for c in rest])
+                starts.append((rest, z0))
+            reduced = self.fit_sets(starts)
+            drops = []
+            for m, red in zip(current.causes, reduced):
+                d = self._accept(red, current) if red.k else rules.accept_first(
+                    self.base.validated_w(), current.validated_w(), self.bic(self.base), self.bic(current))
+                if not d.ok:
+                    drops.append((red.validated_w(), m, red, d))
+            if not drops:
+                return current
+            _, m, red, d = min(drops, key=lambda x: x[0])
+            self.steps.append({"step": "drop", "from": list(current.names), "dropped": m.name, "reason": d.reason})
+            current = red
+        return current
+
+    def swaps(self, current: JointFit, screens: dict[str, Screen]) -> JointFit:
+        if current.k == 0:
+            return current
+        names = {c.name for c in current.causes}
+        starts = []
+        for m in current.causes:
+            rest = tuple(c for c in current.causes if c is not m)
+            rest_fit = self.tried.get(self._key(rest)) if rest else self.base
+            if rest_fit is None:
+                continue
+            ranked = sorted(((self._surrogate(rest_fit, screens[c.name]), c) for c in self.causes if c.name not in names),
+                            key=lambda x: x[0][0])
+            for (ss, z), c in ranked[:1]:
+                if math.isfinite(ss):
+                    z0 = np.concatenate([rest_fit.z, [z], [q.start_z() for q in c.params[1:]]])
+                    starts.append((rest + (c,), z0))
+        if not starts:
+            return current
+        fits = self.fit_sets(starts)
+        best = min(fits, key=lambda f: f.validated_w())
+        if best.validated_w() < current.validated_w() / (1 + rules.MIN_STEP_REDUCTION / 2) and self.bic(best) < self.bic(current):
+            self.steps.append({"step": "swap", "from": list(current.names), "to": list(best.names),
+                               "reason": f"validated error {current.validated_w():.3g} -> {best.validated_w():.3g}"})
+            return best
+        return current
+
+    def _slice(self, fit: JointFit, cause: Cause) -> slice:
+        i = 0
+        for c in fit.causes:
+            if c is cause:
+                return slice(i, i + len(c.params))
+            i += len(c.params)
+        raise KeyError(cause.name)
+
+    def alternatives(self, final: JointFit) -> list[JointFit]:
+        """Other sets of the same size the data cannot tell apart from ``final``."""
+        if final.k == 0:
+            return []
+        out = []
+        for f in self.tried.values():
+            if f is final or len(f.causes) != len(final.causes) or set(f.names) == set(final.names):
+                continue
+            if rules.indistinguishable(final.validated_w(), f.validated_w(), self.bic(final), self.bic(f)):
+                out.append(f)
+        return sorted(out, key=lambda f: f.validated_w())
