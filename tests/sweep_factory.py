@@ -49,6 +49,73 @@ MAGNITUDES = {
     "bulk_modulus": ("bulk_modulus", lambda r: r.uniform(2.5e8, 5e8)),
     "sensor_gain": ("sensor_gain", lambda r: r.uniform(0.90, 0.96) if r.random() < 0.5 else r.uniform(1.04, 1.10)),
 }
+# The wider catalogue (rig/model, docs/model.md): (fields, sampler(rng) -> values).
+MAGNITUDES_V2 = {
+    "valve2_lag": (("valve2_lag",), lambda r: (r.uniform(1e-3, 4e-3),)),
+    "measurement_delay": (("measurement_delay",), lambda r: (r.uniform(0.3e-3, 1.5e-3),)),
+    "external_load": (("load_stiffness", "load_mass"), lambda r: (r.uniform(1e6, 4e6), r.uniform(5.0, 20.0))),
+    "tank_pressure": (("tank_pressure",), lambda r: (r.uniform(3e5, 1e6),)),
+    "supply_pressure": (("supply_pressure",), lambda r: (6.0e6 * (r.uniform(0.92, 0.96) if r.random() < 0.5 else r.uniform(1.04, 1.08)),)),
+}
+
+
+def all_causes() -> list[str]:
+    return [*MAGNITUDES, *MAGNITUDES_V2]
+
+
+def draw_effects(causes, seed: int) -> dict[str, float]:
+    """{RigParams field: value} for a truth made of ``causes``, each at a seeded random magnitude."""
+    rng = np.random.default_rng(seed)
+    out: dict[str, float] = {}
+    for name in causes:
+        if name in MAGNITUDES:
+            field, sampler = MAGNITUDES[name]
+            out[field] = float(sampler(rng))
+        else:
+            fields, sampler = MAGNITUDES_V2[name]
+            out.update({f: float(v) for f, v in zip(fields, sampler(rng))})
+    return out
+
+
+def sensor_resonance(f_n: float = 150.0, zeta: float = 0.05):
+    """A record hook: a second-order resonance of the accelerometer's mount (outside every catalogue).
+
+    The measured acceleration passes through H(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2),
+    discretised by the bilinear transform at the record's sample rate."""
+    from scipy.signal import bilinear, lfilter
+
+    w = 2 * math.pi * f_n
+
+    def hook(i, point, rec: ExportRecord) -> ExportRecord:
+        b, a = bilinear([w * w], [1.0, 2 * zeta * w, w * w], fs=rec.sample_rate_hz)
+        return _with_values(rec, lfilter(b, a, rec.values))
+
+    return hook
+
+
+def bad_run(index: int, factor: float = 0.94):
+    """A record hook: run ``index`` reads ``factor`` times the truth (a sensor that slipped on its base)."""
+
+    def hook(i, point, rec: ExportRecord) -> ExportRecord:
+        return _with_values(rec, rec.values * factor) if i == index else rec
+
+    return hook
+
+
+def extra_noise(relative: float, seed: int):
+    """A record hook: white sensor noise of ``relative`` times the signal's standard deviation."""
+
+    def hook(i, point, rec: ExportRecord) -> ExportRecord:
+        rng = np.random.default_rng([seed, i])
+        return _with_values(rec, rec.values + rng.normal(0.0, relative * float(np.std(rec.values)), rec.values.size))
+
+    return hook
+
+
+def _with_values(rec: ExportRecord, values) -> ExportRecord:
+    import dataclasses
+
+    return dataclasses.replace(rec, values=np.asarray(values, dtype=float))
 
 
 @dataclass(frozen=True)
@@ -100,8 +167,11 @@ def stepper_sweep(folder: Path, params: RigParams, seed: int, points=None, perio
 
 
 def emulator_sweep(folder: Path, effects: Mapping[str, float], seed: int, points=None, periods: int = 8,
-                   timeout_s: float = 60.0) -> Path:
-    """Write a sweep measured on the emulated PLC + rig + VIBXPERT over S7 TCP; returns the folder."""
+                   timeout_s: float = 60.0, record_hook=None) -> Path:
+    """Write a sweep measured on the emulated PLC + rig + VIBXPERT over S7 TCP; returns the folder.
+
+    ``record_hook(i, (f, c, valves), record) -> record`` (test-only) changes what the
+    emulated sensor path delivers: an effect outside the model, a bad run, more noise."""
     from rig.plc.client import PlcClient
     from rig.vibxpert.parser import parse_export
     from rig.sim.emulator import EmulatedPlc
@@ -118,6 +188,8 @@ def emulator_sweep(folder: Path, effects: Mapping[str, float], seed: int, points
             table = command_table(f, c, ts)
             run_id = _measure(client, table.counts, m, table.run_samples(periods), timeout_s)
             rec = parse_export(plc.wait_for_export(run_id, timeout_s))
+            if record_hook is not None:
+                rec = record_hook(i, (f, c, m), rec)
             runs.append(SweepRun(_file_name(i, f, c, m), float(f), float(c), m, periods, rec))
     finally:
         try:

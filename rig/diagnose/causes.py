@@ -22,6 +22,11 @@ from dataclasses import dataclass, replace
 from rig.errors import ConfigError
 from rig.model.params import RigParams
 
+try:
+    from rig.model.params import MIN_SPOOL_LAG as _MIN_LAG
+except ImportError:  # an older rig/model
+    _MIN_LAG = 2.5e-5
+
 
 @dataclass(frozen=True)
 class Param:
@@ -124,7 +129,7 @@ def catalogue(p: RigParams) -> list[Cause]:
     full_opening = p.valve_gain * 10.0
     fields = set(RigParams.model_fields)
     causes = [
-        Cause("valve_dynamics", (Param("valve_time_constant", "tau", "s", 0.0, 2e-2, "log1p", 0.0, ref=1e-4, min_positive=2.5e-5),),
+        Cause("valve_dynamics", (Param("valve_time_constant", "tau", "s", 0.0, 2e-2, "log1p", 0.0, ref=1e-4, min_positive=_MIN_LAG),),
               "first-order spool lag on both valves", "the spools lag the command"),
         Cause("valve_mismatch", (Param("valve2_gain_ratio", "g2", "-", 0.3, 1.5, "lin", 1.0),),
               "valve 2 opens g2 times valve 1", "valve 2 delivers a different flow than valve 1"),
@@ -136,15 +141,18 @@ def catalogue(p: RigParams) -> list[Cause]:
               "Coulomb friction on the piston", "the piston sees Coulomb friction"),
         Cause("supply_droop", (Param("pump_flow", "Q_p", "m^3/s", 5e-5, 2e-3, "log", math.inf),),
               "finite pump flow into a 0.5 L supply volume", "the pump cannot hold the supply pressure"),
-        Cause("junction_loss", (Param("junction_loss", "zeta", "-", 0.0, 5.0, "lin", 0.0),),
+        Cause("junction_loss", (Param("junction_loss", "zeta", "-", 0.0, 5.0, "log1p", 0.0, ref=0.3),),
               "loss on the dynamic head of the tee's main pipe", "the tees lose pressure on the merged flow"),
         Cause("bulk_modulus", (Param("bulk_modulus", "beta_e", "Pa", 1e8, 2e9, "log", p.bulk_modulus),),
               "effective bulk modulus differs from the nominal value", "the oil is softer or stiffer than nominal"),
         Cause("sensor_gain", (Param("sensor_gain", "g_s", "-", 0.5, 2.0, "log", p.sensor_gain),),
               "accelerometer calibration error (pure output scale)", "the accelerometer's calibration is off"),
     ]
+    if "valve2_lag" in fields:
+        causes.append(Cause("valve2_lag", (Param("valve2_lag", "tau_2", "s", 0.0, 2e-2, "log1p", 0.0, ref=1e-4, min_positive=_MIN_LAG),),
+                            "valve 2's spool lags more than valve 1's", "valve 2 responds more slowly than valve 1"))
     if "measurement_delay" in fields:
-        causes.append(Cause("measurement_delay", (Param("measurement_delay", "t_d", "s", 0.0, 5e-3, "log1p", 0.0, ref=1e-5),),
+        causes.append(Cause("measurement_delay", (Param("measurement_delay", "tau_m", "s", 0.0, 5e-3, "log1p", 0.0, ref=1e-5),),
                             "pure delay in the measurement chain (analyser filter group delay, trigger latency)",
                             "the measurement is late against the command (a lag growing linearly with frequency)"))
     if "load_stiffness" in fields and "load_mass" in fields:
@@ -153,7 +161,7 @@ def catalogue(p: RigParams) -> list[Cause]:
                             "a specimen on the rod: spring k_L and added mass m_L (F_L of the paper's Eq. 8)",
                             "the rod pushes against a specimen (stiffness and added mass)"))
     if "tank_pressure" in fields:
-        causes.append(Cause("tank_pressure", (Param("tank_pressure", "p_T", "Pa", 0.0, 1.5e6, "lin", 0.0),),
+        causes.append(Cause("tank_pressure", (Param("tank_pressure", "p_T", "Pa", 0.0, 1.5e6, "log1p", 0.0, ref=1e5),),
                             "back-pressure in the return line", "the return line to the tank holds pressure"))
     ps = p.supply_pressure  # a baseline parameter: always a cause
     causes.append(Cause("supply_pressure", (Param("supply_pressure", "p_s", "Pa", 0.7 * ps, 1.3 * ps, "lin", ps),),

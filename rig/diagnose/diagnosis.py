@@ -214,6 +214,29 @@ def diagnose(runs: Iterable[Any], params: RigParams | None = None, causes: Seque
     verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
 
     rejected = None
+    if final.k and worsened and res is not None:
+        # The chosen set makes a metric worse: it never counts. The best smaller or other set
+        # that was tried, makes nothing worse and passes the first-cause rule takes its place.
+        fallback = _fallback(res, search, fit_runs, b_sub, final)
+        if fallback is not None:
+            rejected = {"causes": [cause_entry(final, i) for i in range(len(final.causes))],
+                        "why": "it makes " + "; ".join(worsened) + " worse beyond the chain's accuracy where the baseline was within it"}
+            final = fallback
+            if not final.interval_z:
+                drive([profile(final, ev.W)], ev)
+            (ext_all,) = ev_all.evaluate([Request(final.values())])
+            ext_h = list(ext_all.harmonics)
+            e_sub = [ext_h[i] for i in fitted]
+            ext_err = model_error(fit_runs, e_sub)
+            val1 = final.validated_w()
+            ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))), "validated_residual_rms": final.validated_tol(),
+                            "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
+                            "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
+            extended_within = within_accuracy(fit_runs, e_sub)
+            worsened = []
+            fit_to_floor = ext_err["residual_rms"] / chain_floor
+            red = rules.reduction(val0, val1)
+            verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
     chosen = final
     if final.k and verdict == "unexplained":
         rejected = {"causes": [cause_entry(final, i) for i in range(len(final.causes))],
@@ -305,6 +328,19 @@ def diagnose(runs: Iterable[Any], params: RigParams | None = None, causes: Seque
                      runs=mruns, baseline_runs=base_h, extended_runs=ext_h if chosen.k else base_h, outlier_index=outlier_idx)
     diag.summary = summary_paragraph(diag)
     return diag
+
+
+def _fallback(res, search, fit_runs, b_sub, final: JointFit) -> JointFit | None:
+    ok = []
+    for f in res.tried:
+        if f is final or not f.k or f.ev is None or not f.ev.valid:
+            continue
+        if not rules.accept_first(res.baseline.validated_w(), f.validated_w(), search.bic(res.baseline), search.bic(f)).ok:
+            continue
+        if worsened_metrics(fit_runs, b_sub, f.ev.harmonics):
+            continue
+        ok.append(f)
+    return min(ok, key=lambda f: f.validated_w()) if ok else None
 
 
 def _rule_words(verdict: str, baseline_within: bool, red: float, worsened: list[str], fit_to_floor: float,

@@ -134,10 +134,10 @@ def lm(causes: Sequence[Cause], z0, runs: list[int] | None = None, max_iter: int
         evs = yield [Request(assignment(params, p), runs) for p in pts]
         J = _jacobian(cur, z, pts, evs)
         r = cur.Rw.ravel()
-        lams = (lam / 10, lam, lam * 30)
+        lams = (lam / 5, lam * 5)
         cands = [_clip(params, z + _step(J, r, lm_)) for lm_ in lams]
         trial = yield [Request(assignment(params, c), runs) for c in cands]
-        best = min(range(3), key=lambda i: trial[i].ss)
+        best = min(range(len(lams)), key=lambda i: trial[i].ss)
         if trial[best].ss < cur.ss:
             drop = cur.ss - trial[best].ss
             moved = float(np.max(np.abs(cands[best] - z) / np.array([max(q.z_bounds[1] - q.z_bounds[0], 1e-12) for q in params])))

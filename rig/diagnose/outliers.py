@@ -4,13 +4,14 @@ Two steps, so that a single bad run is never bent into a cause and a real
 effect is never thrown away as a bad run:
 
 1. ``suspects``: against the baseline, each run's discrepancy (amplitude %,
-   phase °) is compared with what its frequency neighbours (same valves, same
-   command) predict by linear interpolation in log frequency (extrapolation
-   at the ends of the sweep, with a wider threshold). A run is a suspect when
-   it misses that prediction by more than ``JUMP_PCT`` % / ``JUMP_DEG`` ° and by
-   more than ``ROBUST_FACTOR`` times the typical (median absolute) miss of all
-   runs. At most ``MAX_FRACTION`` of the runs (one at least) can be suspects:
-   more is a pattern, not bad runs.
+   phase °) is compared with a least-squares curve in frequency through the
+   other runs of its line (same valves, same command). A run is a suspect
+   when it misses that curve by more than ``JUMP_PCT`` % / ``JUMP_DEG`` ° (times
+   ``END_FACTOR`` at the first and last frequency, where the curve
+   extrapolates) and by more than ``ROBUST_FACTOR`` times the scatter of the
+   others about their curve: the neighbours agree with each other, the run
+   does not. At most ``MAX_FRACTION`` of the runs (one at least) can be
+   suspects: more is a pattern, not bad runs.
 2. ``confirm``: the suspects are left out of the fit; then the fitted model is
    run for them. A suspect that the fitted model predicts within
    ``EXPLAINED_PCT`` % / ``EXPLAINED_DEG`` ° (or within 3x the typical miss of the
@@ -31,7 +32,7 @@ from rig.diagnose.signatures import run_discrepancy
 JUMP_PCT = 1.5
 JUMP_DEG = 1.5
 END_FACTOR = 1.5  # the threshold at the first and last frequency (extrapolated)
-ROBUST_FACTOR = 6.0
+ROBUST_FACTOR = 4.0
 MAX_FRACTION = 0.1
 EXPLAINED_PCT = 1.0
 EXPLAINED_DEG = 1.0
@@ -41,46 +42,47 @@ def _disc(runs: Sequence[MeasuredRun], model: Sequence) -> list[dict]:
     return [run_discrepancy(r.harmonics, h) for r, h in zip(runs, model)]
 
 
-def neighbour_misses(runs: Sequence[MeasuredRun], model: Sequence) -> tuple[np.ndarray, np.ndarray]:
-    """(miss (n, 2): amplitude %, phase ° against the neighbours' prediction; at_end (n,) bool)."""
+def neighbour_misses(runs: Sequence[MeasuredRun], model: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(miss (n, 2), spread (n, 2), at_end (n,)): each run's discrepancy (amplitude %, phase °)
+    against a least-squares curve in frequency through the other runs of its line (same valves
+    and command: a straight line through 2-3 others, a parabola through 4 or more), and the RMS
+    scatter of those others about the curve (how consistent the neighbours are)."""
     d = _disc(runs, model)
     n = len(runs)
     miss = np.zeros((n, 2))
+    spread = np.zeros((n, 2))
     at_end = np.zeros(n, dtype=bool)
     lines: dict[tuple, list[int]] = {}
     for i, r in enumerate(runs):
         lines.setdefault((r.mode, r.command_pct), []).append(i)
     for idx in lines.values():
         idx = sorted(idx, key=lambda i: runs[i].frequency_hz)
-        lf = np.log([runs[i].frequency_hz for i in idx])
-        vals = np.array([[d[i]["amplitude_pct"], d[i]["phase_deg"]] for i in idx])
         if len(idx) < 3:
+            continue
+        f = np.array([runs[i].frequency_hz for i in idx])
+        vals = np.array([[d[i]["amplitude_pct"], d[i]["phase_deg"]] for i in idx])
+        if not np.all(np.isfinite(vals)):
             continue
         for a, i in enumerate(idx):
             others = [b for b in range(len(idx)) if b != a]
-            if 0 < a < len(idx) - 1:
-                nb = [a - 1, a + 1]
-            elif a == 0:
-                nb = [1, 2]
-                at_end[i] = True
-            else:
-                nb = [len(idx) - 2, len(idx) - 3]
-                at_end[i] = True
-            del others
-            x0, x1 = lf[nb[0]], lf[nb[1]]
-            w = (lf[a] - x0) / (x1 - x0) if x1 != x0 else 0.0
-            pred = vals[nb[0]] + w * (vals[nb[1]] - vals[nb[0]])
-            miss[i] = vals[a] - pred
-    miss[~np.isfinite(miss)] = 0.0
-    return miss, at_end
+            deg = 2 if len(others) >= 4 else 1
+            x = f[others] / f.max()
+            for comp in (0, 1):
+                coef = np.polyfit(x, vals[others, comp], deg)
+                pred = np.polyval(coef, f[a] / f.max())
+                miss[i, comp] = vals[a, comp] - pred
+                res = vals[others, comp] - np.polyval(coef, x)
+                dof = max(len(others) - deg - 1, 1)
+                spread[i, comp] = float(np.sqrt(np.sum(res**2) / dof))
+            at_end[i] = a in (0, len(idx) - 1)
+    return miss, spread, at_end
 
 
 def suspects(runs: Sequence[MeasuredRun], baseline: Sequence) -> list[int]:
-    miss, at_end = neighbour_misses(runs, baseline)
-    scale = np.median(np.abs(miss), axis=0)
-    thr = np.maximum(np.array([JUMP_PCT, JUMP_DEG]), ROBUST_FACTOR * scale)
-    thr_i = thr[None, :] * np.where(at_end, END_FACTOR, 1.0)[:, None]
-    score = np.max(np.abs(miss) / thr_i, axis=1)
+    miss, spread, at_end = neighbour_misses(runs, baseline)
+    thr = np.array([JUMP_PCT, JUMP_DEG])[None, :] * np.where(at_end, END_FACTOR, 1.0)[:, None]
+    thr = np.maximum(thr, ROBUST_FACTOR * spread)
+    score = np.max(np.abs(miss) / thr, axis=1)
     cand = [i for i in np.argsort(-score) if score[i] > 1.0]
     cap = max(1, int(MAX_FRACTION * len(runs)))
     return sorted(int(i) for i in cand[:cap])

@@ -35,7 +35,7 @@ from rig.diagnose.causes import Cause
 from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
 from rig.diagnose.joint import JointFit, lm, lofo, profile
 
-GRID_POINTS = 7
+GRID_POINTS = 6
 SURROGATE_FACTOR = 3.0  # candidates whose surrogate sum of squares is within this factor of the best are fitted
 
 

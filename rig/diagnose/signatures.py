@@ -36,6 +36,8 @@ def point_table(runs: Sequence[MeasuredRun], model: Sequence) -> list[dict]:
     idx = {(r.frequency_hz, r.command_pct, r.mode): i for i, r in enumerate(runs)}
     out = []
     for f, c in sorted({r.point for r in runs}):
+        if (f, c, "single") not in idx or (f, c, "dual") not in idx:
+            continue  # a point whose other run is an outlier
         i_s, i_d = idx[(f, c, "single")], idx[(f, c, "dual")]
         pm = peak_bias_gain(runs[i_s].harmonics, runs[i_d].harmonics)
         ms, md = model[i_s], model[i_d]

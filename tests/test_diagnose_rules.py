@@ -1,0 +1,52 @@
+"""The decision rules of the diagnosis, tested directly (rig/diagnose/rules.py)."""
+
+import math
+
+import pytest
+
+from rig.diagnose import rules
+
+
+def test_first_cause_needs_thirty_percent_and_the_bic():
+    assert rules.MIN_REDUCTION == 0.30
+    assert rules.accept_first(10.0, 6.9, 100.0, 80.0).ok  # 31 %
+    d = rules.accept_first(10.0, 7.1, 100.0, 80.0)  # 29 %
+    assert not d.ok and "30 %" in d.reason
+    assert not rules.accept_first(10.0, 1.0, 100.0, 97.0).ok  # the BIC does not agree
+    assert not rules.accept_first(10.0, math.nan, 100.0, 50.0).ok
+
+
+def test_further_cause_needs_a_clear_drop_something_left_and_the_bic():
+    assert rules.accept_addition(10.0, 7.9, 100.0, 90.0).ok
+    assert not rules.accept_addition(10.0, 8.1, 100.0, 90.0).ok  # < 20 %
+    assert not rules.accept_addition(10.0, 5.0, 100.0, 96.0).ok  # BIC only 4 lower
+    d = rules.accept_addition(1.9, 0.5, 100.0, 10.0)  # already at the noise
+    assert not d.ok and "noise" in d.reason
+
+
+def test_backward_elimination_uses_the_same_rules():
+    assert rules.keep_member(10.0, 5.0, 100.0, 50.0, first=False).ok
+    assert not rules.keep_member(10.0, 9.5, 100.0, 99.0, first=False).ok
+    assert rules.keep_member(math.nan, 5.0, math.nan, 50.0, first=True, val_baseline=10.0, bic_baseline=100.0).ok
+
+
+def test_ambiguity_needs_both_the_validated_error_and_the_bic_close():
+    assert rules.indistinguishable(1.0, 1.1, 50.0, 53.0)
+    assert not rules.indistinguishable(1.0, 1.3, 50.0, 53.0)
+    assert not rules.indistinguishable(1.0, 1.1, 50.0, 60.0)
+
+
+@pytest.mark.parametrize("before,after,worse", [(0.3, 0.7, True), (0.3, 0.6, False), (0.6, 2.0, False), (0.1, 0.4, False), (-0.2, -0.9, True)])
+def test_worse_beyond_accuracy(before, after, worse):
+    assert rules.worse_beyond_accuracy(before, after, 0.5) is worse
+
+
+def test_verdicts():
+    v = rules.verdict
+    assert v(True, False, 0, math.nan, [], 9.0) == "agrees"
+    assert v(False, True, 1, 0.9, [], 0.5) == "explained"
+    assert v(False, True, 1, 0.9, [], 3.0) == "partly_explained"  # within accuracy but 3x the chain floor
+    assert v(False, False, 2, 0.5, [], 5.0) == "partly_explained"
+    assert v(False, False, 2, 0.29, [], 5.0) == "unexplained"
+    assert v(False, True, 1, 0.99, ["amplitude at 5 Hz"], 0.5) == "unexplained"  # a worse metric never counts
+    assert v(False, False, 0, math.nan, [], 9.0) == "unexplained"
