@@ -154,7 +154,39 @@ def test_diagnosis_shows_cause_parameter_and_gain(tmp_path, page):
         page.click("#diagnose")
         page.wait_for_selector("#diagnosis-cause", timeout=120000)
         assert page.text_content("#diagnosis-cause") == "valve_mismatch"
+        assert page.text_content("#diagnosis-verdict") == "explained"
         body = page.text_content("#diagnosis-body")
         assert "valve2_gain_ratio = 0.8" in body and "95 %" in body and "less error" in body
+        assert "valve_mismatch: parameter" in page.text_content("#diagnosis-causes")
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "dashboard_diagnosis.png"), full_page=True)
+
+
+def test_diagnosis_panel_shows_outliers_what_is_left_and_runs_the_proposed_points(tmp_path, page):
+    """The panel draws what the JSON says; its button starts a sweep with the proposed points."""
+    with rig_stack(tmp_path) as st:
+        page.goto(st.url + "/")
+        _enter_token(page)
+        d = {"verdict": "partly_explained", "cause": "sensor_gain",
+             "causes": [{"cause": "sensor_gain", "parameters": {"sensor_gain": 1.03}, "interval": {"sensor_gain": [1.02, 1.04]}}],
+             "ambiguous": [{"causes": [{"cause": "supply_pressure", "parameters": {"supply_pressure": 6.3e6},
+                                        "interval": {"supply_pressure": [6.2e6, 6.4e6]}}], "why": "fits as well"}],
+             "outliers": [{"file": "0006_f20_c30_dual.txt", "frequency_hz": 20, "command_pct": 30, "valves": "dual", "why": "reads -6 %"}],
+             "next_experiment": [{"frequency_hz": 2, "command_pct": 100, "valves": "dual", "why": "differ"},
+                                 {"frequency_hz": 3, "command_pct": 100, "valves": "single", "why": "differ"}],
+             "unexplained": {"text": "4 of 16 runs are still beyond the chain's accuracy"},
+             "gain": {"error_reduction_pct": 55.0}, "summary": "summary text"}
+        page.evaluate("d => renderDiagnosis(d)", d)
+        assert page.text_content("#diagnosis-verdict") == "partly_explained"
+        assert "0006_f20_c30_dual.txt" in page.text_content("#diagnosis-outliers")
+        assert "4 of 16 runs" in page.text_content("#diagnosis-unexplained")
+        assert "2 Hz, 100 %, dual" in page.text_content("#diagnosis-next")
+        assert "supply_pressure" in page.text_content("#diagnosis-body")
+        before = {s["id"] for s in st.http.get("/api/sweeps").json()}
+        page.click("#run-next")
+        page.wait_for_function("() => document.getElementById('message').textContent.includes('proposed points')", timeout=10000)
+        new = [s for s in st.http.get("/api/sweeps").json() if s["id"] not in before]
+        assert len(new) == 1
+        req = st.sweep(new[0]["id"])
+        assert sorted(p["frequency_hz"] for p in req["points"]) == [2, 3] and {p["command_pct"] for p in req["points"]} == {100}
+        st.http.post("/api/estop")

@@ -36,7 +36,11 @@ def _series(d, which: str):
             continue
         key = (r.mode, r.command_pct)
         out.setdefault(key, []).append((r.frequency_hz, 1e3 * abs(h.coeffs[0]), math.degrees(np.angle(h.coeffs[0]))))
-    return {k: tuple(map(list, zip(*sorted(v)))) for k, v in out.items()}
+    res = {}
+    for k, v in out.items():
+        f, a, p = map(list, zip(*sorted(v)))
+        res[k] = (f, a, list(np.degrees(np.unwrap(np.radians(p)))))  # no jumps across ±180°
+    return res
 
 
 def _figures(d) -> list[tuple[str, object]]:
@@ -47,36 +51,67 @@ def _figures(d) -> list[tuple[str, object]]:
     meas, base, ext = _series(d, "measured"), _series(d, "baseline"), _series(d, "extended")
     cmds = sorted({r.command_pct for r in d.runs})
     modes = [m for m in ("single", "dual") if any(r.mode == m for r in d.runs)]
-    ext_name = f"extended ({d.cause})" if d.cause != "none" else "extended (none = baseline)"
-    for qi, (qname, unit) in enumerate((("Amplitude of harmonic 1", "mm"), ("Phase of harmonic 1", "deg"))):
-        fig = make_subplots(rows=1, cols=len(modes), subplot_titles=[f"{m} valve{'s' if m == 'dual' else ''}" for m in modes])
+    ext_label = "+".join(c["cause"] for c in d.causes) if d.causes else "none = baseline"
+    ext_name = f"extended ({ext_label})"
+    # Amplitude only: an absolute phase plot wraps at ±180° and hides the 0.5° that matter;
+    # the phase is shown as a discrepancy below.
+    fig = make_subplots(rows=1, cols=len(modes), subplot_titles=[f"{m} valve{'s' if m == 'dual' else ''}" for m in modes])
+    for mi, m in enumerate(modes):
+        for ci, c in enumerate(cmds):
+            col = _COLOURS[ci % len(_COLOURS)]
+            for src, style, label in ((meas, dict(mode="markers", marker=dict(size=8, color=col)), "measured"),
+                                      (base, dict(mode="lines", line=dict(color=col, dash="dot")), "baseline"),
+                                      (ext, dict(mode="lines", line=dict(color=col)), ext_name)):
+                if (m, c) not in src:
+                    continue
+                f, a, _p = src[(m, c)]
+                fig.add_trace(go.Scatter(x=f, y=a, name=f"{label}, {c:g} %", legendgroup=f"{label}{c}",
+                                         showlegend=mi == 0, **style), row=1, col=mi + 1)
+    fig.update_xaxes(title_text="frequency [Hz]")
+    fig.update_yaxes(title_text="amplitude [mm]", type="log")
+    fig.update_layout(title="Amplitude of harmonic 1: measured (markers), baseline (dotted), extended (solid)", height=460)
+    figs.append(("Amplitude of harmonic 1", fig))
+
+    # Discrepancy (measured minus model) against frequency, per command and mode (issue 11, item 4).
+    freqs = sorted({r.frequency_hz for r in d.runs})
+    out_idx = set(getattr(d, "outlier_index", []))
+    fig = make_subplots(rows=2, cols=len(modes), shared_xaxes=True,
+                        subplot_titles=[f"amplitude, {m}" for m in modes] + [f"phase, {m}" for m in modes])
+    for ci, c in enumerate(cmds):
+        col = _COLOURS[ci % len(_COLOURS)]
         for mi, m in enumerate(modes):
-            for ci, c in enumerate(cmds):
-                col = _COLOURS[ci % len(_COLOURS)]
-                show = mi == 0
-                for src, style, label in ((meas, dict(mode="markers", marker=dict(size=8, color=col)), "measured"),
-                                          (base, dict(mode="lines", line=dict(color=col, dash="dot")), "baseline"),
-                                          (ext, dict(mode="lines", line=dict(color=col)), ext_name)):
-                    if (m, c) not in src:
-                        continue
-                    f, a, p = src[(m, c)]
-                    fig.add_trace(go.Scatter(x=f, y=a if qi == 0 else p, name=f"{label}, {c:g} %", legendgroup=f"{label}{c}",
-                                             showlegend=show, **style), row=1, col=mi + 1)
-        fig.update_xaxes(title_text="frequency [Hz]")
-        fig.update_yaxes(title_text=f"{qname.split()[0].lower()} [{unit}]", type="log" if qi == 0 else "linear")
-        fig.update_layout(title=f"{qname}: measured (markers), baseline (dotted), extended (solid)", height=460)
-        figs.append((qname, fig))
+            for row, key in ((1, "amplitude_pct"), (2, "phase_deg")):
+                for which, dash, label in (("baseline", "dot", "vs baseline"), ("extended", "solid", "vs extended")):
+                    rows = sorted((x for x in _per_run(d, which) if x["command_pct"] == c and x["valves"] == m and x["i"] not in out_idx),
+                                  key=lambda x: x["frequency_hz"])
+                    fig.add_trace(go.Scatter(x=[x["frequency_hz"] for x in rows], y=[x[key] for x in rows], mode="lines+markers",
+                                             line=dict(color=col, dash=dash), name=f"{c:g} % {label}", legendgroup=f"{c}{label}",
+                                             showlegend=(mi == 0 and row == 1)), row=row, col=mi + 1)
+                bad = [x for x in _per_run(d, "baseline") if x["command_pct"] == c and x["valves"] == m and x["i"] in out_idx]
+                if bad:
+                    fig.add_trace(go.Scatter(x=[x["frequency_hz"] for x in bad], y=[x[key] for x in bad], mode="markers",
+                                             marker=dict(symbol="x", size=12, color="black"), name="outlier (left out)",
+                                             legendgroup="outlier", showlegend=False), row=row, col=mi + 1)
+            for row, tol in ((1, 0.5), (2, 0.5)):
+                for y in (-tol, tol):
+                    fig.add_hline(y=y, line_dash="dash", line_color="#999", row=row, col=mi + 1)
+    fig.update_xaxes(title_text="frequency [Hz]", row=2)
+    fig.update_yaxes(title_text="measured/model − 1 [%]", row=1, col=1)
+    fig.update_yaxes(title_text="phase measured − model [deg]", row=2, col=1)
+    fig.update_layout(title="Discrepancy against frequency: dotted vs baseline, solid vs extended; dashed: the chain's accuracy (±0.5 %, ±0.5°); × outliers",
+                      height=680)
+    figs.append(("Discrepancy against frequency", fig))
 
     # Discrepancy against command, before and after the extension.
     fig = make_subplots(rows=2, cols=len(modes), shared_xaxes=True,
                         subplot_titles=[f"amplitude, {m}" for m in modes] + [f"phase, {m}" for m in modes])
-    freqs = sorted({r.frequency_hz for r in d.runs})
     for fi, fz in enumerate(freqs):
         col = _COLOURS[fi % len(_COLOURS)]
         for mi, m in enumerate(modes):
             for row, key in ((1, "amplitude_pct"), (2, "phase_deg")):
-                for err, dash, label in ((d.baseline_error, "dot", "vs baseline"), (d.extended_error, "solid", "vs extended")):
-                    rows = sorted((x for x in _per_run(d, err) if x["frequency_hz"] == fz and x["valves"] == m), key=lambda x: x["command_pct"])
+                for which, dash, label in (("baseline", "dot", "vs baseline"), ("extended", "solid", "vs extended")):
+                    rows = sorted((x for x in _per_run(d, which) if x["frequency_hz"] == fz and x["valves"] == m and x["i"] not in out_idx),
+                                  key=lambda x: x["command_pct"])
                     fig.add_trace(go.Scatter(x=[x["command_pct"] for x in rows], y=[x[key] for x in rows],
                                              mode="lines+markers", line=dict(color=col, dash=dash),
                                              name=f"{fz:g} Hz {label}", legendgroup=f"{fz}{label}",
@@ -114,24 +149,23 @@ def _figures(d) -> list[tuple[str, object]]:
 
     # Candidates.
     names = [c["cause"] for c in d.candidates]
-    base_err = d.baseline_error["residual_rms"]
+    base_err = d.baseline_error["noise_weighted_rms"]
     fig = go.Figure()
     fig.add_trace(go.Bar(x=names, y=[c["validated_error"] for c in d.candidates], name="validated error (leave one frequency out)"))
-    fig.add_trace(go.Bar(x=names, y=[c["fitted_error"] for c in d.candidates], name="fitted error (all runs)"))
     fig.add_hline(y=base_err, line_dash="dot", annotation_text="baseline")
     fig.add_hline(y=0.7 * base_err, line_dash="dash", annotation_text="30 % reduction")
-    fig.update_yaxes(type="log", title_text="RMS residual [tolerance units]")
-    fig.update_layout(title="Every cause tried: validated and fitted error", barmode="group", height=420)
+    fig.update_yaxes(type="log", title_text="validated RMS residual [noise units]")
+    fig.update_layout(title="Every cause alone: validated (leave-one-frequency-out) error", height=420)
     figs.append(("Candidates", fig))
     return figs
 
 
-def _per_run(d, err: dict) -> list[dict]:
+def _per_run(d, which: str) -> list[dict]:
     from rig.diagnose.signatures import run_discrepancy
 
-    hs = d.baseline_runs if err is d.baseline_error else d.extended_runs
-    return [{"frequency_hz": r.frequency_hz, "command_pct": r.command_pct, "valves": r.mode, **run_discrepancy(r.harmonics, h)}
-            for r, h in zip(d.runs, hs)]
+    hs = d.baseline_runs if which == "baseline" else d.extended_runs
+    return [{"i": i, "frequency_hz": r.frequency_hz, "command_pct": r.command_pct, "valves": r.mode, **run_discrepancy(r.harmonics, h)}
+            for i, (r, h) in enumerate(zip(d.runs, hs))]
 
 
 def _pbg_points(d) -> list[dict]:
@@ -178,17 +212,57 @@ def _signature_html(sig: dict) -> str:
 
 
 def _candidates_html(d) -> str:
-    head = ("<table><tr><th>rank</th><th>cause</th><th>parameter</th><th>value</th><th>95 % interval</th>"
-            "<th>validated error</th><th>reduction</th><th>AIC</th><th>BIC</th><th>status</th><th>why</th></tr>")
+    head = ("<table><tr><th>rank</th><th>cause</th><th>parameter</th><th>value alone</th>"
+            "<th>validated error</th><th>reduction</th><th>fit</th><th>status</th></tr>")
     rows = []
     for c in d.candidates:
-        lo, hi = c["interval"]
         rows.append(f"<tr class='{_esc(c['status'])}'><td>{c['rank']}</td><td>{_esc(c['cause'])}</td>"
                     f"<td>{_esc(c['symbol'])} [{_esc(c['unit'])}]</td><td>{_num(c['value'])}</td>"
-                    f"<td>[{_num(lo)}, {_num(hi)}]</td><td>{_num(c['validated_error'], '.3g')}</td>"
-                    f"<td>{_num(c['validated_reduction_pct'], '.1f')} %</td><td>{_num(c['aic'], '.1f')}</td>"
-                    f"<td>{_num(c['bic'], '.1f')}</td><td>{_esc(c['status'])}</td><td>{_esc(c.get('reason', ''))}</td></tr>")
+                    f"<td>{_num(c['validated_error'], '.3g')}</td><td>{_num(c['validated_reduction_pct'], '.1f')} %</td>"
+                    f"<td>{_esc(c['fit'])}</td><td>{_esc(c['status'])}</td></tr>")
     return head + "".join(rows) + "</table>"
+
+
+def _causes_html(causes: list[dict]) -> str:
+    if not causes:
+        return "<p>none</p>"
+    rows = ["<table><tr><th>cause</th><th>meaning</th><th>parameter</th><th>value</th><th>95 % interval (joint)</th></tr>"]
+    for c in causes:
+        for k, v in c["parameters"].items():
+            info = c["parameter_info"][k]
+            lo, hi = c["interval"][k]
+            bound = f" <small>(at the search bound: {', '.join(info['at_search_bound'])})</small>" if info["at_search_bound"] else ""
+            rows.append(f"<tr><td>{_esc(c['cause'])}</td><td>{_esc(c['meaning'])}</td><td>{_esc(info['symbol'])} [{_esc(info['unit'])}]</td>"
+                        f"<td>{_num(v)}</td><td>[{_num(lo)}, {_num(hi)}]{bound}</td></tr>")
+    rows.append("</table>")
+    return "".join(rows)
+
+
+def _findings_html(d) -> str:
+    parts = [f"<h2>Causes</h2>{_causes_html(d.causes)}"]
+    if d.ambiguous:
+        parts.append("<h2>Ambiguous: the data cannot tell these apart</h2>")
+        for a in d.ambiguous:
+            parts.append(f"<p>{_esc(a['why'])}</p>{_causes_html(a['causes'])}")
+    if d.next_experiment:
+        parts.append("<h2>Measure next</h2><table><tr><th>frequency [Hz]</th><th>command [%]</th><th>valves</th><th>why</th></tr>"
+                     + "".join(f"<tr><td>{p['frequency_hz']:g}</td><td>{p['command_pct']:g}</td><td>{_esc(p['valves'])}</td>"
+                               f"<td>{_esc(p['why'])}</td></tr>" for p in d.next_experiment) + "</table>")
+    parts.append("<h2>Outliers (left out of the fit)</h2>")
+    if d.outliers:
+        parts.append("<table><tr><th>file</th><th>frequency [Hz]</th><th>command [%]</th><th>valves</th><th>why</th></tr>"
+                     + "".join(f"<tr><td>{_esc(o['file'])}</td><td>{o['frequency_hz']:g}</td><td>{o['command_pct']:g}</td>"
+                               f"<td>{_esc(o['valves'])}</td><td>{_esc(o['why'])}</td></tr>" for o in d.outliers) + "</table>")
+    else:
+        parts.append("<p>none</p>")
+    u = d.unexplained
+    parts.append(f"<h2>Still unexplained</h2><p>{_esc(u['text'])}</p>")
+    if u["worst"]:
+        parts.append("<table><tr><th>f [Hz]</th><th>c [%]</th><th>valves</th><th>amplitude [%]</th><th>phase [°]</th></tr>"
+                     + "".join(f"<tr><td>{w['frequency_hz']:g}</td><td>{w['command_pct']:g}</td><td>{_esc(w['valves'])}</td>"
+                               f"<td>{_num(w['amplitude_pct'], '+.2f')}</td><td>{_num(w['phase_deg'], '+.2f')}</td></tr>" for w in u["worst"])
+                     + "</table>")
+    return "".join(parts)
 
 
 def _gain_html(d) -> str:
@@ -231,14 +305,8 @@ def render_report(d, title: str = "Diagnosis") -> str:
 
     figs = _figures(d)
     fig_html = "".join(f"<h2>{_esc(name)}</h2>" + fig.to_html(full_html=False, include_plotlyjs=False) for name, fig in figs)
-    if d.cause == "none":
-        verdict = "Cause: <b>none</b> — no extension explains the data better than the baseline by a significant margin"
-    else:
-        (name, value), = d.parameters.items()
-        lo, hi = d.interval[name]
-        info = d.parameter_info[name]
-        verdict = (f"Cause: <b>{_esc(d.cause)}</b> — {_esc(info['symbol'])} = {_num(value)} {_esc(info['unit'])} "
-                   f"(95 % interval {_num(lo)} … {_num(hi)})")
+    names = ", ".join(c["cause"] for c in d.causes) or "none"
+    verdict = f"Verdict: <b>{_esc(d.verdict)}</b> — causes: {_esc(names)}"
     t = d.timing
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{_esc(title)}</title>
@@ -249,10 +317,13 @@ def render_report(d, title: str = "Diagnosis") -> str:
 <p><small>{datetime.now().isoformat(timespec='seconds')} · {len(d.runs)} runs · diagnosis {t['total_s']:.1f} s, {t['model_runs']} model runs</small></p>
 <p class="verdict">{verdict}</p>
 <p class="para">{_esc(d.summary)}</p>
+{_findings_html(d)}
 <h2>Decision</h2><p>{_esc(d.decision['rule'])}. Validation: {_esc(d.decision['validation'])}.
-Threshold: the baseline is accepted if every run agrees within {d.decision['agreement_threshold']['amplitude_pct']:g} % and
-{d.decision['agreement_threshold']['phase_deg']:g}°, or if no extension cuts the validated error by at least
-{d.decision['min_validated_reduction_pct']:.0f} %. {_esc(d.decision.get('tie') or '')}</p>
+Verdicts: <i>agrees</i> when the baseline is within {d.decision['agreement_threshold']['amplitude_pct']:g} % and
+{d.decision['agreement_threshold']['phase_deg']:g}° on every run (outliers aside); <i>explained</i> when the extended model is;
+<i>partly_explained</i> when the causes cut the validated error by at least {d.decision['min_validated_reduction_pct']:.0f} %
+but the model still misses; <i>unexplained</i> otherwise. A fit that makes a metric worse beyond accuracy never counts.
+Fit check: fitted residual {d.decision['fit_check']['ratio']:.2f}× the chain floor.</p>
 <h2>Gain</h2>{_gain_html(d)}
 <h2>Signature table (measured vs baseline)</h2>
 <p>Each cell: amplitude ratio − 1, phase difference of harmonic 1, change of total harmonic distortion. Shaded: beyond 0.5 % or 0.5°.</p>

@@ -253,22 +253,56 @@ function renderDiagnosis(d) {
   const el = $("diagnosis-body");
   if (!d) { el.textContent = "No diagnosis yet."; el.className = "muted"; return; }
   el.className = "";
-  const params = Object.entries(d.parameters || {}).map(([k, v]) => {
-    const iv = (d.interval || {})[k];
+  el.innerHTML = "";
+  const line = (html, text) => {
+    const div = document.createElement("div");
+    if (html) div.innerHTML = html; else div.textContent = text;
+    el.appendChild(div);
+    return div;
+  };
+  const head = line(`<b>verdict:</b> <span id="diagnosis-verdict"></span> — <b>cause:</b> <span id="diagnosis-cause"></span>`);
+  head.querySelector("#diagnosis-verdict").textContent = d.verdict || "–";
+  head.querySelector("#diagnosis-cause").textContent = d.cause;
+  const fmtParams = (c) => Object.entries(c.parameters || {}).map(([k, v]) => {
+    const iv = (c.interval || {})[k];
     return `${k} = ${Number(v).toPrecision(3)}${iv ? ` (95 %: ${Number(iv[0]).toPrecision(3)} … ${Number(iv[1]).toPrecision(3)})` : ""}`;
   }).join(", ");
-  const gain = d.gain && d.gain.error_reduction_pct !== undefined ? `${Number(d.gain.error_reduction_pct).toFixed(1)} % less error` : "";
-  el.innerHTML = "";
-  const b = document.createElement("div");
-  b.innerHTML = `<b>cause:</b> <span id="diagnosis-cause"></span>`;
-  b.querySelector("span").textContent = d.cause;
-  el.appendChild(b);
-  for (const t of [params && `parameter: ${params}`, gain && `gain in agreement: ${gain}`, d.summary]) {
-    if (!t) continue;
-    const div = document.createElement("div");
-    div.textContent = t;
-    el.appendChild(div);
+  const causes = d.causes || [];
+  if (causes.length) {
+    const ul = document.createElement("ul"); ul.id = "diagnosis-causes";
+    for (const c of causes) { const li = document.createElement("li"); li.textContent = `${c.cause}: parameter ${fmtParams(c)}`; ul.appendChild(li); }
+    el.appendChild(ul);
   }
+  for (const a of d.ambiguous || []) line(null, `ambiguous with ${a.causes.map((c) => `${c.cause} (${fmtParams(c)})`).join(" + ")}: ${a.why}`);
+  if (d.gain && d.gain.error_reduction_pct !== undefined && causes.length) line(null, `gain in agreement: ${Number(d.gain.error_reduction_pct).toFixed(1)} % less error`);
+  if ((d.outliers || []).length) {
+    const ul = document.createElement("ul"); ul.id = "diagnosis-outliers";
+    for (const o of d.outliers) {
+      const li = document.createElement("li");
+      li.textContent = `outlier ${o.file} (${o.frequency_hz} Hz, ${o.command_pct} %, ${o.valves}): ${o.why}`;
+      ul.appendChild(li);
+    }
+    el.appendChild(ul);
+  }
+  if (d.unexplained && (d.verdict === "partly_explained" || d.verdict === "unexplained")) line(null, `still unexplained: ${d.unexplained.text}`).id = "diagnosis-unexplained";
+  const next = d.next_experiment || [];
+  if (next.length) {
+    line(null, "measure next: " + next.map((p) => `${p.frequency_hz} Hz, ${p.command_pct} %, ${p.valves}`).join("; ")).id = "diagnosis-next";
+    const btn = document.createElement("button");
+    btn.type = "button"; btn.id = "run-next"; btn.textContent = "Run the proposed points";
+    btn.addEventListener("click", async () => {
+      const uniq = (xs) => [...new Set(xs)];
+      $("f-frequencies").value = uniq(next.map((p) => p.frequency_hz)).join(", ");
+      $("f-commands").value = uniq(next.map((p) => p.command_pct)).join(", ");
+      $("f-label").value = `next experiment for sweep ${state.sweepId}`;
+      const body = { frequencies_hz: uniq(next.map((p) => p.frequency_hz)), commands_pct: uniq(next.map((p) => p.command_pct)),
+        periods: Number($("f-periods").value), label: $("f-label").value };
+      const r = await act(() => api("POST", "/api/sweeps", body));
+      if (r) { message(`sweep ${r.id} started with the proposed points`, true); openSweep(r.id); }
+    });
+    el.appendChild(btn);
+  }
+  if (d.summary) line(null, d.summary);
 }
 
 // ---------------------------------------------------------------- history
