@@ -1,16 +1,18 @@
-"""``rig diagnose`` on a 36-run sweep (6 frequencies x 3 commands x 2 modes): target <= 20 s.
+"""``rig diagnose`` on 36-run sweeps (6 frequencies x 3 commands x 2 modes): target <= 30 s, median.
 
-The sweep is practice_junction (tests/data, made by an independent
-implementation of the spec). Timed: reading the folder and the whole
-diagnosis, median of 3 repeats after one warm-up (numba's on-disk cache
-loads in the warm-up). The time per candidate is its share of the batched
-simulation wall time, by integration work; all candidates run in the same
-parallel batches.
+Two sweeps: practice_junction (tests/data, made by an independent
+implementation of the spec; one cause) and a sweep measured on the emulated
+rig with three hidden causes (valve_mismatch + friction + measurement_delay,
+seeded), which exercises the whole search up to 3 causes. Timed: reading the
+folder and the whole diagnosis, median of 3 repeats after one warm-up (numba's
+on-disk cache loads in the warm-up). CPU seconds are printed beside the wall
+time: on a shared machine the wall time is mostly waiting for a core.
 """
 
 from __future__ import annotations
 
 import statistics
+import sys
 import tarfile
 import tempfile
 import time
@@ -20,39 +22,47 @@ from rig.diagnose.diagnosis import diagnose
 from rig.diagnose.load import load_sweep
 from rig.model import load_params
 
-ARCHIVE = Path(__file__).resolve().parents[1] / "tests" / "data" / "practice_junction.tar.xz"
-TARGET_S = 20.0
+ROOT = Path(__file__).resolve().parents[1]
+ARCHIVE = ROOT / "tests" / "data" / "practice_junction.tar.xz"
+TARGET_S = 30.0
 REPEATS = 3
+TRIPLE = ("valve_mismatch", "friction", "measurement_delay")
 
 
 def _one(folder: Path, params):
-    t0 = time.perf_counter()
-    runs = load_sweep(folder)
-    d = diagnose(runs, params)
-    return time.perf_counter() - t0, d
+    t0, c0 = time.perf_counter(), time.process_time()
+    d = diagnose(load_sweep(folder), params)
+    return time.perf_counter() - t0, time.process_time() - c0, d
+
+
+def _bench(name: str, folder: Path, params) -> None:
+    t_warm, _, _ = _one(folder, params)
+    results = [_one(folder, params) for _ in range(REPEATS)]
+    times = [t for t, _, _ in results]
+    med = statistics.median(times)
+    _, cpu, d = min(results, key=lambda r: abs(r[0] - med))
+    t = d.timing
+    print(f"{name}: {len(d.runs)} runs; warm-up {t_warm:.1f} s; median {med:.1f} s of {REPEATS} "
+          f"({', '.join(f'{x:.1f}' for x in times)}), CPU {cpu:.1f} s; target <= {TARGET_S:g} s: "
+          f"{'OK' if med <= TARGET_S else 'TOO SLOW'}")
+    print(f"  verdict {d.verdict}, causes {', '.join(c['cause'] for c in d.causes) or 'none'}; "
+          f"{t['model_runs']} model runs in {t['batch_calls']} batch calls; stages: "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in t["stages_s"].items()))
 
 
 def run() -> None:
     import numba
 
+    sys.path.insert(0, str(ROOT))
+    from tests.sweep_factory import draw_effects, emulator_sweep
+
     params = load_params()
+    print(f"{numba.get_num_threads()} numba threads")
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(ARCHIVE, "r:xz") as tf:
             tf.extractall(tmp, filter="data")
-        folder = Path(tmp) / "practice_junction"
-        t_warm, _ = _one(folder, params)
-        results = [_one(folder, params) for _ in range(REPEATS)]
-    times = [t for t, _ in results]
-    med = statistics.median(times)
-    t_med, d = min(results, key=lambda r: abs(r[0] - med))
-    n_runs = len(d.runs)
-    print(f"sweep: {n_runs} runs, {numba.get_num_threads()} numba threads; warm-up {t_warm:.2f} s")
-    print(f"diagnose (read + fit all {len(d.candidates)} causes): median {med:.2f} s of {REPEATS} "
-          f"({', '.join(f'{t:.2f}' for t in times)}), target <= {TARGET_S:g} s: {'OK' if med <= TARGET_S else 'TOO SLOW'}")
-    t = d.timing
-    print(f"  cause {d.cause}, {t['model_runs']} model runs in {t['batch_calls']} batch calls; "
-          f"stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in t["stages_s"].items()))
-    print(f"  {'candidate':<16}{'time [s]':>9}{'model runs':>12}")
-    for c in d.candidates:
-        print(f"  {c['cause']:<16}{t['per_candidate_s'][c['cause']]:>9.2f}{c['model_runs']:>12d}")
-    print(f"  {'baseline':<16}{t['baseline_s']:>9.2f}{n_runs:>12d}")
+        _bench("practice_junction", Path(tmp) / "practice_junction", params)
+        effects = draw_effects(TRIPLE, 11)
+        folder = emulator_sweep(Path(tmp) / "triple", effects, 11)
+        print("hidden: " + ", ".join(f"{k} = {v:.4g}" for k, v in effects.items()))
+        _bench("three hidden causes", folder, params)
