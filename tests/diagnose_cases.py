@@ -56,7 +56,7 @@ def all_cases() -> list[Case]:
 # The cases ``make test`` runs (about 4 min on a loaded 2-core machine); RIG_DIAGNOSE_ALL=1 runs all.
 CI_CASES = ["single_external_load", "single_measurement_delay", "single_tank_pressure", "single_supply_pressure",
             "single_junction_loss", "pair_valve_mismatch+friction", "pair_measurement_delay+valve_mismatch",
-            "triple_valve_mismatch+friction+measurement_delay",
+            "triple_junction_loss+valve_dynamics+sensor_gain",
             "outside_sensor_resonance", "bad_run", "agrees_at_3pct_noise"]
 
 

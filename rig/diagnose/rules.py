@@ -26,6 +26,10 @@ NOISE_FLOOR = 2.0  # validated RMS in noise units below which nothing is left to
 FIT_FLOOR_FACTOR = 2.0  # "explained" also needs the fitted residual within 2x the chain floor
 TIE_FACTOR = 1.15  # explanations whose validated errors are within 15 % ...
 TIE_DELTA_BIC = 6.0  # ... and whose BIC differ by less than this are not told apart
+# Two fitted models closer to each other than the chain's systematic floor (0.15 %, 0.05°:
+# RMS 0.245 tolerance units over the 6 components) cannot be told apart by this chain.
+CHAIN_GAP = 0.245
+GAP_FACTOR = 10.0
 
 
 @dataclass(frozen=True)
@@ -72,12 +76,17 @@ def keep_member(val_without: float, val_with: float, bic_without: float, bic_wit
     return accept_addition(val_without, val_with, bic_without, bic_with)
 
 
-def indistinguishable(val_a: float, val_b: float, bic_a: float, bic_b: float) -> bool:
-    """Two explanations the data cannot tell apart."""
+def indistinguishable(val_a: float, val_b: float, bic_a: float, bic_b: float, model_gap: float = math.inf) -> bool:
+    """Two explanations the data cannot tell apart: their validated errors and BIC are close, or
+    the two fitted models differ from each other by less than the chain's systematic floor
+    (``model_gap``: RMS difference of their residuals in tolerance units, below CHAIN_GAP) while
+    the second still passes as an explanation (validated error within GAP_FACTOR of the first)."""
     if not all(math.isfinite(x) for x in (val_a, val_b, bic_a, bic_b)):
         return False
     lo, hi = sorted((val_a, val_b))
-    return hi <= TIE_FACTOR * lo and abs(bic_a - bic_b) < TIE_DELTA_BIC
+    if hi <= TIE_FACTOR * lo and abs(bic_a - bic_b) < TIE_DELTA_BIC:
+        return True
+    return model_gap <= CHAIN_GAP and hi <= max(GAP_FACTOR * lo, NOISE_FLOOR)
 
 
 def worse_beyond_accuracy(before: float, after: float, accuracy: float) -> bool:

@@ -36,7 +36,8 @@ from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
 from rig.diagnose.joint import JointFit, lm, lofo, profile
 
 GRID_POINTS = 6
-SURROGATE_FACTOR = 3.0  # candidates whose surrogate sum of squares is within this factor of the best are fitted
+SURROGATE_FACTOR = 3.0
+DENSE = 121  # surrogate evaluation points across a cause's range  # candidates whose surrogate sum of squares is within this factor of the best are fitted
 
 
 def bic(fit_ss: float, n_obs: int, k: int) -> float:
@@ -179,19 +180,31 @@ class Search:
         sc.val_w = float(np.sqrt(held.sum() / self.n_obs))
 
     def _surrogate(self, current: JointFit, sc: Screen) -> tuple[float, float]:
-        """(approximate SS of current + this cause, start z of its primary)."""
-        r0 = current.ev.Rw.ravel()
+        """(approximate SS of current + this cause, start z of its primary).
+
+        The cause's screened change of every residual is interpolated between the
+        grid values (a cubic spline over z, DENSE points), added to the set's
+        residual, and the set's parameters re-adjusted on their Jacobian."""
+        pts = sc.delta(self.base.ev)
+        if not pts:
+            return (math.inf, sc.cause.primary.start_z())
+        zs = np.array([z for z, _ in pts])
+        D = np.stack([d.ravel() for _, d in pts])  # (G, n*6)
+        if len(zs) >= 3:
+            from scipy.interpolate import CubicSpline
+
+            zg = np.linspace(zs[0], zs[-1], DENSE)
+            Dg = CubicSpline(zs, D, axis=0)(zg)
+        else:
+            zg, Dg = zs, D
+        r = current.ev.Rw.ravel()[None, :] + Dg  # (Z, n*6)
         J = current.J if current.k else None
-        best = (math.inf, sc.cause.primary.start_z())
-        for z, d in sc.delta(self.base.ev):
-            r = r0 + d.ravel()
-            if J is not None and J.size:
-                coef, *_ = np.linalg.lstsq(J, -r, rcond=None)
-                r = r + J @ coef
-            ss = float(r @ r)
-            if ss < best[0]:
-                best = (ss, z)
-        return best
+        if J is not None and J.size:
+            Q, _ = np.linalg.qr(J)
+            r = r - (r @ Q) @ Q.T  # the set's parameters re-adjusted (linearised)
+        ss = np.sum(r**2, axis=1)
+        k = int(np.argmin(ss))
+        return float(ss[k]), float(sc.cause.primary.clip(float(zg[k])))
 
     def forward(self, current: JointFit, screens: dict[str, Screen]) -> JointFit | None:
         names = {c.name for c in current.causes}
@@ -291,6 +304,7 @@ class Search:
         for f in self.tried.values():
             if f is final or len(f.causes) != len(final.causes) or set(f.names) == set(final.names):
                 continue
-            if rules.indistinguishable(final.validated_w(), f.validated_w(), self.bic(final), self.bic(f)):
+            gap = float(np.sqrt(np.mean((f.ev.R - final.ev.R) ** 2))) if f.ev is not None and f.ev.valid else math.inf
+            if rules.indistinguishable(final.validated_w(), f.validated_w(), self.bic(final), self.bic(f), gap):
                 out.append(f)
         return sorted(out, key=lambda f: f.validated_w())
