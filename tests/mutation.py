@@ -17,7 +17,7 @@ import subprocess
 import sys
 from collections import Counter, defaultdict
 
-MODULES = ["rig.plc.client", "rig.sim.program", "rig.sweep.runner", "rig.diagnose.diagnosis"]
+MODULES = ["rig.plc.client", "rig.sim.program", "rig.sweep.runner", "rig.diagnose.rules"]
 _LINE = re.compile(r"^\s*(?P<name>[\w.ǁ]+__mutmut_\d+): (?P<status>.+?)\s*$")
 
 
