@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from rig.errors import ConfigError
 from rig.model.params import find_config, load_config
@@ -36,6 +36,26 @@ class ServiceSettings(BaseModel):
     token_lifetime_s: float = Field(0.0, ge=0, le=366 * 86400,
                                     description="a token is refused this long after it was issued (start or rotation); 0 = never")
     max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
+    # who may call (rig.api.guards): Host names besides the bound address, localhost and 127.0.0.1
+    allowed_hosts: list[Annotated[str, Field(min_length=1, max_length=260)]] = Field(
+        default_factory=list, max_length=100,
+        description="extra names the service answers to, as 'name' (at the service's port) or 'name:port'")
+    # what one client can hold (rig.api.connections)
+    max_connections: int = Field(1024, ge=16, le=1_000_000, description="open HTTP connections at most")
+    header_timeout_s: float = Field(10.0, gt=0, le=300, description="a request head must arrive within this")
+    keep_alive_timeout_s: float = Field(5.0, ge=1, le=300, description="an idle keep-alive connection is closed after this")
+    body_timeout_s: float = Field(30.0, gt=0, le=3600, description="a request body must arrive within this")
+    max_header_bytes: int = Field(16384, ge=4096, le=1_048_576, description="request line + headers at most")
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, values: list[str]) -> list[str]:
+        from rig.api.origins import host_port
+
+        for v in values:
+            if host_port(v, 80) is None:
+                raise ValueError(f"{v!r} is no host name or host:port")
+        return values
 
 
 class SweepSettings(BaseModel):

@@ -32,7 +32,8 @@ EXAMPLES = 25  # per operation and generation mode: ~15 s for the whole schema o
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with rig_stack(tmp_path_factory.mktemp("security")) as st:
+    # schemathesis calls the app in-process with Host "testserver", which the Host guard must know
+    with rig_stack(tmp_path_factory.mktemp("security"), service_settings={"allowed_hosts": ["testserver:80"]}) as st:
         # one finished sweep, so that ids 1.. exist for the GET/export/diagnose operations
         sid = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [60], "periods": 6}).json()["id"]
         st.wait_state(sid, {"done"})

@@ -11,12 +11,14 @@ from typing import Annotated
 import anyio.to_thread
 from fastapi import Depends, FastAPI, Request
 from fastapi import Path as PathParam
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response, StreamingResponse
+from fastapi import Query
+from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, Field
 
 from rig import __version__
 from rig.api.auth import TokenGuard
+from rig.api.errors import install_error_handlers, parse_event_id
+from rig.api.guards import install_guards
 from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError, PlcTimeout
 from rig.store import StoreError
@@ -57,67 +59,6 @@ class RotateRequest(BaseModel):
     token: str | None = Field(None, min_length=8, max_length=200)
 
 
-class BodyLimit:
-    """Refuse request bodies over ``max_bytes`` with 413, before more than that is read.
-
-    A pure ASGI middleware: a declared ``Content-Length`` over the limit is
-    refused at once, and a chunked body is counted as it arrives and refused
-    as soon as it passes the limit (it is never buffered whole). The body read
-    so far is handed on to the app unchanged.
-    """
-
-    def __init__(self, app, max_bytes: int):
-        self.app = app
-        self.max_bytes = max_bytes
-
-    async def _refuse(self, send, why: str) -> None:
-        body = json.dumps({"detail": why}).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                                (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": body})
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
-            return await self.app(scope, receive, send)
-        too_big = f"request body exceeds {self.max_bytes} bytes"
-        for name, value in scope.get("headers", ()):
-            if name == b"content-length":
-                if not value.isdigit() or int(value) > self.max_bytes:
-                    return await self._refuse(send, too_big if value.isdigit() else "invalid Content-Length")
-        chunks, total = [], 0
-        while True:
-            msg = await receive()
-            if msg["type"] != "http.request":  # the client went away
-                return
-            chunk = msg.get("body", b"")
-            total += len(chunk)
-            if total > self.max_bytes:
-                return await self._refuse(send, too_big)
-            chunks.append(chunk)
-            if not msg.get("more_body", False):
-                break
-        body, replayed = b"".join(chunks), False
-
-        async def replay():
-            nonlocal replayed
-            if not replayed:
-                replayed = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()  # http.disconnect, for streaming responses
-
-        return await self.app(scope, replay, send)
-
-
-def _validation_message(err: RequestValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
-        msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}" if loc else msg)
-    return "; ".join(parts) or "invalid request"
-
-
 def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app):
@@ -132,19 +73,14 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         title="EHES rig service",
         version=__version__,
         description="Controls the dual-valve EHES rig: sweeps, live simulated-vs-measured bias gain, e-stop.",
+        docs_url=None, redoc_url=None, swagger_ui_oauth2_redirect_url=None,  # /docs offline: rig.api.docs
     )
-    app.add_middleware(BodyLimit, max_bytes=service.settings.service.max_body_bytes)
+    # POST /api/estop is answered by the outermost guard, before any check could refuse it (rig.api.guards)
+    install_guards(app, service.settings.service, estop=service.estop, status_of=_status_of)
+    install_error_handlers(app, _status_of)
     app.state.service = service
     app.state.guard = guard
     auth = Depends(guard.check)
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid(request: Request, err: RequestValidationError):
-        return JSONResponse({"detail": _validation_message(err), "errors": json.loads(json.dumps(err.errors(), default=str))}, status_code=422)
-
-    @app.exception_handler(RigError)
-    async def _rig_error(request: Request, err: RigError):
-        return JSONResponse({"detail": str(err), "error": type(err).__name__}, status_code=_status_of(err))
 
     @app.get("/api/health")
     def health() -> dict:
@@ -185,6 +121,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.post("/api/estop")
     async def estop() -> dict:
+        # Documents the call; rig.api.guards.EstopFirst answers POST /api/estop before it gets here.
         # No token: an e-stop must always work. On the event loop itself, not in the worker
         # threads: a crowd of slow GETs holding every worker must not queue an e-stop. The call
         # is one 2-byte write with a 5 ms lock wait and a 40 ms socket budget.
@@ -214,9 +151,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return {"token": guard.rotate(req.token), "expires_in_s": guard.expires_in_s()}
 
     @app.get("/api/events")
-    async def events(request: Request, after: int = 0) -> StreamingResponse:
-        last = request.headers.get("last-event-id")
-        after_id = int(last) if last and last.isdigit() else after
+    async def events(request: Request, after: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0) -> StreamingResponse:
+        after_id = parse_event_id(request.headers.get("last-event-id"), after)
         queue, backlog = service.bus.subscribe(after_id)
 
         async def stream():
@@ -238,9 +174,11 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
         return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
+    from rig.api.docs import mount_docs
     from rig.dashboard import mount_dashboard
 
     mount_dashboard(app)
+    mount_docs(app)
     return app
 
 

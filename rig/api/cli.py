@@ -53,7 +53,10 @@ def _retry_connect_in_background(driver) -> None:
 def _serve(app, host: str, port: int, on_started=None) -> None:
     import uvicorn
 
-    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
+    from rig.api.connections import server_config
+
+    # connection cap, request-head and keep-alive timeouts, the open-file limit raised (rig.api.connections)
+    config = server_config(app, host, port, app.state.service_settings)
     server = uvicorn.Server(config)
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
         # uvicorn shuts down gracefully on SIGTERM and then re-raises it with the handler it found.

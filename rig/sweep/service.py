@@ -23,6 +23,7 @@ from rig.store.errors import NotFoundError
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
+from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
 from rig.sweep.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
@@ -30,18 +31,6 @@ from rig.sweep.simulator import LiveSimulator
 log = logging.getLogger(__name__)
 
 METRIC_KEYS = ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain")
-
-
-class NotFound(RigError):
-    pass
-
-
-class PathOutsideRoot(RigError):
-    pass
-
-
-class BadPath(RigError, ValueError):
-    """A client-given folder name that is no usable path (NUL byte, symlink loop, ...)."""
 
 
 def _metrics_view(m: dict | None) -> dict | None:
@@ -285,34 +274,12 @@ class RigService:
         return buf.getvalue()
 
     def resolve_in_root(self, name: str) -> Path:
-        """A folder named by a client, which must stay inside the configured export root.
-
-        ``..``, absolute paths and symlinks are resolved first, so none of them
-        can lead out of the root."""
-        root = Path(self.settings.service.export_root).resolve()
-        try:
-            if any(ord(ch) < 32 for ch in name):
-                raise ValueError("it holds a control character")
-            candidate = (root / name).resolve()
-        except (ValueError, OSError, RuntimeError) as err:  # NUL byte, symlink loop, name too long
-            raise BadPath(f"path {name!r} is not a usable folder name: {err}") from None
-        if candidate != root and root not in candidate.parents:
-            raise PathOutsideRoot(f"path {name!r} leaves the sweep folder root {root}")
-        return candidate
+        """A folder named by a client, which must stay inside the configured export root (rig.sweep.paths)."""
+        return resolve_in_root(self.settings.service.export_root, name)
 
     def _check_folder_in_root(self, folder: Path) -> None:
-        """Every entry of a folder to import (the manifest, the exports) must resolve inside the root too:
-        a symlinked file would otherwise read data from anywhere."""
-        root = Path(self.settings.service.export_root).resolve()
-        if not folder.is_dir():
-            raise NotFound(f"there is no sweep folder {folder.name!r} in {root}")
-        for entry in folder.iterdir():
-            try:
-                target = entry.resolve()
-            except (OSError, RuntimeError) as err:
-                raise BadPath(f"{entry.name!r} in {folder.name!r} cannot be resolved: {err}") from None
-            if root not in target.parents:
-                raise PathOutsideRoot(f"{folder.name}/{entry.name} links out of the sweep folder root {root}")
+        """No entry of a folder to import may lead out of the root: no symlink out, no hard link (rig.sweep.paths)."""
+        check_folder_in_root(self.settings.service.export_root, folder)
 
     def import_folder(self, name: str) -> int:
         from rig.vibxpert.sweep_folder import read_sweep

@@ -1,0 +1,162 @@
+"""Bound what one client can hold of the HTTP server: connections, file descriptors, time.
+
+uvicorn answers an idle keep-alive connection's silence with a timeout, but a connection that
+never completes its request head (no bytes at all, or a slowloris sending one header byte a
+second) is held for ever, and every one of them costs a file descriptor. 1100 idle connections
+used the whole ``ulimit -n 1024``: ``accept()`` then failed with EMFILE and health and the
+e-stop timed out (issue 15). Here:
+
+- every connection must deliver its whole request head within ``header_timeout_s`` of
+  connecting or of its previous response (a total deadline: trickling bytes do not extend it);
+  otherwise it is closed;
+- at most ``max_connections`` connections are open. One over that closes the connection that
+  has waited longest for a request head (an idle or slowloris one), so a new client, the
+  e-stop's included, always gets in; connections busy with a request are never closed for it.
+  Only if every connection is busy is the newcomer closed;
+- the cap stays below the process's open-file limit, less a reserve for the store, the PLC
+  link and a burst of accepts (asyncio accepts up to the listen backlog at once), so
+  ``accept()`` never meets EMFILE; the soft limit is raised to the hard one at start.
+
+uvicorn's own ``limit_concurrency`` is not used: it answers *every* request, the e-stop's
+included, with 503 once the open connections reach it, which is what an attacker wants.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import h11
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+log = logging.getLogger(__name__)
+
+BACKLOG = 128  # listen backlog: also the most connections asyncio accepts in one go
+FD_RESERVE = 64  # descriptors kept for the store, the PLC link, the simulator, logs, imports
+NOFILE_TARGET = 65536  # the soft limit is raised towards this (never above the hard limit)
+
+
+@dataclass(frozen=True)
+class ConnectionLimits:
+    max_connections: int
+    header_timeout_s: float
+    keep_alive_timeout_s: float
+
+
+def raise_open_file_limit(target: int = NOFILE_TARGET) -> int:
+    """Raise the soft RLIMIT_NOFILE towards ``target`` (as far as the hard limit allows); returns the soft limit in force."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = target if hard == resource.RLIM_INFINITY else min(target, hard)
+    if soft != resource.RLIM_INFINITY and soft < want:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+            soft = want
+        except (ValueError, OSError) as err:
+            log.warning("cannot raise the open-file limit from %d to %d: %s", soft, want, err)
+    return soft
+
+
+def connection_cap(wanted: int, nofile_soft: int) -> int:
+    """The connection cap in force: ``wanted``, but never so many that accepting a burst runs out of descriptors."""
+    room = nofile_soft - FD_RESERVE - BACKLOG
+    if room < wanted:
+        log.warning("open-file limit %d allows only %d HTTP connections (asked for %d); raise `ulimit -n`",
+                    nofile_soft, max(room, 8), wanted)
+    return max(min(wanted, room), 8)
+
+
+class _Registry:
+    """The connections of one server that wait for a request head, oldest first."""
+
+    def __init__(self) -> None:
+        self.waiting: OrderedDict[GuardedH11Protocol, None] = OrderedDict()
+        self.evicted = 0
+        self.timed_out = 0
+        self.refused = 0
+
+
+class GuardedH11Protocol(H11Protocol):
+    """uvicorn's h11 protocol with a request-head deadline and a connection cap (see the module's doc)."""
+
+    limits: ConnectionLimits
+    registry: _Registry
+
+    def connection_made(self, transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._head_timer = None
+        if len(self.connections) > self.limits.max_connections:
+            victim = next(iter(self.registry.waiting), None)
+            if victim is None:  # every connection is busy with a request: the newcomer cannot stay
+                self.registry.refused += 1
+                transport.abort()
+                return
+            self.registry.evicted += 1
+            victim._drop()
+        self._update_wait()
+
+    def connection_lost(self, exc) -> None:
+        self._stop_waiting()
+        super().connection_lost(exc)
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        self._update_wait()
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        self._update_wait()
+
+    # ---------------------------------------------------------------- the head deadline
+
+    def _update_wait(self) -> None:
+        """Waiting for a request head <=> h11 sees the client IDLE (between requests, or before the first)."""
+        waiting = self.conn.their_state is h11.IDLE and not self.transport.is_closing()
+        if waiting and self._head_timer is None:
+            self._head_timer = self.loop.call_later(self.limits.header_timeout_s, self._head_timeout)
+            self.registry.waiting[self] = None
+        elif not waiting:
+            self._stop_waiting()
+
+    def _stop_waiting(self) -> None:
+        timer = getattr(self, "_head_timer", None)
+        if timer is not None:
+            timer.cancel()
+            self._head_timer = None
+        self.registry.waiting.pop(self, None)
+
+    def _head_timeout(self) -> None:
+        self._head_timer = None
+        self.registry.timed_out += 1
+        self._drop()
+
+    def _drop(self) -> None:
+        """Close at once: ``abort`` frees the descriptor even if the client reads nothing of a pending reply."""
+        self._stop_waiting()
+        if not self.transport.is_closing():
+            self.transport.abort()
+
+
+def guarded_protocol(limits: ConnectionLimits) -> type[GuardedH11Protocol]:
+    """A protocol class for one server (uvicorn instantiates it per connection)."""
+    return type("GuardedH11Protocol", (GuardedH11Protocol,), {"limits": limits, "registry": _Registry()})
+
+
+def server_config(app, host: str, port: int, service_settings, **kwargs):
+    """The uvicorn Config of the rig service, with the bounds above in force."""
+    import uvicorn
+
+    soft = raise_open_file_limit()
+    s = service_settings
+    limits = ConnectionLimits(connection_cap(s.max_connections, soft), s.header_timeout_s, s.keep_alive_timeout_s)
+    protocol = guarded_protocol(limits)
+    config = uvicorn.Config(
+        app, host=host, port=port, http=protocol, backlog=BACKLOG,
+        timeout_keep_alive=max(1, round(s.keep_alive_timeout_s)),
+        h11_max_incomplete_event_size=s.max_header_bytes,
+        **{"log_level": "warning", "access_log": False, **kwargs},
+    )
+    config.connection_limits = limits
+    config.connection_registry = protocol.registry
+    return config

@@ -1,0 +1,58 @@
+"""The names this service answers to: the allow-list behind the Host and Origin checks (rig.api.guards).
+
+Plain functions on strings, without the web framework, so that rig.settings can validate
+``[service] allowed_hosts`` with the same parser the guard uses.
+"""
+
+from __future__ import annotations
+
+import socket
+from urllib.parse import urlsplit
+
+
+def host_port(netloc: str, default_port: int) -> str | None:
+    """'Name:port' in lower case, the port filled in; None for something that is no host[:port]."""
+    netloc = netloc.strip().lower()
+    if not netloc or any(c in netloc for c in "/@?#\\ ") or not netloc.isascii():
+        return None
+    if netloc.startswith("["):  # [v6] or [v6]:port
+        host, sep, rest = netloc.partition("]")
+        host += "]"
+        if not sep or (rest and not rest.startswith(":")):
+            return None
+        port = rest[1:] if rest else ""
+    else:
+        host, _, port = netloc.partition(":") if netloc.count(":") == 1 else (netloc, "", "")
+        if ":" in host:
+            return None
+    if not host or (port and not (port.isdigit() and len(port) <= 5 and 0 < int(port) < 65536)):
+        return None
+    return f"{host}:{int(port) if port else default_port}"
+
+
+def allowed_hosts(service) -> frozenset[str]:
+    """The ``host:port`` values a Host header (and, with a scheme, an Origin) may name.
+
+    The bound address, localhost, 127.0.0.1 and [::1] at the service's port, plus
+    ``[service] allowed_hosts`` (``name`` means ``name`` at the service's port)."""
+    port = service.port
+    names = {"localhost", "127.0.0.1", "[::1]"}
+    if service.host in ("0.0.0.0", "::", ""):
+        names.add(socket.gethostname())
+    else:
+        names.add(f"[{service.host}]" if ":" in service.host and not service.host.startswith("[") else service.host)
+    out = {f"{n.lower()}:{port}" for n in names}
+    for entry in service.allowed_hosts:
+        hp = host_port(entry, port)
+        if hp is not None:
+            out.add(hp)
+    return frozenset(out)
+
+
+def origin_allowed(origin: str, hosts: frozenset[str]) -> bool:
+    """Whether a browser's ``Origin`` header names the dashboard itself ('null' and anything odd do not)."""
+    parts = urlsplit(origin.strip())
+    if parts.scheme not in ("http", "https") or parts.path or parts.query or parts.fragment or parts.username:
+        return False
+    hp = host_port(parts.netloc, 443 if parts.scheme == "https" else 80)
+    return hp is not None and hp in hosts
