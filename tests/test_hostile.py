@@ -30,7 +30,7 @@ SWEEP = "/api/sweeps"
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    with rig_stack(tmp_path_factory.mktemp("hostile")) as st:
+    with rig_stack(tmp_path_factory.mktemp("hostile"), service_settings={"body_timeout_s": 1.0}) as st:
         sid = st.post(SWEEP, {"frequencies_hz": [50], "commands_pct": [60], "periods": 6}).json()["id"]
         st.wait_state(sid, {"done"})
         (st.tmp / "sweeps").mkdir()  # the import root (export_root)
@@ -229,6 +229,18 @@ def test_estop_acts_before_its_body_has_arrived(stack):
     assert took < 5.0, took
     assert estop_active(stack)
     clear_estop(stack)
+
+
+def test_a_body_that_never_ends_gets_408(stack):
+    port = stack.settings.service.port
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(f"POST /api/reset HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: 100\r\n"
+                  f"Authorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\n\r\n{{".encode())
+        t0 = time.monotonic()
+        reply = s.recv(4096)
+        took = time.monotonic() - t0
+    assert reply.startswith(b"HTTP/1.1 408") and b"did not arrive within 1 s" in reply, reply[:300]
+    assert 0.9 < took < 5.0, took
 
 
 # ---------------------------------------------------------------- 9. cross-origin and the Host

@@ -170,3 +170,14 @@ def test_a_flood_of_idle_and_slowloris_connections_cannot_stop_health_or_the_est
     assert httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=10).status_code == 200
     log = log_path.read_text()
     assert "Too many open files" not in log and "Errno 24" not in log, log[-2000:]
+
+
+def test_the_soft_open_file_limit_is_raised_at_start_where_allowed():
+    """A process started with a soft limit of 256 under a hard one of 1024 serves with 1024."""
+    code = ("import resource; resource.setrlimit(resource.RLIMIT_NOFILE, (256, 1024)); "
+            "from rig.api.connections import raise_open_file_limit, connection_cap; "
+            "n = raise_open_file_limit(); print(n, resource.getrlimit(resource.RLIMIT_NOFILE)[0], connection_cap(1024, n))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True).stdout.split()
+    assert out[:2] == ["1024", "1024"]
+    # the cap leaves room for the descriptors the service needs and one burst of accepts
+    assert int(out[2]) == 1024 - 64 - 128
