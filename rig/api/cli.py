@@ -92,7 +92,7 @@ def cmd_serve(args) -> int:
     settings = _settings(args)
     if args.plc:
         host, _, port = args.plc.rpartition(":")
-        if not host or not port.isdigit():
+        if not host or not (port.isascii() and port.isdigit()):
             raise ConfigError(f"--plc {args.plc!r} must be HOST:PORT")
         settings = settings.model_copy(update={"plc": settings.plc.model_copy(update={"host": host, "port": int(port)})})
     token = settings.token()

@@ -164,7 +164,7 @@ class BodyLimit:
         too_big = f"request body exceeds {self.max_bytes} bytes"
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
-                if not value.isdigit() or int(value) > self.max_bytes:
+                if not value.isdigit() or len(value) > 18 or int(value) > self.max_bytes:  # bytes: ASCII digits only
                     return await self._refuse(send, 413, too_big if value.isdigit() else "invalid Content-Length")
         chunks, total = [], 0
         try:
