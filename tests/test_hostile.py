@@ -243,6 +243,14 @@ def test_a_body_that_never_ends_gets_408(stack):
     assert 0.9 < took < 5.0, took
 
 
+def test_a_content_length_of_5000_digits_is_a_4xx(stack):
+    port = stack.settings.service.port
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(f"POST /api/reset HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: {'9' * 5000}\r\n\r\n".encode())
+        reply = s.recv(4096)
+    assert reply[:12] in (b"HTTP/1.1 400", b"HTTP/1.1 413"), reply[:300]
+
+
 # ---------------------------------------------------------------- 9. cross-origin and the Host
 
 
