@@ -24,6 +24,7 @@ SUBCOMMAND_MODULES = [
     "rig.sim.demo",  # demo
     "rig.store.cli",  # export
     "rig.diagnose.cli",  # diagnose
+    "rig.study.cli",  # study envelope, study sensitivity
 ]
 
 
