@@ -95,7 +95,8 @@ def envelope_report(res: EnvelopeResult, path: str | Path, axes: tuple[str, str]
     for metric, label, scale, worst in (("improvement", "improvement [%]", 100.0, np.nanmin),
                                         ("peak_bias_gain", "peak bias gain [-]", 1.0, np.nanmax)):
         titles = [f"{f:g} Hz / {c:g} %" for f, c in panels] if panels[0] is not None else ["all points"]
-        cols = min(3, len(panels))
+        n_cmds = len({pt[1] for pt in panels}) if panels[0] is not None else 1
+        cols = n_cmds if n_cmds <= 4 else min(3, len(panels))  # one row per frequency
         nrows = -(-len(panels) // cols)
         fig = make_subplots(rows=nrows, cols=cols, subplot_titles=titles, horizontal_spacing=0.08)
         for k, pt in enumerate(panels):
