@@ -282,7 +282,7 @@ class DaskExecutor(AbstractContextManager):
     """
 
     def __init__(self, address, target_task_s: float = TARGET_TASK_S, block_steps: float = BLOCK_STEPS,
-                 connect_timeout_s: float = CONNECT_TIMEOUT_S, in_flight: int = 3):
+                 connect_timeout_s: float | None = None, in_flight: int = 3):
         try:
             from distributed import Client
         except ImportError:  # pragma: no cover - dask is a dependency
@@ -290,6 +290,7 @@ class DaskExecutor(AbstractContextManager):
         self.target_task_s = target_task_s
         self.block_steps = block_steps
         self.in_flight = in_flight
+        connect_timeout_s = CONNECT_TIMEOUT_S if connect_timeout_s is None else connect_timeout_s
         if isinstance(address, Client):
             self.client, self._own_client, self.address = address, False, address.scheduler.address
         else:
