@@ -369,8 +369,12 @@ class DaskExecutor(AbstractContextManager):
         live: dict = {}  # future -> start
         queue = dask_as_completed(loop=self.client.loop)
 
+        cores = {"n": max(1, self.cores), "at": time.monotonic()}
+
         def submit_more():
-            limit = max(2, self.in_flight * max(1, self.cores))
+            if time.monotonic() - cores["at"] > 5.0:  # workers may come and go; ask now and then
+                cores.update(n=max(1, self.cores), at=time.monotonic())
+            limit = max(2, self.in_flight * cores["n"])
             while len(live) < limit:
                 nxt = next(pending, None)
                 if nxt is None:
