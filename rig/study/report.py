@@ -11,7 +11,7 @@ import numpy as np
 from rig.errors import ConfigError, RigError
 from rig.study.envelope import EnvelopeResult
 from rig.study.runner import METRICS
-from rig.study.sensitivity import SensitivityResult
+from rig.study.sensitivity import OUTPUTS, SensitivityResult
 
 POINT_AXES = ("frequency_hz", "command_pct")
 
@@ -144,7 +144,7 @@ def sensitivity_report(res: SensitivityResult, path: str | Path, command_line: s
     names = [a.name for a in res.axes]
     figures = []
     for k, (f, c) in enumerate(res.points):
-        outs = sorted({o for kk, o in res.indices if kk == k})
+        outs = [o for o in OUTPUTS if (k, o) in res.indices]
         fig = make_subplots(rows=1, cols=len(outs), subplot_titles=outs)
         for j, out in enumerate(outs):
             idx = res.indices[(k, out)]

@@ -59,6 +59,15 @@ class SensitivityResult:
         return out
 
 
+def _salib(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(f"SALib.{module}")
+    except ImportError:
+        raise ConfigError("rig study sensitivity needs SALib: pip install 'ehes-rig[study]'") from None
+
+
 def _problem(axes: list[Axis]) -> dict:
     return {"num_vars": len(axes), "names": [a.name for a in axes], "bounds": [[a.low, a.high] for a in axes]}
 
@@ -71,14 +80,12 @@ def sample(method: str, axes: list[Axis], samples: int, seed: int, levels: int =
         raise ConfigError(f"--samples {samples}: need at least 2")
     problem = _problem(axes)
     if method == "sobol":
-        from SALib.sample import sobol
-
+        sobol = _salib("sample.sobol")
         if samples & (samples - 1):
             raise ConfigError(f"--samples {samples}: Sobol sampling needs a power of 2 (e.g. "
                               f"{1 << max(1, math.ceil(math.log2(samples)))})")
         return sobol.sample(problem, samples, calc_second_order=False, seed=seed)
-    from SALib.sample import morris
-
+    morris = _salib("sample.morris")
     return morris.sample(problem, samples, num_levels=levels, seed=seed)
 
 
@@ -86,14 +93,10 @@ def analyse(method: str, axes: list[Axis], x: np.ndarray, y: np.ndarray, resampl
             seed: int, levels: int = 4) -> dict:
     problem = _problem(axes)
     if method == "sobol":
-        from SALib.analyze import sobol
-
-        si = sobol.analyze(problem, y, calc_second_order=False, num_resamples=resamples, conf_level=conf_level,
+        si = _salib("analyze.sobol").analyze(problem, y, calc_second_order=False, num_resamples=resamples, conf_level=conf_level,
                            seed=seed)
     else:
-        from SALib.analyze import morris
-
-        si = morris.analyze(problem, x, y, num_resamples=resamples, conf_level=conf_level, num_levels=levels,
+        si = _salib("analyze.morris").analyze(problem, x, y, num_resamples=resamples, conf_level=conf_level, num_levels=levels,
                             seed=seed)
     cols = SOBOL_COLUMNS if method == "sobol" else MORRIS_COLUMNS
     return {c: np.asarray(si[c], dtype=float) for c in cols}
