@@ -119,7 +119,8 @@ def envelope_report(res: EnvelopeResult, path: str | Path, axes: tuple[str, str]
                                   hovertemplate=f"{xa}=%{{x:.4g}}<br>{ya}=%{{y:.4g}}<br>lowest improvement %{{customdata:.3g}} %<extra></extra>"))
     region.add_trace(go.Contour(x=xs, y=ys, z=zmin, contours={"start": threshold_pct, "end": threshold_pct,
                                                               "coloring": "lines", "showlabels": True},
-                                line={"color": "black", "width": 2}, showscale=False, hoverinfo="skip"))
+                                colorscale=[[0, "black"], [1, "black"]], line={"width": 2}, showscale=False,
+                                hoverinfo="skip"))
     n_ok = int(np.nansum(ok))
     region.update_layout(title=f"green: improvement ≥ {threshold_pct:g} % at every frequency × command"
                                + (f" and every {', '.join(others)}" if others else "") + f" ({n_ok} of {ok.size} cells)",
