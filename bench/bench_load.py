@@ -32,6 +32,10 @@ LISTENERS = 20
 READER_PAUSE_S = 0.05
 MAX_S = 150.0
 SWEEP = {"frequencies_hz": [50, 40, 30, 20, 10], "commands_pct": [60], "periods": 8, "label": "load"}
+# issue 14's dashboard profile: a real-time sweep of at least 20 points
+SWEEP_20 = {"frequencies_hz": [50, 45, 40, 35, 30], "commands_pct": [40, 60, 80, 100], "periods": 8, "label": "load 20"}
+ESTOP_PRESSES = 5
+ESTOP_PAUSE_S = 0.2
 FINAL = ("done", "failed", "aborted")
 
 
@@ -107,7 +111,8 @@ def _pct(values: list[float], q: float) -> float:
     return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
 
 
-async def _load(url: str, token: str, readers: int, listeners: int, pause_s: float, max_s: float) -> dict:
+async def _load(url: str, token: str, readers: int, listeners: int, pause_s: float, max_s: float,
+                sweep: dict, presses: int) -> dict:
     import httpx
 
     auth = {"Authorization": f"Bearer {token}"}
@@ -116,7 +121,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
     sid_box: dict = {}
     streams: list[dict] = [{"first_after": None, "ids": [], "kinds": [], "end": False, "error": None} for _ in range(listeners)]
     connected = asyncio.Semaphore(0)
-    lat: dict[str, list[float]] = {"sweep": [], "health": [], "list": []}
+    lat: dict[str, list[float]] = {"sweep": [], "health": [], "list": [], "point": []}
     codes: dict[int, int] = {}
     errors: list[str] = []
 
@@ -153,16 +158,23 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
                 connected.release()
 
         async def read(k: int):
-            paths = [("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"), ("list", "/api/sweeps")]
+            # what a dashboard asks: the sweep, health, the list, and now and then the point it shows;
+            # like a browser's cache it sends the ETag it holds (a 304 when nothing changed)
+            paths = [("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"), ("list", "/api/sweeps"),
+                     ("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"),
+                     ("point", f"/api/sweeps/{sid_box['sid']}/points/0")]
+            etags: dict[str, str] = {}
             i = k
             while not stop.is_set():
-                name, path = paths[i % 3]
+                name, path = paths[i % len(paths)]
                 i += 1
                 t0 = time.perf_counter()
                 try:
-                    r = await client.get(path)
+                    r = await client.get(path, headers={"If-None-Match": etags[path]} if path in etags else None)
                     lat[name].append(time.perf_counter() - t0)
                     codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                    if "etag" in r.headers:
+                        etags[path] = r.headers["etag"]
                 except Exception as err:  # noqa: BLE001
                     errors.append(f"{path}: {type(err).__name__}: {err}")
                 await asyncio.sleep(pause_s)
@@ -171,7 +183,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         tasks = [asyncio.create_task(listen(k)) for k in range(listeners)]
         for _ in range(listeners):
             await asyncio.wait_for(connected.acquire(), 30)
-        r = await client.post("/api/sweeps", json=SWEEP, headers=auth)
+        r = await client.post("/api/sweeps", json=sweep, headers=auth)
         r.raise_for_status()
         sid_box["sid"] = r.json()["id"]
         t_sweep = time.monotonic()
@@ -187,12 +199,14 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         t_end = time.monotonic()
         # e-stop while the readers still poll: no token, and answered past the crowd of GETs
         estop_ms, estop_codes = [], []
-        for _ in range(5):
+        # The answer is sent after the PLC acknowledged the e-stop write (PlcClient.estop), so the
+        # round trip bounds the time from request to PLC acknowledgement.
+        for _ in range(presses):
             t0 = time.perf_counter()
             r = await client.post("/api/estop")
             estop_ms.append((time.perf_counter() - t0) * 1e3)
             estop_codes.append(r.status_code)
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(ESTOP_PAUSE_S)
         reset = await client.post("/api/reset", headers=auth)
         stop.set()
         await asyncio.wait(tasks, timeout=30)
@@ -223,7 +237,7 @@ def _load_main(conn, *args) -> None:
 
 
 def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, pause_s: float = READER_PAUSE_S,
-             max_s: float = MAX_S) -> dict:
+             max_s: float = MAX_S, sweep: dict = SWEEP, presses: int = ESTOP_PRESSES) -> dict:
     from tests.stack import TOKEN, rig_stack
 
     emu = RemoteEmulator(tmp / "exports")
@@ -253,7 +267,8 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
             t.start()
         ctx = multiprocessing.get_context("spawn")
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_load_main, args=(child, st.url, TOKEN, readers, listeners, pause_s, max_s), daemon=True)
+        proc = ctx.Process(target=_load_main, args=(child, st.url, TOKEN, readers, listeners, pause_s, max_s, sweep, presses),
+                           daemon=True)
         t0 = time.monotonic()
         proc.start()
         if not parent.poll(max_s + 60):
@@ -314,7 +329,7 @@ def report(r: dict) -> str:
         f"({r['requests'] / r['duration_s']:.0f}/s), "
         f"status codes {dict(sorted(r['codes'].items()))}, {r['n_errors']} transport errors",
     ]
-    for name in ("sweep", "health", "list", "all"):
+    for name in ("sweep", "health", "list", "point", "all"):
         v = lat[name]
         lines.append(f"  GET {name:<7} n={v['n']:>6}  p50 {v['p50']:7.1f} ms  p99 {v['p99']:7.1f} ms  max {v['max']:7.1f} ms")
     lines += [
@@ -323,7 +338,10 @@ def report(r: dict) -> str:
         f"{all(s['end'] for s in r['streams'])}",
         f"heartbeat: {r['heartbeats']['rate_hz']:.2f} /s, largest gap {r['heartbeats']['max_gap_ms']:.0f} ms "
         f"(p99 {r['heartbeats']['p99_gap_ms']:.0f} ms; the watchdog trips at 500 ms)",
-        f"e-stop under that load: {', '.join(f'{x:.0f}' for x in r['estop_ms'])} ms (5 calls, HTTP round trip)",
+        f"e-stop under that load, request to PLC acknowledgement (HTTP round trip), {len(r['estop_ms'])} presses: "
+        f"p50 {_pct(r['estop_ms'], 50):.1f} ms, p99 {_pct(r['estop_ms'], 99):.1f} ms, max {max(r['estop_ms']):.1f} ms, "
+        f"codes {sorted(set(r['estop_codes']))}",
+        f"304 Not Modified: {r['codes'].get(304, 0)} of {r['requests']} requests",
         f"PLC: watchdog tripped {r['plc']['watchdog_ever']}, faults seen {r['plc']['faults_seen']}, "
         f"late cycles {r['plc']['late_cycles']}, heartbeat OK in every sample {r['plc']['heartbeat_ok_always']}",
     ]
@@ -331,15 +349,27 @@ def report(r: dict) -> str:
 
 
 PROFILES = {
-    "dashboard": 1.0,   # each reader polls once a second, as the dashboard does: ~100 requests/s
-    "stress": READER_PAUSE_S,  # each reader polls again 50 ms after its answer: as fast as the service goes
+    # each reader polls once a second, as the dashboard does (~100 requests/s), during a 20-point sweep
+    "dashboard": {"pause_s": 1.0, "sweep": SWEEP_20, "presses": ESTOP_PRESSES},
+    # each reader polls again 50 ms after its answer, as fast as the service goes; 30 e-stops under it
+    "stress": {"pause_s": READER_PAUSE_S, "sweep": SWEEP, "presses": 30},
+}
+TARGETS = {  # issue 14
+    "dashboard": "p99 < 100 ms every endpoint, 0 events dropped, largest heartbeat gap <= 150 ms",
+    "stress": "e-stop p99 < 50 ms and max < 100 ms over >= 30 presses, heartbeat gap <= 200 ms, no watchdog trip",
 }
 
 
-def run() -> None:
-    for name, pause in PROFILES.items():
+def run(profiles=None) -> None:
+    """Both profiles; ``BENCH_LOAD_PROFILE=stress`` (or ``dashboard``) runs one."""
+    profiles = profiles or [p for p in os.environ.get("BENCH_LOAD_PROFILE", "").split(",") if p]
+    for name, prof in PROFILES.items():
+        if profiles and name not in profiles:
+            continue
         with tempfile.TemporaryDirectory() as tmp:
-            r = run_load(Path(tmp), pause_s=pause)
+            r = run_load(Path(tmp), **prof)
+        sw = prof["sweep"]
         print(f"--- {name}: {READERS} readers, {LISTENERS} SSE listeners, real-time sweep "
-              f"{len(SWEEP['frequencies_hz'])} x {len(SWEEP['commands_pct'])} points")
+              f"{len(sw['frequencies_hz'])} x {len(sw['commands_pct'])} points (targets: {TARGETS[name]})")
+        print(f"load average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
         print(report(r), flush=True)

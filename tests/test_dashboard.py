@@ -92,7 +92,7 @@ def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
         assert vs_command["measured 50 Hz"]["x"] == [60, 100]
         bias = {t["name"]: t for t in _traces(page, "plot-bias")}
         sel = int(page.eval_on_selector("#points-table tr.selected", "e => e.dataset.index"))
-        point = next(p for p in api["points"] if p["index"] == sel)
+        point = st.http.get(f"/api/sweeps/{sid}/points/{sel}").json()  # the curves: the point's own resource
         assert len(bias["measured bias gain"]["y"]) == 400
         assert bias["simulated bias gain"]["y"] == pytest.approx(point["simulated"]["bias_gain"], abs=1e-12)
         assert {t["name"] for t in _traces(page, "plot-gains")} >= {"measured gain_s", "measured gain_d", "simulated gain_d"}

@@ -219,7 +219,7 @@ def test_corrupt_export_is_quarantined_and_the_point_marked(relay_stack, action)
     assert p1["state"] == "failed"
     assert p1["reason"].startswith("ExportRejected: the export of run") and "does not parse and was moved to" in p1["reason"]
     # the single run of that point was stored before; the bad dual run was not
-    assert [r["valves"] for r in p1["runs"]] == ["single"]
+    assert p1["runs"] == ["single"]
     name = re.search(r"\((run_\d+\.txt)\)", p1["reason"]).group(1)
     q = st.exports / "quarantine" / name
     assert q.read_bytes() == st.relay.mangled[name]  # kept byte for byte

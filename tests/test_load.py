@@ -30,8 +30,10 @@ def test_sweep_finished_and_no_5xx(load):
     assert load["n_errors"] == 0, load["errors"]
     assert load["requests"] >= 300  # the load really ran: 100 readers over the whole sweep
     assert all(code < 500 for code in load["codes"]), load["codes"]
-    assert set(load["codes"]) == {200}
-    assert {name: v["n"] > 0 for name, v in load["latency_ms"].items()} == {"sweep": True, "health": True, "list": True, "all": True}
+    assert set(load["codes"]) <= {200, 304} and load["codes"].get(200, 0) > 0
+    assert load["codes"].get(304, 0) > 0  # the readers send the ETag they hold, as a browser does
+    assert {name: v["n"] > 0 for name, v in load["latency_ms"].items()} == {
+        "sweep": True, "health": True, "list": True, "point": True, "all": True}
 
 
 def test_no_event_dropped_by_any_listener(load):

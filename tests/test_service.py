@@ -49,12 +49,12 @@ def test_sweep_runs_to_done_with_measured_and_simulated(finished):
     assert [(p["frequency_hz"], p["command_pct"]) for p in s["points"]] == [(20, 40), (20, 100), (50, 40), (50, 100)]
     for p in s["points"]:
         assert p["state"] == "done"
-        assert {r["valves"] for r in p["runs"]} == {"single", "dual"}
+        assert set(p["runs"]) == {"single", "dual"}
         for kind in ("measured", "simulated"):
             m = p[kind]
             for key in ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain"):
                 assert isinstance(m[key], float)
-            assert len(m["bias_gain"]) == 400
+            assert "bias_gain" not in m  # the curves are the point's own resource (tests/test_service_lean.py)
         # No hidden effect: the rig is the model, so measured and simulated agree.
         assert abs(p["measured"]["peak_bias_gain"] - p["simulated"]["peak_bias_gain"]) < 0.01
         assert p["measured"]["amp_dual_mm"] == pytest.approx(p["simulated"]["amp_dual_mm"], rel=2e-3)
@@ -153,16 +153,18 @@ def test_second_sweep_while_running_is_409_and_abort_keeps_finished_points(tmp_p
         r2 = st.post("/api/sweeps", SWEEP_2x2)
         assert r2.status_code == 409 and "still running" in r2.json()["detail"]
         st.wait_points_done(sid, 1)
-        assert st.post(f"/api/sweeps/{sid}/abort").status_code == 200
-        s = st.wait_state(sid, {"aborted"})
-        assert "operator" in s["reason"]
+        r = st.post(f"/api/sweeps/{sid}/abort")
+        # issue 15.11: the answer comes when the sweep has ended, so a start right after it works
+        assert r.status_code == 200 and r.json()["ended"] is True and r.json()["state"] == "aborted", r.text
+        s = st.sweep(sid)
+        assert s["state"] == "aborted" and "operator" in s["reason"]
         done = [p for p in s["points"] if p["state"] == "done"]
         assert 1 <= len(done) < 4
         assert all(p["measured"] and p["simulated"] for p in done)
         assert st.emulator.outputs == (0, 0)
-        # The rig is usable again afterwards.
+        # The rig is usable again at once: no "still running" right after the abort returned.
         r3 = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6})
-        assert r3.status_code == 202
+        assert r3.status_code == 202, r3.text
         assert st.wait_state(r3.json()["id"], {"done", "failed"})["state"] == "done"
 
 

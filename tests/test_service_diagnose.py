@@ -1,5 +1,9 @@
 """POST /api/sweeps/{id}/diagnose on a sweep the service ran against an emulated rig with a hidden effect."""
 
+import threading
+import time
+
+import httpx
 import pytest
 
 from tests.stack import rig_stack
@@ -12,15 +16,34 @@ def test_service_diagnoses_a_hidden_valve_mismatch(tmp_path):
         sid = st.post("/api/sweeps", body).json()["id"]
         assert st.wait_state(sid, {"done", "failed"}, timeout=180)["state"] == "done"
         assert st.post(f"/api/sweeps/{sid}/diagnose", auth=False).status_code == 401
-        r = st.post(f"/api/sweeps/{sid}/diagnose")
+        # Issue 15.7: the fit runs in a process apart, one at a time, and never beside a sweep.
+        box = {}
+        def diagnose():  # a fresh diagnosis process imports and compiles the model first: allow for it
+            box["r"] = httpx.post(f"{st.url}/api/sweeps/{sid}/diagnose", headers=st.auth, timeout=300)
+
+        t = threading.Thread(target=diagnose, daemon=True)
+        t.start()
+        deadline = time.monotonic() + 60
+        while st.http.get("/api/health").json()["diagnosing"] != sid:  # the API answers meanwhile
+            assert time.monotonic() < deadline and t.is_alive(), "the diagnosis was never seen running"
+            time.sleep(0.02)
+        second = st.post(f"/api/sweeps/{sid}/diagnose")
+        assert second.status_code == 409 and "one runs at a time" in second.json()["detail"], second.text
+        beside = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6})
+        assert beside.status_code == 409 and f"a diagnosis of sweep {sid} is running" in beside.json()["detail"]
+        t.join(300)
+        r = box["r"]
         assert r.status_code == 200, r.text
         d = r.json()
         assert d["cause"] == "valve_mismatch"
         lo, hi = d["interval"]["valve2_gain_ratio"]
         assert lo <= 0.8 <= hi
         assert d["gain"]["error_reduction_pct"] > 30
-        # It is kept with the sweep and shown with it.
+        # It is kept with the sweep and shown with it (in short; all of it at .../diagnosis).
         assert st.sweep(sid)["diagnosis"]["cause"] == "valve_mismatch"
+        assert st.http.get(f"/api/sweeps/{sid}/diagnosis").json() == d
+        # and the rig is free for a sweep again
+        assert st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6}).status_code == 202
         assert st.post("/api/sweeps/999/diagnose").status_code == 404
 
 

@@ -796,3 +796,78 @@ def test_failed_export_leaves_no_folder(store, tmp_path):
     assert exc.value.operation == f"export sweep {sid} to {out}"
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith("rig.db")] == []  # no temporary folder
+
+
+# ---------------------------------------------------------------- issue 14: enums, readers
+
+
+def test_the_schema_checks_are_the_enums(tmp_path):
+    """Every enum member is accepted by the file's own CHECK constraints and a foreign value is
+    refused by SQLite itself (not only by the Python checks): the two cannot drift apart."""
+    import sqlite3
+
+    from rig.store.schema import PointState, SweepState
+
+    path = tmp_path / "enums.db"
+    Store(path).close()
+    conn = sqlite3.connect(path)
+    now = "2025-01-01T00:00:00+00:00"
+    try:
+        for state in SweepState:
+            conn.execute("INSERT INTO sweeps (label, state, request_json, config_json, software_version,"
+                         " plc_identity_json, created_at, updated_at) VALUES ('x', ?, '{}', '{}', 'v', '{}', ?, ?)",
+                         (state.value, now, now))
+        for i, state in enumerate(PointState):
+            conn.execute("INSERT INTO points (sweep_id, idx, frequency_hz, command_pct, state, created_at, updated_at)"
+                         " VALUES (1, ?, 10, 50, ?, ?, ?)", (i, state.value, now, now))
+        with pytest.raises(sqlite3.IntegrityError, match="CHECK"):
+            conn.execute("UPDATE sweeps SET state = 'exploded' WHERE id = 1")
+        with pytest.raises(sqlite3.IntegrityError, match="CHECK"):
+            conn.execute("UPDATE points SET state = 'exploded' WHERE id = 1")
+    finally:
+        conn.close()
+
+
+def test_a_read_only_store_reads_beside_the_writer_and_never_writes(tmp_path):
+    path = tmp_path / "ro.db"
+    writer = Store(path)
+    sid = writer.create_sweep("s", {}, {}, "v", {})
+    writer.add_points(sid, [(10.0, 50.0)])
+    reader = Store(path, readonly=True)
+    try:
+        v1 = reader.sweep_version(sid)
+        assert reader.get_sweep(sid)["label"] == "s"
+        writer.set_sweep_state(sid, "running")  # the writer goes on while the reader is open
+        assert reader.get_sweep(sid)["state"] == "running"
+        assert reader.sweep_version(sid) != v1
+        with pytest.raises(StoreError, match="read-only"):
+            reader.log_event(sid, "note", {})
+        with pytest.raises(StoreError, match="read-only"):
+            reader.mark_interrupted_on_startup()
+    finally:
+        reader.close()
+        writer.close()
+    assert Store(path).get_sweep(sid)["state"] == "running"  # nothing was changed by the reader
+
+
+def test_a_read_only_open_creates_and_migrates_nothing(tmp_path):
+    import sqlite3
+
+    missing = tmp_path / "none.db"
+    with pytest.raises(StoreError, match="no database file"):
+        Store(missing, readonly=True)
+    assert not missing.exists()
+    old = tmp_path / "v1.db"
+    conn = sqlite3.connect(old)
+    from rig.store import schema
+
+    for stmt in schema.statements(schema.MIGRATIONS[0]):
+        conn.execute(stmt)
+    conn.execute("PRAGMA user_version = 1")
+    conn.commit()
+    conn.close()
+    with pytest.raises(StoreError, match="schema version 1"):
+        Store(old, readonly=True)
+    conn = sqlite3.connect(old)
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == 1  # left as it was
+    conn.close()

@@ -9,9 +9,11 @@ import logging
 from typing import Annotated
 
 import anyio.to_thread
+import pydantic_core
 from fastapi import Depends, FastAPI, Request
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
 
@@ -21,8 +23,10 @@ from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError, PlcTimeout
 from rig.store import StoreError
 from rig.store.errors import NotFoundError
+from rig.sweep.events import event_catalogue, sse_control
 from rig.sweep.request import SweepRequest
-from rig.sweep.service import NotFound, PathOutsideRoot, RigService
+from rig.sweep.service import NotFound, PathOutsideRoot, RigService, etag_of
+from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
 log = logging.getLogger(__name__)
 SSE_PING_S = 15.0
@@ -30,6 +34,8 @@ API_THREADS = 8  # worker threads for the synchronous endpoints
 
 
 SweepId = Annotated[int, PathParam(ge=1, le=2**63 - 1, description="sweep id")]
+PointIndex = Annotated[int, PathParam(ge=0, le=2**31 - 1, description="point index within the sweep")]
+GZIP_MIN_BYTES = 1024  # a sweep resource, a point's curves, the list; not the small answers
 
 
 def _status_of(err: RigError) -> int:
@@ -134,6 +140,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         description="Controls the dual-valve EHES rig: sweeps, live simulated-vs-measured bias gain, e-stop.",
     )
     app.add_middleware(BodyLimit, max_bytes=service.settings.service.max_body_bytes)
+    app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES)
     app.state.service = service
     app.state.guard = guard
     auth = Depends(guard.check)
@@ -150,40 +157,53 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     def health() -> dict:
         return service.health()
 
-    @app.post("/api/sweeps", status_code=202, dependencies=[auth])
+    @app.post("/api/sweeps", status_code=202, dependencies=[auth], response_model=Started)
     def start_sweep(req: SweepRequest) -> dict:
         return {"id": service.start_sweep(req)}
 
-    @app.get("/api/sweeps")
-    def list_sweeps() -> list[dict]:
-        return service.list_sweeps()
+    @app.get("/api/sweeps", response_model=list[SweepListItem])
+    def list_sweeps(request: Request) -> Response:
+        body = service.list_json()
+        return _conditional(request, body, etag_of(body))
 
-    @app.get("/api/sweeps/{sweep_id}")
-    def get_sweep(sweep_id: SweepId) -> Response:
-        # pre-serialised: the points' JSON is cached until the sweep changes (RigService.sweep_json)
-        return Response(service.sweep_json(sweep_id), media_type="application/json")
+    @app.get("/api/sweeps/{sweep_id}", response_model=SweepView)
+    def get_sweep(request: Request, sweep_id: SweepId) -> Response:
+        # state, progress and the points' figures; built once per stored change (RigService.sweep_json)
+        body, etag = service.sweep_json(sweep_id)
+        return _conditional(request, body, etag)
+
+    @app.get("/api/sweeps/{sweep_id}/points/{index}", response_model=PointDetail)
+    def get_point(request: Request, sweep_id: SweepId, index: PointIndex) -> Response:
+        body = service.point(sweep_id, index).model_dump_json().encode()
+        return _conditional(request, body, etag_of(body))
+
+    @app.get("/api/sweeps/{sweep_id}/diagnosis")
+    def get_diagnosis(request: Request, sweep_id: SweepId) -> Response:
+        d = service.full_diagnosis(sweep_id)
+        body = pydantic_core.to_json(d)
+        return _conditional(request, body, etag_of(body))
 
     @app.get("/api/sweeps/{sweep_id}/events")
-    def sweep_events(sweep_id: SweepId) -> list[dict]:
-        service.sweep(sweep_id)
-        return service.events(sweep_id)
+    def sweep_events(request: Request, sweep_id: SweepId) -> Response:
+        body = pydantic_core.to_json(service.events(sweep_id))
+        return _conditional(request, body, etag_of(body))
 
-    @app.post("/api/sweeps/{sweep_id}/pause", dependencies=[auth])
+    @app.post("/api/sweeps/{sweep_id}/pause", dependencies=[auth], response_model=Requested)
     def pause(sweep_id: SweepId) -> dict:
         service.pause(sweep_id)
         return {"id": sweep_id, "requested": "pause"}
 
-    @app.post("/api/sweeps/{sweep_id}/resume", dependencies=[auth])
+    @app.post("/api/sweeps/{sweep_id}/resume", dependencies=[auth], response_model=Requested)
     def resume(sweep_id: SweepId) -> dict:
         service.resume(sweep_id)
         return {"id": sweep_id, "requested": "resume"}
 
-    @app.post("/api/sweeps/{sweep_id}/abort", dependencies=[auth])
+    @app.post("/api/sweeps/{sweep_id}/abort", dependencies=[auth], response_model=Aborted)
     def abort(sweep_id: SweepId) -> dict:
-        service.abort(sweep_id)
-        return {"id": sweep_id, "requested": "abort"}
+        # outputs to 0 V at once; the answer comes when the sweep has ended (or says it has not yet)
+        return service.abort(sweep_id)
 
-    @app.post("/api/estop")
+    @app.post("/api/estop", response_model=EstopDone)
     async def estop() -> dict:
         # No token: an e-stop must always work. On the event loop itself, not in the worker
         # threads: a crowd of slow GETs holding every worker must not queue an e-stop. The call
@@ -201,40 +221,53 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return Response(data, media_type="application/zip",
                         headers={"Content-Disposition": f'attachment; filename="sweep_{sweep_id:04d}.zip"'})
 
-    @app.post("/api/sweeps/import", status_code=201, dependencies=[auth])
+    @app.post("/api/sweeps/import", status_code=201, dependencies=[auth], response_model=Started)
     def import_folder(req: ImportRequest) -> dict:
         return {"id": service.import_folder(req.folder)}
 
     @app.post("/api/sweeps/{sweep_id}/diagnose", dependencies=[auth])
-    def diagnose(sweep_id: SweepId) -> dict:
-        return service.diagnose(sweep_id)
+    async def diagnose(sweep_id: SweepId) -> dict:
+        # The fit runs in the service's diagnosis process, one at a time (409 with the reason
+        # otherwise): awaiting it holds no API worker thread.
+        future = await anyio.to_thread.run_sync(service.begin_diagnosis, sweep_id)
+        return await asyncio.wrap_future(future)
 
     @app.post("/api/token/rotate", dependencies=[auth])
     def rotate(req: RotateRequest) -> dict:
         return {"token": guard.rotate(req.token), "expires_in_s": guard.expires_in_s()}
 
+    @app.get("/api/events/kinds")
+    def event_kinds() -> dict:
+        """The kinds of event the stream sends, with what each carries (rig/sweep/events.py)."""
+        return event_catalogue()
+
     @app.get("/api/events")
     async def events(request: Request, after: int = 0) -> StreamingResponse:
         last = request.headers.get("last-event-id")
         after_id = int(last) if last and last.isdigit() else after
-        queue, backlog = service.bus.subscribe(after_id)
+        listener = service.bus.subscribe(after_id)
 
         async def stream():
             try:
                 yield f"retry: 2000\n: connected, last id {service.bus.last_id}\n\n"
-                for ev in backlog:
+                if listener.resync is not None:
+                    yield sse_control("resync", listener.resync)
+                for ev in listener.backlog:
                     yield _sse(ev)
                 while True:
                     try:
-                        ev = await asyncio.wait_for(queue.get(), SSE_PING_S)
+                        ev = await asyncio.wait_for(listener.get(), SSE_PING_S)
                     except asyncio.TimeoutError:
                         if await request.is_disconnected():
                             return
                         yield ": ping\n\n"
                         continue
+                    if ev is None:  # it fell too far behind: told so, and dropped; it reconnects and resyncs
+                        yield sse_control("dropped", listener.dropped_info())
+                        return
                     yield _sse(ev)
             finally:
-                service.bus.unsubscribe(queue)
+                service.bus.unsubscribe(listener)
 
         return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
@@ -246,3 +279,18 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
 def _sse(ev) -> str:
     return f"id: {ev.id}\nevent: {ev.kind}\ndata: {json.dumps({**ev.data, 'ts': ev.ts}, default=str)}\n\n"
+
+
+def _matches(if_none_match: str | None, etag: str) -> bool:
+    if not if_none_match:
+        return False
+    tags = [t.strip() for t in if_none_match.split(",")]
+    return "*" in tags or any(t.removeprefix("W/") == etag for t in tags)
+
+
+def _conditional(request: Request, body: bytes, etag: str) -> Response:
+    """200 with the body and its ETag, or 304 when the client holds that version already."""
+    headers = {"ETag": etag, "Cache-Control": "no-cache"}  # no-cache: revalidate every time, a 304 is cheap
+    if _matches(request.headers.get("if-none-match"), etag):
+        return Response(status_code=304, headers=headers)
+    return Response(body, media_type="application/json", headers=headers)

@@ -15,16 +15,54 @@ from __future__ import annotations
 
 import os
 import sqlite3
+from enum import StrEnum
 
 from rig.store.errors import StoreError
 
 # "RIG1": marks the file as a rig store (PRAGMA application_id).
 APPLICATION_ID = 0x52494731
 
-SWEEP_STATES = ("queued", "running", "paused", "done", "aborted", "interrupted", "failed")
-POINT_STATES = ("pending", "running", "done", "failed", "incomplete")
-VALVES = ("single", "dual")
-METRIC_KINDS = ("measured", "simulated")
+
+
+class SweepState(StrEnum):
+    queued = "queued"
+    running = "running"
+    paused = "paused"
+    done = "done"
+    aborted = "aborted"
+    interrupted = "interrupted"
+    failed = "failed"
+
+
+class PointState(StrEnum):
+    pending = "pending"
+    running = "running"
+    done = "done"
+    failed = "failed"
+    incomplete = "incomplete"
+
+
+class Valves(StrEnum):
+    single = "single"
+    dual = "dual"
+
+
+class MetricKind(StrEnum):
+    measured = "measured"
+    simulated = "simulated"
+
+
+SWEEP_STATES = tuple(s.value for s in SweepState)
+POINT_STATES = tuple(s.value for s in PointState)
+VALVES = tuple(v.value for v in Valves)
+METRIC_KINDS = tuple(k.value for k in MetricKind)
+
+
+def check_in(column: str, values) -> str:
+    """``CHECK (column IN ('a', 'b'))`` for the values of an enum: the schema's constraint and the
+    code's enum cannot drift apart. (The text is the same as the hand-written one of schema v1,
+    so the released migration is unchanged.)"""
+    return f"CHECK ({column} IN ({', '.join(repr(str(v.value if hasattr(v, 'value') else v)) for v in values)}))"
 
 _V1 = f"""
 PRAGMA application_id = {APPLICATION_ID};
@@ -33,7 +71,7 @@ CREATE TABLE sweeps (
     id                INTEGER PRIMARY KEY,
     label             TEXT NOT NULL,
     state             TEXT NOT NULL DEFAULT 'queued'
-                      CHECK (state IN ('queued', 'running', 'paused', 'done', 'aborted', 'interrupted', 'failed')),
+                      {check_in("state", SweepState)},
     state_reason      TEXT,
     request_json      TEXT NOT NULL,
     config_json       TEXT NOT NULL,
@@ -52,7 +90,7 @@ CREATE TABLE points (
     frequency_hz REAL NOT NULL CHECK (frequency_hz > 0),
     command_pct  REAL NOT NULL,
     state        TEXT NOT NULL DEFAULT 'pending'
-                 CHECK (state IN ('pending', 'running', 'done', 'failed', 'incomplete')),
+                 {check_in("state", PointState)},
     state_reason TEXT,
     created_at   TEXT NOT NULL,
     updated_at   TEXT NOT NULL,
@@ -62,7 +100,7 @@ CREATE TABLE points (
 CREATE TABLE runs (
     id              INTEGER PRIMARY KEY,
     point_id        INTEGER NOT NULL REFERENCES points (id),
-    valves          TEXT NOT NULL CHECK (valves IN ('single', 'dual')),
+    valves          TEXT NOT NULL {check_in("valves", Valves)},
     file_name       TEXT NOT NULL CHECK (length(file_name) > 0),
     quantity        TEXT NOT NULL CHECK (quantity IN ('acceleration', 'velocity', 'displacement')),
     unit            TEXT NOT NULL,
@@ -80,7 +118,7 @@ CREATE TABLE runs (
 
 CREATE TABLE metrics (
     point_id     INTEGER NOT NULL REFERENCES points (id),
-    kind         TEXT NOT NULL CHECK (kind IN ('measured', 'simulated')),
+    kind         TEXT NOT NULL {check_in("kind", MetricKind)},
     summary_json TEXT NOT NULL,
     curves_json  TEXT NOT NULL,
     updated_at   TEXT NOT NULL,

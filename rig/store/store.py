@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath, PureWindowsPath
+from urllib.parse import quote
 
 import numpy as np
 
@@ -189,10 +190,15 @@ class Store:
     as ``rig export`` while the service runs, must not.)
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, *, readonly: bool = False):
         self.path = Path(path)
+        self.readonly = readonly
         self._lock = threading.RLock()
         self._conn: sqlite3.Connection | None = None
+        self.migrated_from = None
+        if readonly:
+            self._conn = self._open_readonly()
+            return
         if self.path.exists() and not os.access(self.path, os.W_OK):
             raise StoreError(
                 self.path, "open for writing", "the database file is read-only; copy it to a writable place to use it"
@@ -221,6 +227,35 @@ class Store:
             conn.close()
             raise
         self._conn = conn
+
+    def _open_readonly(self) -> sqlite3.Connection:
+        """A reader's connection: never creates, migrates or writes the file (``mode=ro``,
+        ``query_only``). The file must exist at this code's schema version; in WAL mode it
+        reads a consistent snapshot while the writer goes on."""
+        op = "open read-only"
+        if not self.path.is_file():
+            raise StoreError(self.path, op, "there is no database file (the service creates it when it starts)")
+        try:
+            conn = sqlite3.connect(
+                f"file:{quote(os.fspath(self.path.resolve()))}?mode=ro", uri=True, timeout=BUSY_TIMEOUT_S,
+                isolation_level=None, check_same_thread=False,
+            )
+        except sqlite3.Error as err:
+            raise _wrap(self.path, op, err, wrote=False) from err
+        try:
+            conn.execute("PRAGMA query_only = ON")
+            version, app_id, n_objects = schema.read_version(conn)
+            schema.check_compatible(self.path, version, app_id, n_objects)
+            if version != schema.SCHEMA_VERSION:
+                raise StoreError(self.path, op, f"the database has schema version {version}, this code reads "
+                                 f"{schema.SCHEMA_VERSION}; open it once for writing (start the service) to migrate it")
+        except sqlite3.Error as err:
+            conn.close()
+            raise _wrap(self.path, op, err, wrote=False) from err
+        except BaseException:
+            conn.close()
+            raise
+        return conn
 
     # ------------------------------------------------------------ plumbing
 
@@ -270,6 +305,8 @@ class Store:
 
     def _write(self, operation: str):
         """One logical write = one IMMEDIATE transaction, rolled back on any error."""
+        if self.readonly:
+            raise StoreError(self.path, operation, "this store was opened read-only (a reader); nothing was stored")
         return self._transaction(operation, "BEGIN IMMEDIATE", wrote=True)
 
     def _read(self, operation: str):
@@ -625,6 +662,18 @@ class Store:
             {"id": i, "sweep_id": sweep_id, "ts": ts, "kind": k, "payload": json.loads(p)} for i, ts, k, p in rows
         ]
 
+    def last_event(self, sweep_id: int, kind: str) -> dict | None:
+        """The sweep's latest event of ``kind`` (e.g. its latest diagnosis), or None."""
+        op = f"read the last {kind} event of sweep {sweep_id}"
+        with self._read(op) as conn:
+            row = conn.execute(
+                "SELECT id, ts, payload_json FROM events WHERE sweep_id = ? AND kind = ? ORDER BY id DESC LIMIT 1",
+                (sweep_id, kind),
+            ).fetchone()
+        if row is None:
+            return None
+        return {"id": row[0], "sweep_id": sweep_id, "ts": row[1], "kind": kind, "payload": json.loads(row[2])}
+
     # ------------------------------------------------------------ queries
 
     _SWEEP_COLS = (
@@ -698,6 +747,53 @@ class Store:
         for s in out:
             s["points"] = per.get(s["id"], {})
         return out
+
+    def sweep_version(self, sweep_id: int) -> str:
+        """A short text that changes whenever anything stored for the sweep changes: its row,
+        a point's state, a run, a metric or an event (every write touches one of these). Readers
+        use it as a cache key and ETag; it costs a few index lookups, not a read of the sweep."""
+        op = f"read version of sweep {sweep_id}"
+        with self._read(op) as conn:
+            (updated,) = self._one(conn, "SELECT updated_at FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
+            n_points, p_updated = conn.execute(
+                "SELECT count(*), max(updated_at) FROM points WHERE sweep_id = ?", (sweep_id,)).fetchone()
+            (n_runs,) = conn.execute(
+                "SELECT count(*) FROM runs r JOIN points p ON p.id = r.point_id WHERE p.sweep_id = ?", (sweep_id,)
+            ).fetchone()
+            (m_updated,) = conn.execute(
+                "SELECT max(m.updated_at) FROM metrics m JOIN points p ON p.id = m.point_id WHERE p.sweep_id = ?",
+                (sweep_id,),
+            ).fetchone()
+            (last_event,) = conn.execute("SELECT max(id) FROM events WHERE sweep_id = ?", (sweep_id,)).fetchone()
+        return f"{updated}|{n_points}|{p_updated}|{n_runs}|{m_updated}|{last_event}"
+
+    def get_point(self, sweep_id: int, index: int) -> dict:
+        """One point of the sweep with its runs (without samples) and its metrics with curves."""
+        op = f"read point {index} of sweep {sweep_id}"
+        with self._read(op) as conn:
+            self._one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
+            pid, idx, f, c, state, reason, created, updated = self._one(
+                conn,
+                "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at"
+                " FROM points WHERE sweep_id = ? AND idx = ?",
+                (sweep_id, int(index)), op, f"point {index} in sweep {sweep_id}",
+            )
+            runs = conn.execute(
+                "SELECT id, valves, file_name, quantity, unit, sample_rate_hz, trigger_delay_s, n_samples, periods,"
+                " table_counts IS NOT NULL, created_at FROM runs WHERE point_id = ? ORDER BY id", (pid,),
+            ).fetchall()
+            metrics = conn.execute(
+                "SELECT kind, summary_json, curves_json, updated_at FROM metrics WHERE point_id = ?", (pid,)
+            ).fetchall()
+        return {
+            "id": pid, "index": idx, "frequency_hz": f, "command_pct": c, "state": state, "reason": reason,
+            "created_at": created, "updated_at": updated,
+            "runs": [{"id": rid, "valves": v, "file_name": name, "quantity": q, "unit": unit, "sample_rate_hz": rate,
+                      "trigger_delay_s": delay, "n_samples": n, "periods": periods, "has_table": bool(ht),
+                      "created_at": rc} for rid, v, name, q, unit, rate, delay, n, periods, ht, rc in runs],
+            "metrics": {kind: {"summary": json.loads(sj), "curves": json.loads(cj), "updated_at": mu}
+                        for kind, sj, cj, mu in metrics},
+        }
 
     # ------------------------------------------------------------ sweep folders (export / import)
 

@@ -1,20 +1,152 @@
-"""Fan-out of service events to any number of live listeners (the SSE stream).
+"""The service's events: their kinds and payloads (one schema), and their fan-out to live
+listeners (the SSE stream).
 
-Publishers are threads (the sweep runner); listeners are asyncio tasks (one
-per SSE client). Each listener has its own unbounded queue, so a slow reader
-delays only itself and no event is dropped. Every event has a monotonically
-increasing id; the last ``history`` events are kept so a reconnecting client
-can resume from ``Last-Event-ID`` without a gap.
+Every event is published through ``EventBus.publish``, which checks its payload against the
+model of its kind, so what the stream carries is what ``/api/events/kinds`` documents and the
+dashboard subscribes to those kinds, not to a hand-kept list.
+
+Publishers are threads (the sweep runner); listeners are asyncio tasks (one per SSE client).
+Each listener has a bounded queue (``QUEUE_LIMIT``): a listener that falls that far behind is
+dropped with a ``dropped`` event naming the last id it was given, so that a client that never
+reads cannot grow the service's memory. When it reconnects with ``Last-Event-ID`` it first gets
+a ``resync`` event: how many kept events are replayed, and which ids (if any) are no longer
+kept, so it knows whether to refetch the resources. Every event has a monotonically increasing
+id; the last ``history`` events are kept for that replay.
 """
 
 from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from enum import StrEnum
+
+from pydantic import BaseModel, ConfigDict
+
+from rig.store.schema import SweepState, Valves
+
+QUEUE_LIMIT = 1000  # events a listener may have unread before it is dropped
+
+
+class EventKind(StrEnum):
+    sweep_created = "sweep_created"
+    sweep_state = "sweep_state"
+    point_started = "point_started"
+    run_started = "run_started"
+    run_done = "run_done"
+    point_done = "point_done"
+    point_failed = "point_failed"
+    estop = "estop"
+    pause_requested = "pause_requested"
+    resume_requested = "resume_requested"
+    abort_requested = "abort_requested"
+    diagnosis_done = "diagnosis_done"
+
+
+class ControlKind(StrEnum):
+    """Sent by the stream itself, to one listener, without an id."""
+
+    resync = "resync"
+    dropped = "dropped"
+
+
+class _Payload(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SweepCreated(_Payload):
+    sweep_id: int
+    total: int
+    label: str
+
+
+class SweepStateChanged(_Payload):
+    sweep_id: int
+    state: SweepState
+    reason: str | None
+    recorded: bool = True  # False: the store refused to record it (disk full, read-only)
+
+
+class PointStarted(_Payload):
+    sweep_id: int
+    index: int
+    frequency_hz: float
+    command_pct: float
+
+
+class RunStarted(_Payload):
+    sweep_id: int
+    index: int
+    valves: Valves
+
+
+class RunDone(RunStarted):
+    run_id: int
+    file: str
+
+
+class PointDone(PointStarted):
+    measured: dict
+    simulated: dict
+    simulation_lead_s: float
+    progress: dict | None
+
+
+class PointFailed(PointStarted):
+    reason: str
+
+
+class Estop(_Payload):
+    sweep_id: int | None
+
+
+class SweepRequestDone(_Payload):
+    sweep_id: int
+
+
+class AbortRequested(SweepRequestDone):
+    reason: str
+
+
+class DiagnosisDone(_Payload):
+    sweep_id: int
+    cause: str | None
+    error: str | None = None
+
+
+PAYLOADS: dict[EventKind, type[_Payload]] = {
+    EventKind.sweep_created: SweepCreated,
+    EventKind.sweep_state: SweepStateChanged,
+    EventKind.point_started: PointStarted,
+    EventKind.run_started: RunStarted,
+    EventKind.run_done: RunDone,
+    EventKind.point_done: PointDone,
+    EventKind.point_failed: PointFailed,
+    EventKind.estop: Estop,
+    EventKind.pause_requested: SweepRequestDone,
+    EventKind.resume_requested: SweepRequestDone,
+    EventKind.abort_requested: AbortRequested,
+    EventKind.diagnosis_done: DiagnosisDone,
+}
+
+
+def event_catalogue() -> dict:
+    """Every kind the stream sends, with the JSON schema of its data (for ``/api/events/kinds``)."""
+    return {
+        "kinds": [k.value for k in EventKind],
+        "control": [k.value for k in ControlKind],
+        "payloads": {k.value: PAYLOADS[k].model_json_schema() for k in EventKind},
+        "queue_limit": QUEUE_LIMIT,
+    }
+
+
+def sse_control(kind: str, data: dict) -> str:
+    """A control event for one listener: no id, so the client's Last-Event-ID stays put."""
+    return f"event: {ControlKind(kind).value}\ndata: {json.dumps(data)}\n\n"
 
 
 @dataclass(frozen=True)
@@ -25,53 +157,103 @@ class Event:
     ts: float = field(default_factory=time.time)
 
 
+class Listener:
+    """One SSE client: its bounded queue, the backlog it resumes from, and whether it was dropped."""
+
+    def __init__(self, bus: "EventBus", loop: asyncio.AbstractEventLoop, backlog: list[Event], resync: dict | None):
+        self.bus = bus
+        self.loop = loop
+        self.queue: asyncio.Queue = asyncio.Queue(maxsize=QUEUE_LIMIT + 1)  # +1: room for the drop sentinel
+        self.backlog = backlog
+        self.resync = resync
+        self.dropped = False
+        self.last_id = backlog[-1].id if backlog else 0
+        self.dropped_before: int | None = None
+
+    def offer(self, ev: Event) -> None:
+        """On the listener's loop: queue the event, or drop the listener if it is too far behind."""
+        if self.dropped:
+            return
+        if self.queue.qsize() >= QUEUE_LIMIT:
+            self.dropped, self.dropped_before = True, ev.id
+            self.bus.unsubscribe(self)
+            self.queue.put_nowait(None)
+            return
+        self.queue.put_nowait(ev)
+
+    async def get(self) -> Event | None:
+        """The next event, or None when the listener was dropped (after what it was given)."""
+        ev = await self.queue.get()
+        if ev is not None:
+            self.last_id = ev.id
+        return ev
+
+    def dropped_info(self) -> dict:
+        return {
+            "reason": f"this listener fell {QUEUE_LIMIT} events behind and was dropped; "
+                      f"reconnect with Last-Event-ID {self.last_id} to resume",
+            "last_id": self.last_id,
+            "queue_limit": QUEUE_LIMIT,
+        }
+
+
 class EventBus:
     def __init__(self, history: int = 10_000):
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
         self._history: deque[Event] = deque(maxlen=history)
-        self._listeners: set[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = set()
+        self._listeners: set[Listener] = set()
         self.published = 0
+        self.dropped_listeners = 0
 
     def publish(self, kind: str, data: dict) -> Event:
+        """The one place events are emitted: the payload is checked against its kind's model."""
+        k = EventKind(kind)
+        payload = PAYLOADS[k].model_validate(data).model_dump(mode="json")
         with self._lock:
-            ev = Event(next(self._ids), kind, data)
+            ev = Event(next(self._ids), k.value, payload)
             self._history.append(ev)
             self.published += 1
             listeners = list(self._listeners)
-        for loop, queue in listeners:
+        for listener in listeners:
             try:
-                loop.call_soon_threadsafe(queue.put_nowait, ev)
+                listener.loop.call_soon_threadsafe(listener.offer, ev)
             except RuntimeError:  # the listener's loop has closed
-                self._discard(loop, queue)
+                self.unsubscribe(listener)
         return ev
-
-    def _discard(self, loop, queue) -> None:
-        with self._lock:
-            self._listeners.discard((loop, queue))
 
     def since(self, after_id: int = 0) -> list[Event]:
         """The kept events with id > ``after_id``, oldest first."""
         with self._lock:
             return [e for e in self._history if e.id > after_id]
 
-    def subscribe(self, after_id: int = 0) -> tuple[asyncio.Queue, list[Event]]:
-        """Register a listener on the running loop; returns its queue and the backlog after ``after_id``."""
+    published_since = since  # for a gap check
+
+    def subscribe(self, after_id: int = 0) -> Listener:
+        """Register a listener on the running loop, with the backlog after ``after_id`` (when given)."""
         loop = asyncio.get_running_loop()
-        queue: asyncio.Queue = asyncio.Queue()
         with self._lock:
             backlog = [e for e in self._history if e.id > after_id] if after_id else []
-            self._listeners.add((loop, queue))
-        return queue, backlog
+            resync = None
+            if after_id:
+                last = self._history[-1].id if self._history else 0
+                oldest = self._history[0].id if self._history else last + 1
+                resync = {"after": after_id, "replayed": len(backlog), "last_id": last, "lost": None}
+                if after_id > last:
+                    resync["note"] = "the service restarted since that id; event ids started again at 1: refetch"
+                elif oldest > after_id + 1:
+                    resync["lost"] = [after_id + 1, oldest - 1]
+                    resync["note"] = "events in 'lost' are no longer kept: refetch the sweeps"
+            listener = Listener(self, loop, backlog, resync)
+            self._listeners.add(listener)
+        return listener
 
-    def unsubscribe(self, queue: asyncio.Queue) -> None:
+    def unsubscribe(self, listener: Listener) -> None:
         with self._lock:
-            self._listeners = {(lp, q) for lp, q in self._listeners if q is not queue}
-
-    def published_since(self, after_id: int = 0) -> list[Event]:
-        """The kept events with an id above ``after_id``, oldest first (for a gap check)."""
-        with self._lock:
-            return [e for e in self._history if e.id > after_id]
+            if listener in self._listeners:
+                self._listeners.discard(listener)
+                if listener.dropped:
+                    self.dropped_listeners += 1
 
     @property
     def listener_count(self) -> int:

@@ -121,6 +121,7 @@ class SweepRunner:
         self._resume.set()
         self._abort = threading.Event()
         self._abort_reason = ""
+        self._abort_at: float | None = None  # monotonic time of the abort or e-stop of the active sweep
         # sweeps whose end the store refused to record (read-only, full): state and reason, for the API
         self.unrecorded: dict[int, tuple[str, str]] = {}
 
@@ -144,6 +145,10 @@ class SweepRunner:
         points = request.points()
         with self._lock:
             if self._thread is not None and self._thread.is_alive():
+                if self._abort.is_set():
+                    ago = time.monotonic() - (self._abort_at or time.monotonic())
+                    raise SweepConflict(f"sweep {self._progress.sweep_id} is ending (abort requested {ago:.1f} s ago; "
+                                        "its outputs are at 0 V); retry in 1 s")
                 raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
             identity = self._identity()
             sweep_id = self.store.create_sweep(
@@ -154,6 +159,7 @@ class SweepRunner:
             prog.run_seconds_total = sum(self._nominal_point_s(f, request.periods) for f, _ in points)
             self._progress = prog
             self._abort.clear()
+            self._abort_at = None
             self._resume.set()
             self._thread = threading.Thread(
                 target=self._main, args=(sweep_id, request, points, point_ids), name=f"sweep-{sweep_id}", daemon=True
@@ -182,6 +188,7 @@ class SweepRunner:
     def abort(self, sweep_id: int, reason: str = "aborted by the operator") -> None:
         self._require_active(sweep_id)
         self._abort_reason = reason
+        self._abort_at = time.monotonic()
         self._abort.set()
         self._resume.set()
         # Safe stop now, not at the next point boundary.
@@ -194,6 +201,7 @@ class SweepRunner:
         sid = self.active_id
         if sid is not None:
             self._abort_reason = "e-stop"
+            self._abort_at = time.monotonic()
             self._abort.set()
             self._resume.set()
         self._publish("estop", {"sweep_id": sid})
@@ -203,6 +211,12 @@ class SweepRunner:
         t = self._thread
         if t is not None:
             t.join(timeout)
+
+    def wait_ended(self, timeout: float) -> bool:
+        """Wait until no sweep is active (its end stored); True if it ended within ``timeout``."""
+        self.join(timeout)
+        t = self._thread
+        return t is None or not t.is_alive()
 
     # ------------------------------------------------------------ worker thread
 

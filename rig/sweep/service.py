@@ -4,12 +4,16 @@ the live simulator and the sweep runner, and answers the API's questions.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import logging
+import multiprocessing
+import os
 import threading
 import time
 import tempfile
 import zipfile
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
 import pydantic_core
@@ -26,10 +30,13 @@ from rig.sweep.inbox import ExportInbox
 from rig.sweep.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
+from rig.sweep.views import PointDetail, SweepView, list_item, point_detail, sweep_view
 
 log = logging.getLogger(__name__)
 
-METRIC_KEYS = ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain")
+def etag_of(body: bytes) -> str:
+    """A strong ETag: a digest of the exact bytes sent."""
+    return '"' + hashlib.blake2b(body, digest_size=12).hexdigest() + '"'
 
 
 class NotFound(RigError):
@@ -44,19 +51,32 @@ class BadPath(RigError, ValueError):
     """A client-given folder name that is no usable path (NUL byte, symlink loop, ...)."""
 
 
-def _metrics_view(m: dict | None) -> dict | None:
-    if not m:
-        return None
-    s, c = m.get("summary", {}), m.get("curves") or {}
-    out = {k: s.get(k) for k in METRIC_KEYS}
-    if c:
-        out["bias_gain"] = c.get("bias_gain")
-        out["gain_s"] = c.get("gain_s")
-        out["gain_d"] = c.get("gain_d")
-        out["x_single_mm"] = c.get("x_single_mm")
-        out["x_dual_mm"] = c.get("x_dual_mm")
-        out["t_s"] = c.get("t_s")
-    return out
+class DiagnosisInputError(RigError, ValueError):
+    """The stored sweep cannot be diagnosed (too few frequencies, no runs, ...)."""
+
+
+class DiagnosisFailed(RigError):
+    """The diagnosis worker failed or died."""
+
+
+def _diagnose_in_worker(database: str, sweep_id: int, params_json: dict) -> dict:
+    """In the diagnosis process: read the sweep through a read-only store, fit, return the result.
+
+    Errors come back as plain data (their class and text), so nothing depends on an exception
+    class surviving pickling."""
+    from rig.diagnose import diagnose
+
+    try:
+        store = Store(database, readonly=True)
+        try:
+            runs = store.sweep_runs(sweep_id)
+        finally:
+            store.close()
+        if not runs:
+            return {"__error__": "input", "message": f"sweep {sweep_id} has no measured runs to diagnose"}
+        return diagnose(runs, RigParams.model_validate(params_json)).to_dict()
+    except RigError as err:
+        return {"__error__": "input" if isinstance(err, ValueError) else "failed", "message": str(err)}
 
 
 class RigService:
@@ -82,15 +102,19 @@ class RigService:
             RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
                            recover_timeout_s=s.recover_timeout_s),
         )
-        self.diagnoses: dict[int, dict] = {}
         self._view_lock = threading.Lock()
-        self._views: dict[int, tuple[int, dict, list[dict]]] = {}  # sweep id -> (bus version, stored, points)
+        self._control_lock = threading.Lock()  # start, diagnose: which of them may run now
+        # sweep id -> (store version + overlay, view, its JSON, its ETag); the store is the only source
+        self._views: dict[int, tuple[tuple, SweepView, bytes, str]] = {}
         self._plc_status: tuple[float, dict] | None = None
-        self._points_json: dict[int, tuple[list, bytes]] = {}  # sweep id -> (the cached points, their JSON)
+        self._diagnosis_pool: ProcessPoolExecutor | None = None
+        self._diagnosing: tuple[int, float] | None = None  # (sweep id, monotonic start) of the running diagnosis
 
     # ------------------------------------------------------------ queries
 
     PLC_STATUS_TTL_S = 0.1
+    ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
+    VIEW_CACHE = 16
 
     def plc_status(self) -> dict:
         """The driver's status, at most 100 ms old: many pollers must not crowd the PLC's main link,
@@ -114,113 +138,77 @@ class RigService:
             "plc": plc,
             "export_folder": self.inbox.state(),
             "active_sweep": self.runner.active_id,
+            "diagnosing": self._diagnosing[0] if self._diagnosing else None,
             "interrupted_on_startup": self.interrupted,
             "event_listeners": self.bus.listener_count,
         }
 
     def list_sweeps(self) -> list[dict]:
-        out = []
-        for s in self.store.list_sweeps():
-            counts = s.pop("points")
-            s["progress"] = {"done": counts.get("done", 0), "failed": counts.get("failed", 0), "total": sum(counts.values())}
-            out.append(s)
-        return out
+        return [list_item(s).model_dump(mode="json") for s in self.store.list_sweeps()]
 
-    def _stored_sweep(self, sweep_id: int) -> tuple[dict, list[dict]]:
-        """The stored sweep and its point views, cached until the next event.
+    def list_json(self) -> bytes:
+        return pydantic_core.to_json([list_item(s) for s in self.store.list_sweeps()])
 
-        Every store write of the runner is followed by an event on the bus, so
-        the bus's last id is a version of what is stored: a dashboard's many
-        polls decode the metrics JSON once per change, not once per poll (it
-        is the bulk of a GET, and the store's lock is held meanwhile)."""
-        version = self.bus.last_id  # read before the store: a write after this bumps it
-        with self._view_lock:
-            hit = self._views.get(sweep_id)
-            if hit is not None and hit[0] == version:
-                return hit[1], hit[2]
+    def _version(self, sweep_id: int) -> str:
         try:
-            raw = self.store.get_sweep(sweep_id)
+            return self.store.sweep_version(sweep_id)
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
-        points = self._point_views(raw)
+
+    def _cached_view(self, sweep_id: int) -> tuple[SweepView, bytes, str]:
+        """The sweep resource, built from the store once per stored change.
+
+        The key is the store's own version of the sweep (``Store.sweep_version``), so a
+        crowd of pollers costs a few index lookups each, and a reader in another process
+        would see the same versions. ``unrecorded`` (an end the store refused to keep) is
+        part of the key: it is the one thing the store cannot tell."""
+        overlay = self.runner.unrecorded.get(sweep_id)
+        key = (self._version(sweep_id), overlay)
         with self._view_lock:
-            self._views[sweep_id] = (version, raw, points)
-            while len(self._views) > 8:
+            hit = self._views.get(sweep_id)
+        if hit is not None and hit[0] == key:
+            return hit[1], hit[2], hit[3]
+        try:
+            raw = self.store.get_sweep(sweep_id, curves=False)
+        except NotFoundError:
+            raise NotFound(f"there is no sweep {sweep_id}") from None
+        view = sweep_view(raw, self.params.plc_period, self.stored_diagnosis(sweep_id), overlay)
+        body = view.model_dump_json().encode()
+        etag = etag_of(body)
+        with self._view_lock:
+            self._views[sweep_id] = (key, view, body, etag)
+            while len(self._views) > self.VIEW_CACHE:
                 self._views.pop(next(iter(self._views)))
-        return raw, points
+        return view, body, etag
 
     def sweep(self, sweep_id: int) -> dict:
-        raw, points = self._stored_sweep(sweep_id)
-        return self._sweep_view(sweep_id, raw, points)
+        return self._cached_view(sweep_id)[0].model_dump(mode="json")
 
-    def sweep_json(self, sweep_id: int) -> bytes:
-        """``sweep()`` as JSON, for the API. The points (the bulk: every curve of every point) are
-        serialised once per change; a poll only serialises the small live part around them. One
-        serialisation of a large sweep holds the interpreter lock for milliseconds, and a crowd of
-        pollers doing it every time delayed the PLC heartbeat (docs/reliability.md)."""
-        raw, points = self._stored_sweep(sweep_id)
-        with self._view_lock:
-            hit = self._points_json.get(sweep_id)
-        if hit is None or hit[0] is not points:
-            hit = (points, pydantic_core.to_json(points))  # NaN/inf become null, as FastAPI would do
-            with self._view_lock:
-                self._points_json[sweep_id] = hit
-                while len(self._points_json) > 8:
-                    self._points_json.pop(next(iter(self._points_json)))
-        view = self._sweep_view(sweep_id, raw, [])
-        del view["points"]
-        head = pydantic_core.to_json(view)
-        return head[:-1] + b',"points":' + hit[1] + b"}"
+    def sweep_json(self, sweep_id: int) -> tuple[bytes, str]:
+        """The sweep resource as JSON, and its ETag."""
+        _, body, etag = self._cached_view(sweep_id)
+        return body, etag
 
-    @staticmethod
-    def _point_views(raw: dict) -> list[dict]:
-        points = []
-        for p in raw["points"]:
-            points.append({
-                "index": p["index"],
-                "frequency_hz": p["frequency_hz"],
-                "command_pct": p["command_pct"],
-                "state": p["state"],
-                "reason": p["reason"],
-                "runs": [{k: r[k] for k in ("valves", "file_name", "n_samples", "sample_rate_hz")} for r in p["runs"]],
-                "measured": _metrics_view(p["metrics"].get("measured")),
-                "simulated": _metrics_view(p["metrics"].get("simulated")),
-            })
-        return points
-
-    def _sweep_view(self, sweep_id: int, raw: dict, points: list[dict]) -> dict:
-        live = self.runner.progress(sweep_id)
-        done = sum(1 for p in points if p["state"] == "done")
-        failed = sum(1 for p in points if p["state"] == "failed")
-        progress = live or {"done": done, "failed": failed, "total": len(points), "eta_s": None, "current": None}
-        state, reason = raw["state"], raw["reason"]
-        unrecorded = self.runner.unrecorded.get(sweep_id)
-        if unrecorded is not None and state in ("queued", "running", "paused"):
-            state, reason = unrecorded  # the sweep ended, but the store refused to record it
-        return {
-            "id": raw["id"],
-            "label": raw["label"],
-            "state": state,
-            "reason": reason,
-            "created_at": raw["created_at"],
-            "started_at": raw["started_at"],
-            "finished_at": raw["finished_at"],
-            "software_version": raw["software_version"],
-            "plc_identity": raw["plc_identity"],
-            "request": raw["request"],
-            "progress": progress,
-            "points": points,
-            "diagnosis": self.stored_diagnosis(sweep_id),
-        }
+    def point(self, sweep_id: int, index: int) -> PointDetail:
+        try:
+            return point_detail(sweep_id, self.store.get_point(sweep_id, index))
+        except NotFoundError as err:
+            raise NotFound(err.detail) from None
 
     def events(self, sweep_id: int) -> list[dict]:
+        self._version(sweep_id)  # 404 for an unknown id
         return self.store.events(sweep_id)
 
     # ------------------------------------------------------------ control
 
     def start_sweep(self, request: SweepRequest) -> int:
         snapshot = {"model": self.params.model_dump(mode="json"), "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
-        return self.runner.start(request, snapshot, __version__)
+        with self._control_lock:
+            if self._diagnosing is not None:
+                sid, t0 = self._diagnosing
+                raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
+                                    "start the sweep when it has ended (GET /api/health shows 'diagnosing')")
+            return self.runner.start(request, snapshot, __version__)
 
     def pause(self, sweep_id: int) -> None:
         self.runner.pause(sweep_id)
@@ -228,8 +216,12 @@ class RigService:
     def resume(self, sweep_id: int) -> None:
         self.runner.resume(sweep_id)
 
-    def abort(self, sweep_id: int) -> None:
+    def abort(self, sweep_id: int) -> dict:
+        """Outputs to 0 V at once, then wait (up to ``ABORT_WAIT_S``) until the sweep has ended and
+        its end is stored, so that a start right after the answer finds no sweep running."""
         self.runner.abort(sweep_id)
+        ended = self.runner.wait_ended(self.ABORT_WAIT_S)
+        return {"id": sweep_id, "requested": "abort", "ended": ended, "state": self._cached_view(sweep_id)[0].state}
 
     def estop(self) -> dict:
         sid = self.runner.estop()
@@ -242,36 +234,86 @@ class RigService:
 
     # ------------------------------------------------------------ diagnosis
 
-    def diagnose(self, sweep_id: int) -> dict:
-        """Diagnose a stored sweep; the result is kept in the sweep's event log, so it survives a restart."""
-        from rig.diagnose import diagnose
+    def begin_diagnosis(self, sweep_id: int) -> Future:
+        """Start diagnosing a stored sweep in the diagnosis process; one at a time, never beside a sweep.
 
-        self.sweep(sweep_id)  # 404 for an unknown id
-        active = self.runner.active_id
-        if active is not None:
-            # The fit keeps both cores busy for seconds; on the rig's machine that is
-            # time taken from the heartbeat and the live simulation.
-            raise SweepConflict(f"sweep {active} is running; diagnose when no sweep runs")
-        runs = self.store.sweep_runs(sweep_id)
-        if not runs:
-            raise RigError(f"sweep {sweep_id} has no measured runs to diagnose")
-        result = diagnose(runs, self.params).to_dict()
-        self.store.log_event(sweep_id, "diagnosis", result)
-        self.diagnoses[sweep_id] = result
-        return result
+        The fit keeps a core busy for seconds: in a process of its own it holds no API thread and
+        no interpreter lock of the service. The result is kept in the sweep's event log (so it
+        survives a restart) before the future resolves."""
+        self._version(sweep_id)  # 404 for an unknown id
+        with self._control_lock:
+            active = self.runner.active_id
+            if active is not None:
+                # on the rig's machine the fit would take time from the heartbeat and the live simulation
+                raise SweepConflict(f"sweep {active} is running; diagnose when no sweep runs")
+            if self._diagnosing is not None:
+                sid, t0 = self._diagnosing
+                raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
+                                    "one runs at a time: retry when it has ended")
+            if self._diagnosis_pool is None:
+                from rig.sweep.simulator import _exit_with_parent
+
+                self._diagnosis_pool = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_exit_with_parent, initargs=(os.getpid(),))
+            self._diagnosing = (sweep_id, time.monotonic())
+            try:
+                inner = self._diagnosis_pool.submit(
+                    _diagnose_in_worker, str(self.store.path), sweep_id, self.params.model_dump(mode="json"))
+            except BaseException:
+                self._diagnosing = None
+                raise
+        outer: Future = Future()
+
+        def finished(f: Future) -> None:
+            result, error, broken = None, None, False
+            try:
+                result = f.result()
+                if "__error__" in result:
+                    cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
+                    raise cls(result["message"])
+                self.store.log_event(sweep_id, "diagnosis", result)
+            except BaseException as err:  # noqa: BLE001 - handed to the caller
+                error = err
+                if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like
+                    broken = True
+                    error = DiagnosisFailed(f"the diagnosis process failed: {type(err).__name__}: {err}")
+            with self._control_lock:  # free before the caller hears: it may start a sweep at once
+                self._diagnosing = None
+                if broken and self._diagnosis_pool is not None:
+                    self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
+                    self._diagnosis_pool = None  # replaced at the next call
+            if error is None:
+                self.bus.publish("diagnosis_done", {"sweep_id": sweep_id, "cause": result.get("cause")})
+                outer.set_result(result)
+            else:
+                self.bus.publish("diagnosis_done", {"sweep_id": sweep_id, "cause": None, "error": str(error)})
+                outer.set_exception(error)
+
+        inner.add_done_callback(finished)
+        return outer
+
+    def diagnose(self, sweep_id: int) -> dict:
+        """Diagnose and wait for the result (for callers without an event loop)."""
+        return self.begin_diagnosis(sweep_id).result()
+
+    def full_diagnosis(self, sweep_id: int) -> dict:
+        self._version(sweep_id)  # 404 for an unknown id
+        d = self.stored_diagnosis(sweep_id)
+        if d is None:
+            raise NotFound(f"sweep {sweep_id} has no diagnosis yet (POST /api/sweeps/{sweep_id}/diagnose)")
+        return d
 
     def stored_diagnosis(self, sweep_id: int) -> dict | None:
-        if sweep_id not in self.diagnoses:
-            found = [e["payload"] for e in self.store.events(sweep_id) if e["kind"] == "diagnosis"]
-            self.diagnoses[sweep_id] = found[-1] if found else None
-        return self.diagnoses[sweep_id]
+        found = self.store.last_event(sweep_id, "diagnosis")
+        return None if found is None else found["payload"]
 
     # ------------------------------------------------------------ sweep folders
 
     def export_zip(self, sweep_id: int) -> bytes:
         from rig.vibxpert.sweep_folder import SweepRun, write_sweep
 
-        self.sweep(sweep_id)  # 404 for an unknown id
+        self._version(sweep_id)  # 404 for an unknown id
         runs = [SweepRun(r.file_name, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in self.store.sweep_runs(sweep_id)]
         if not runs:
             raise RigError(f"sweep {sweep_id} has no measured runs to export")
@@ -332,6 +374,8 @@ class RigService:
         try:
             self.driver.safe_stop("service shutting down")
         finally:
+            if self._diagnosis_pool is not None:
+                self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
             self.inbox.stop()
             self.simulator.close()
             self.store.close()

@@ -2,8 +2,10 @@
 "use strict";
 
 // selected: the point shown in the point plots; it follows the newest finished
-// point until the operator clicks one (pinned).
-const state = { sweepId: null, sweep: null, selected: null, pinned: false, refreshTimer: null, lastEventId: 0 };
+// point until the operator clicks one (pinned). The sweep resource is lean (state, progress,
+// each point's figures); a point's curves are fetched only for the point shown (detail).
+const state = { sweepId: null, sweep: null, selected: null, pinned: false, refreshTimer: null, lastEventId: 0,
+  detail: null, detailKey: null, detailLoading: null };
 const $ = (id) => document.getElementById(id);
 
 // ---------------------------------------------------------------- token and API
@@ -135,6 +137,8 @@ async function openSweep(id) {
   state.sweepId = id;
   state.selected = null;
   state.pinned = false;
+  state.detail = null;
+  state.detailKey = null;
   await refreshSweep();
   refreshHistory();
 }
@@ -145,6 +149,28 @@ async function refreshSweep() {
   try { s = await api("GET", `/api/sweeps/${state.sweepId}`); } catch (err) { message(err.message); return; }
   state.sweep = s;
   renderSweep(s);
+}
+
+// Time left: counted down from the service's expected end (the estimate is made when a point ends).
+function etaText(pr) {
+  if (pr.expected_end_at) return `${Math.max(0, Math.round((Date.parse(pr.expected_end_at) - Date.now()) / 1000))} s`;
+  return pr.eta_s === null || pr.eta_s === undefined ? "–" : `${Math.round(pr.eta_s)} s`;
+}
+
+// The shown point's curves: fetched when the point shown or its stored state changes, never per poll.
+async function showPoint(p) {
+  if (!p) { state.detail = null; state.detailKey = null; renderPoint(null, null); return; }
+  const key = `${state.sweepId}/${p.index}/${p.state}/${p.runs.length}/${!!p.measured}/${!!p.simulated}`;
+  if (key === state.detailKey && state.detail) { renderPoint(p, state.detail); return; }
+  if (state.detailLoading === key) return;
+  state.detailLoading = key;
+  let d = null;
+  try { d = await api("GET", `/api/sweeps/${state.sweepId}/points/${p.index}`); } catch (err) { message(err.message); }
+  if (state.detailLoading === key) state.detailLoading = null;
+  if (!d || d.sweep_id !== state.sweepId || d.index !== state.selected) return;  // the operator moved on meanwhile
+  state.detail = d;
+  state.detailKey = key;
+  renderPoint(p, d);
 }
 
 function fmt(x, d = 3) { return x === null || x === undefined ? "–" : Number(x).toFixed(d); }
@@ -160,7 +186,7 @@ function renderSweep(s) {
   $("sweep-progress").max = pr.total || 1;
   $("sweep-progress").value = (pr.done || 0) + (pr.failed || 0);
   $("sweep-count").textContent = `${pr.done || 0} / ${pr.total || 0}${pr.failed ? ` (${pr.failed} failed)` : ""}`;
-  $("sweep-eta").textContent = pr.eta_s === null || pr.eta_s === undefined ? "–" : `${Math.round(pr.eta_s)} s`;
+  $("sweep-eta").textContent = etaText(pr);
   const cur = pr.current;
   $("sweep-current").textContent = cur ? `#${cur.index} ${cur.frequency_hz} Hz ${cur.command_pct} % ${cur.run || ""}` : "–";
   const done = s.points.filter((p) => p.measured && p.simulated);
@@ -168,7 +194,7 @@ function renderSweep(s) {
     state.selected = done.length ? done[done.length - 1].index : null;
   }
   renderTable(s);
-  renderPoint(s.points.find((p) => p.index === state.selected) || null);
+  showPoint(s.points.find((p) => p.index === state.selected) || null);
   renderSweepPlots(s);
   renderDiagnosis(s.diagnosis);
 }
@@ -196,9 +222,9 @@ const layoutBase = (title, x, y) => ({
 });
 
 
-function renderPoint(p) {
+function renderPoint(p, detail) {
   $("point-title").textContent = p ? `#${p.index}: ${p.frequency_hz} Hz, ${p.command_pct} %` : "–";
-  const m = p && p.measured, q = p && p.simulated;
+  const m = detail && detail.measured, q = detail && detail.simulated;
   const traces = { wave: [], bias: [], gains: [] };
   if (m && q) {
     const ph = (c) => c.t_s.map((t) => t * p.frequency_hz * 360);
@@ -295,20 +321,45 @@ async function refreshHistory() {
 }
 
 // ---------------------------------------------------------------- live events
-const KINDS = ["sweep_created", "sweep_state", "point_started", "run_started", "run_done", "point_done",
-  "point_failed", "estop", "pause_requested", "resume_requested", "abort_requested"];
+// The kinds come from the service (/api/events/kinds), not from a list kept here.
+// Point events are applied to the shown sweep at once; the lean sweep resource is then
+// revalidated (a 304 when nothing else changed).
+function applyPointEvent(k, data) {
+  const s = state.sweep;
+  if (!s || data.sweep_id !== s.id) return;
+  const p = s.points.find((x) => x.index === data.index);
+  if (!p) return;
+  if (k === "point_started") { p.state = "running"; s.progress.current = { index: p.index, frequency_hz: p.frequency_hz, command_pct: p.command_pct, run: "single" }; }
+  if (k === "run_started" && s.progress.current) s.progress.current.run = data.valves;
+  if (k === "point_done") {
+    p.state = "done"; p.reason = null; p.measured = data.measured; p.simulated = data.simulated;
+    s.progress.done = s.points.filter((x) => x.state === "done").length;
+  }
+  if (k === "point_failed") { p.state = "failed"; p.reason = data.reason; s.progress.failed = s.points.filter((x) => x.state === "failed").length; }
+  renderSweep(s);
+}
 
-function connectEvents() {
+async function connectEvents() {
+  let kinds;
+  try { kinds = (await api("GET", "/api/events/kinds")).kinds; } catch (err) { message(err.message); setTimeout(connectEvents, 2000); return; }
   const es = new EventSource("/api/events");
-  for (const k of KINDS) {
+  for (const k of kinds) {
     es.addEventListener(k, (ev) => {
       state.lastEventId = Number(ev.lastEventId) || state.lastEventId;
       const data = JSON.parse(ev.data);
       if (k === "sweep_created") { openSweep(data.sweep_id); return; }
+      if (["point_started", "run_started", "point_done", "point_failed"].includes(k)) applyPointEvent(k, data);
       if (data.sweep_id === undefined || data.sweep_id === state.sweepId || data.sweep_id === null) scheduleRefresh();
       if (k === "sweep_state" || k === "estop") { refreshHistory(); refreshHealth(); }
     });
   }
+  // Sent by the stream itself: "dropped" (this page fell too far behind; the browser reconnects and
+  // resumes), "resync" (what was replayed after a reconnect; refetch all if some events are lost).
+  es.addEventListener("dropped", () => { $("plc-heartbeat").dataset.sse = "dropped"; });
+  es.addEventListener("resync", (ev) => {
+    const r = JSON.parse(ev.data);
+    if (r.lost || r.note) { refreshHistory(); scheduleRefresh(); }
+  });
   es.onerror = () => { $("plc-heartbeat").dataset.sse = "reconnecting"; };
   window.rigEvents = es;
 }
@@ -318,3 +369,4 @@ refreshHealth();
 refreshHistory();
 connectEvents();
 setInterval(refreshHealth, 2000);
+setInterval(() => { if (state.sweep && state.sweep.progress) $("sweep-eta").textContent = etaText(state.sweep.progress); }, 1000);

@@ -1,0 +1,150 @@
+"""Lean resources (issue 14): the sweep resource carries state, progress and the points' figures;
+a point's curves are its own resource; ETag/If-None-Match gives 304; large bodies are gzipped.
+Also issue 15.6 (progress of finished sweeps) and 15.11 (start right after an abort)."""
+
+import pytest
+
+from tests.stack import rig_stack
+
+SWEEP_2x2 = {"frequencies_hz": [20, 50], "commands_pct": [40, 100], "periods": 8, "label": "2x2"}
+IDENTITY = {"Accept-Encoding": "identity"}
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    with rig_stack(tmp_path_factory.mktemp("lean")) as st:
+        yield st
+
+
+@pytest.fixture(scope="module")
+def finished(stack):
+    sid = stack.post("/api/sweeps", SWEEP_2x2).json()["id"]
+    s = stack.wait_state(sid, {"done", "failed", "aborted"})
+    assert s["state"] == "done", s["reason"]
+    return s
+
+
+@pytest.fixture(scope="module")
+def big(stack, finished):
+    """A 50-point sweep in the service's store, made of the real runs and metrics of ``finished``
+    (so its figures and curves have the sizes the rig makes)."""
+    store = stack.service.store
+    src = store.get_sweep(finished["id"])
+    records = [(r["valves"], store.get_run_record(r["id"])) for p in src["points"] for r in p["runs"]]
+    metrics = [p["metrics"] for p in src["points"]]
+    sid = store.create_sweep("fifty", {"periods": 8}, {}, "test", {})
+    grid = [(5.0 + f, c) for f in range(10) for c in (20.0, 40.0, 60.0, 80.0, 100.0)]
+    pids = store.add_points(sid, grid)
+    store.set_sweep_state(sid, "running")
+    for k, pid in enumerate(pids):
+        m = metrics[k % len(metrics)]
+        for valves in ("single", "dual"):
+            rec = next(r for v, r in records if v == valves)
+            store.add_run(pid, valves, rec, f"p{k:02d}_{valves}.txt")
+        for kind in ("measured", "simulated"):
+            store.set_metrics(pid, kind, m[kind]["summary"], m[kind]["curves"])
+        store.set_point_state(pid, "done")
+    store.set_sweep_state(sid, "done")
+    return sid
+
+
+def test_a_50_point_sweep_resource_is_under_20_kb_and_has_figures_not_curves(stack, big):
+    r = stack.http.get(f"/api/sweeps/{big}", headers=IDENTITY)
+    assert r.status_code == 200
+    assert len(r.content) < 20_000, len(r.content)
+    print(f"50-point sweep resource: {len(r.content)} bytes")
+    s = r.json()
+    assert len(s["points"]) == 50 and s["progress"]["done"] == 50 and s["progress"]["total"] == 50
+    p = s["points"][0]
+    assert set(p["measured"]) == {"amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain"}
+    assert all(isinstance(p["measured"][k], float) for k in p["measured"])
+
+
+def test_the_point_resource_carries_the_stored_curves(stack, finished):
+    sid = finished["id"]
+    stored = stack.service.store.get_sweep(sid)["points"][1]["metrics"]
+    r = stack.http.get(f"/api/sweeps/{sid}/points/1")
+    assert r.status_code == 200
+    d = r.json()
+    assert d["index"] == 1 and d["sweep_id"] == sid and d["state"] == "done"
+    for kind in ("measured", "simulated"):
+        for key in ("bias_gain", "gain_s", "gain_d", "x_single_mm", "x_dual_mm", "t_s"):
+            assert d[kind][key] == pytest.approx(stored[kind]["curves"][key], abs=0, rel=0), (kind, key)
+        assert len(d[kind]["bias_gain"]) == 400
+        assert d[kind]["peak_bias_gain"] == stored[kind]["summary"]["peak_bias_gain"]
+    assert {x["valves"] for x in d["runs"]} == {"single", "dual"}
+    assert stack.http.get(f"/api/sweeps/{sid}/points/99").status_code == 404
+    assert stack.http.get(f"/api/sweeps/999999/points/0").status_code == 404
+    assert stack.http.get(f"/api/sweeps/{sid}/points/-1").status_code == 422
+
+
+@pytest.mark.parametrize("path", ["/api/sweeps/{sid}", "/api/sweeps/{sid}/points/0", "/api/sweeps", "/api/sweeps/{sid}/events"])
+def test_a_repeated_get_is_304_and_a_stored_change_gives_a_new_etag(stack, finished, path):
+    url = path.format(sid=finished["id"])
+    first = stack.http.get(url)
+    etag = first.headers["etag"]
+    assert first.status_code == 200 and etag.startswith('"')
+    again = stack.http.get(url, headers={"If-None-Match": etag})
+    assert again.status_code == 304 and again.content == b""
+    assert stack.http.get(url, headers={"If-None-Match": '"something-else"'}).status_code == 200
+    if "points" in url:
+        return  # a finished point does not change
+    store = stack.service.store
+    if url == "/api/sweeps":
+        sid = store.create_sweep("etag probe", {}, {}, "test", {})
+        store.set_sweep_state(sid, "aborted", "made by the test")
+    else:  # a diagnosis is shown with the sweep and is one of its events
+        store.log_event(finished["id"], "diagnosis", {"cause": "etag probe", "summary": "a stored change"})
+    changed = stack.http.get(url, headers={"If-None-Match": etag})
+    assert changed.status_code == 200 and changed.headers["etag"] != etag
+
+
+def test_large_bodies_are_gzipped_and_the_event_stream_is_not(stack, finished):
+    r = stack.http.get(f"/api/sweeps/{finished['id']}/points/0", headers={"Accept-Encoding": "gzip"})
+    assert r.headers.get("content-encoding") == "gzip"
+    assert r.json()["index"] == 0  # httpx decoded it
+    plain = stack.http.get(f"/api/sweeps/{finished['id']}/points/0", headers=IDENTITY)
+    assert "content-encoding" not in plain.headers
+    assert r.content == plain.content  # the same body once decoded
+    assert r.num_bytes_downloaded < len(plain.content) / 2  # ~400-sample curves compress well
+    with stack.http.stream("GET", "/api/events", headers={"Accept-Encoding": "gzip"}) as resp:
+        assert resp.headers["content-type"].startswith("text/event-stream")
+        assert "content-encoding" not in resp.headers  # an SSE event must not wait in a compressor
+        first = next(resp.iter_lines())
+        assert first.startswith("retry:")
+
+
+def test_finished_sweeps_show_their_progress_in_the_resource_as_in_the_list(stack, finished, big):
+    """Issue 15.6: the resource said 0/0 for every finished sweep while the list said 25/25."""
+    listed = {s["id"]: s["progress"] for s in stack.http.get("/api/sweeps").json()}
+    for sid, total in ((finished["id"], 4), (big, 50)):
+        p = stack.sweep(sid)["progress"]
+        assert (p["done"], p["failed"], p["total"]) == (total, 0, total)
+        assert listed[sid] == {"done": total, "failed": 0, "total": total}
+        assert p["current"] is None and p["eta_s"] is None  # finished: nothing is being measured
+
+
+def test_openapi_documents_the_responses(stack):
+    spec = stack.http.get("/openapi.json").json()
+    ok = spec["paths"]["/api/sweeps/{sweep_id}"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert ok["$ref"].endswith("/SweepView")
+    states = spec["components"]["schemas"]["SweepState"]["enum"]
+    assert set(states) == {"queued", "running", "paused", "done", "aborted", "interrupted", "failed"}
+    assert "/api/sweeps/{sweep_id}/points/{index}" in spec["paths"]
+
+
+def test_a_start_while_the_aborted_sweep_is_still_ending_says_so(tmp_path):
+    """Issue 15.11: the 409 says the sweep is ending and when to retry. The sweep is held in its
+    ending by holding the store (its end cannot be recorded), so the window is certain."""
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        sid = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [60], "periods": 8}).json()["id"]
+        st.wait_state(sid, {"running"})
+        with st.service.store._lock:
+            st.service.runner.abort(sid)
+            r = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6})
+        assert r.status_code == 409
+        detail = r.json()["detail"]
+        assert f"sweep {sid} is ending" in detail and "retry in 1 s" in detail
+        assert st.service.runner.wait_ended(20)
+        assert st.sweep(sid)["state"] == "aborted"
+        assert st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6}).status_code == 202
