@@ -115,6 +115,21 @@ class BodyLimit:
         return await self.app(scope, replay, send)
 
 
+class ApiGZip:
+    """gzip for the API's JSON answers of 1 KB and more, not for the static files: compressing
+    plotly.js (4.8 MB) took 2.6 s of a core on the shared machine, in the process that also
+    beats the PLC heartbeat. (Starlette's GZipMiddleware never compresses the event stream.)"""
+
+    def __init__(self, app, minimum_size: int):
+        self.plain = app
+        self.gzip = GZipMiddleware(app, minimum_size=minimum_size, compresslevel=6)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope.get("path", "").startswith("/api/"):
+            return await self.gzip(scope, receive, send)
+        return await self.plain(scope, receive, send)
+
+
 def _validation_message(err: RequestValidationError) -> str:
     parts = []
     for e in err.errors():
@@ -140,7 +155,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         description="Controls the dual-valve EHES rig: sweeps, live simulated-vs-measured bias gain, e-stop.",
     )
     app.add_middleware(BodyLimit, max_bytes=service.settings.service.max_body_bytes)
-    app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES)
+    app.add_middleware(ApiGZip, minimum_size=GZIP_MIN_BYTES)
     app.state.service = service
     app.state.guard = guard
     auth = Depends(guard.check)
