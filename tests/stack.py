@@ -57,6 +57,10 @@ class LinkProxy:
             except OSError:
                 conn.close()
                 continue
+            # The 2 s was for connecting only: a relay must not end a link that is merely quiet
+            # (the main S7 link can idle for seconds during a run on a busy machine).
+            up.settimeout(None)
+            conn.settimeout(None)
             with self._lock:
                 self._socks |= {conn, up}
             for a, b in ((conn, up), (up, conn)):

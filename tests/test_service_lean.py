@@ -74,7 +74,7 @@ def test_the_point_resource_carries_the_stored_curves(stack, finished):
         assert d[kind]["peak_bias_gain"] == stored[kind]["summary"]["peak_bias_gain"]
     assert {x["valves"] for x in d["runs"]} == {"single", "dual"}
     assert stack.http.get(f"/api/sweeps/{sid}/points/99").status_code == 404
-    assert stack.http.get(f"/api/sweeps/999999/points/0").status_code == 404
+    assert stack.http.get("/api/sweeps/999999/points/0").status_code == 404
     assert stack.http.get(f"/api/sweeps/{sid}/points/-1").status_code == 422
 
 

@@ -685,7 +685,7 @@ MANIFEST_ROWS = [
 
 
 def rows(runs) -> list[tuple]:
-    return [(r.file_name, r.frequency_hz, r.command_pct, r.valves, r.periods) for r in runs]
+    return [(r.file, r.frequency_hz, r.command_pct, r.valves, r.periods) for r in runs]
 
 
 def test_export_runs_and_import_round_trip(store):
@@ -693,7 +693,7 @@ def test_export_runs_and_import_round_trip(store):
     exported = store.sweep_runs(sid)
     assert rows(exported) == MANIFEST_ROWS  # point order, single before dual
     for r in exported:
-        assert_same_record(r.record, recs[r.file_name])
+        assert_same_record(r.record, recs[r.file])
 
     new = store.import_sweep(
         "imported", exported, request={"import": "/data/sweep"}, config={"x": 1}, software_version="0.1.0"

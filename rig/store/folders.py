@@ -16,19 +16,11 @@ from pathlib import Path
 from rig import __version__
 from rig.errors import RigError
 from rig.store.errors import StoreError
-from rig.store.store import FolderRun, Store
+from rig.store.store import Store
 from rig.vibxpert.sweep_folder import MANIFEST, SweepRun, read_sweep, write_sweep
 
 
-def to_sweep_runs(runs: list[FolderRun]) -> list[SweepRun]:
-    return [SweepRun(r.file_name, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in runs]
-
-
-def from_sweep_runs(runs) -> list[FolderRun]:
-    return [FolderRun(r.file, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in runs]
-
-
-def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike) -> tuple[Path, list[FolderRun]]:
+def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike) -> tuple[Path, list[SweepRun]]:
     """Write sweep ``sweep_id`` as a sweep folder; returns the manifest's path and the runs written.
 
     ``folder`` must not exist or be empty: an export never overwrites files.
@@ -49,7 +41,7 @@ def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike) -> tupl
     except OSError as err:
         raise StoreError(store.path, op, f"cannot create the folder: {err}") from None
     try:
-        write_sweep(tmp, to_sweep_runs(runs))
+        write_sweep(tmp, runs)
         if folder.exists():
             folder.rmdir()  # empty, checked above
         os.replace(tmp, folder)
@@ -83,7 +75,7 @@ def import_folder(
     request = {"import_folder": str(folder.resolve()), "unlisted_files": list(sweep.unlisted)}
     return store.import_sweep(
         label or folder.resolve().name,
-        from_sweep_runs(sweep.runs),
+        sweep.runs,
         request=request,
         config=config or {},
         software_version=software_version,

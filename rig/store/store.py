@@ -23,7 +23,6 @@ import threading
 import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from urllib.parse import quote
@@ -36,6 +35,7 @@ from rig.store import schema
 from rig.store.errors import NotFoundError, StoreError
 from rig.store.schema import METRIC_KINDS, POINT_STATES, SWEEP_STATES, VALVES
 from rig.vibxpert.record import ExportRecord
+from rig.vibxpert.sweep_folder import SweepRun
 
 # A sweep in one of these states is finished for good; its state no longer changes.
 TERMINAL_SWEEP_STATES = ("done", "aborted", "failed")
@@ -49,16 +49,10 @@ BUSY_TIMEOUT_S = 10.0
 _COMPRESSION_LEVEL = 6
 
 
-@dataclass(frozen=True)
-class FolderRun:
-    """One run as a sweep folder holds it: a manifest row plus the export record."""
-
-    file_name: str
-    frequency_hz: float
-    command_pct: float
-    valves: str  # "single" or "dual"
-    periods: int
-    record: ExportRecord
+# One record type describes a run, in a sweep folder and in the store: the manifest row
+# (file, frequency, command, valves, periods) and its export record. ``FolderRun`` is its
+# old name here.
+FolderRun = SweepRun
 
 
 def utc_now() -> str:
@@ -797,7 +791,7 @@ class Store:
 
     # ------------------------------------------------------------ sweep folders (export / import)
 
-    def sweep_runs(self, sweep_id: int) -> list[FolderRun]:
+    def sweep_runs(self, sweep_id: int) -> list[SweepRun]:
         """Every run of the sweep as a sweep-folder row, in point order (single before dual)."""
         op = f"read runs of sweep {sweep_id}"
         with self._read(op) as conn:
@@ -811,14 +805,14 @@ class Store:
                 (sweep_id,),
             ).fetchall()
         return [
-            FolderRun(name, f, c, valves, periods, self._record(rid, *rest))
+            SweepRun(name, f, c, valves, periods, self._record(rid, *rest))
             for rid, name, f, c, valves, periods, *rest in rows
         ]
 
     def import_sweep(
         self,
         label: str,
-        runs: Iterable[FolderRun],
+        runs: Iterable[SweepRun],
         *,
         request: dict,
         config: dict,
@@ -841,18 +835,18 @@ class Store:
         )
         points: dict[tuple[float, float], dict[str, dict]] = {}  # (f, c) -> valves -> run row
         for i, run in enumerate(runs):
-            if not isinstance(run, FolderRun):
-                raise ValueError(f"run {i} must be a FolderRun, got {type(run).__name__}")
-            f = _finite(run.frequency_hz, f"run {run.file_name}: frequency")
+            if not isinstance(run, SweepRun) or run.record is None:
+                raise ValueError(f"run {i} must be a SweepRun with its record, got {type(run).__name__}")
+            f = _finite(run.frequency_hz, f"run {run.file}: frequency")
             if f <= 0:
-                raise ValueError(f"run {run.file_name}: frequency {run.frequency_hz!r} Hz must be positive")
-            key = (f, _command(run.command_pct, f"run {run.file_name}: command"))
+                raise ValueError(f"run {run.file}: frequency {run.frequency_hz!r} Hz must be positive")
+            key = (f, _command(run.command_pct, f"run {run.file}: command"))
             periods = DEFAULT_PERIODS if run.periods is None else run.periods
-            row = self._run_row(run.valves, run.record, run.file_name, None, periods)
+            row = self._run_row(run.valves, run.record, run.file, None, periods)
             point = points.setdefault(key, {})
             if run.valves in point:
                 raise ValueError(
-                    f"run {run.file_name}: a second {run.valves} run for f = {key[0]:g} Hz, c = {key[1]:g} % "
+                    f"run {run.file}: a second {run.valves} run for f = {key[0]:g} Hz, c = {key[1]:g} % "
                     f"(the first is {point[run.valves]['file_name']})"
                 )
             point[run.valves] = row

@@ -311,10 +311,10 @@ class RigService:
     # ------------------------------------------------------------ sweep folders
 
     def export_zip(self, sweep_id: int) -> bytes:
-        from rig.vibxpert.sweep_folder import SweepRun, write_sweep
+        from rig.vibxpert.sweep_folder import write_sweep
 
         self._version(sweep_id)  # 404 for an unknown id
-        runs = [SweepRun(r.file_name, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in self.store.sweep_runs(sweep_id)]
+        runs = self.store.sweep_runs(sweep_id)
         if not runs:
             raise RigError(f"sweep {sweep_id} has no measured runs to export")
         buf = io.BytesIO()
@@ -359,14 +359,11 @@ class RigService:
     def import_folder(self, name: str) -> int:
         from rig.vibxpert.sweep_folder import read_sweep
 
-        from rig.store import FolderRun
-
         folder = self.resolve_in_root(name)
         self._check_folder_in_root(folder)
         sweep = read_sweep(folder)
-        runs = [FolderRun(r.file, r.frequency_hz, r.command_pct, r.valves, r.periods, r.record) for r in sweep.runs]
         return self.store.import_sweep(
-            f"import of {folder.name}", runs, request={"imported_from": str(folder)},
+            f"import of {folder.name}", sweep.runs, request={"imported_from": str(folder)},
             config={"model": self.params.model_dump(mode="json")}, software_version=__version__,
         )
 
