@@ -271,7 +271,9 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
                            daemon=True)
         t0 = time.monotonic()
         proc.start()
-        if not parent.poll(max_s + 60):
+        # bounded: the sweep (max_s), then the presses (each bounded by the client's 30 s timeout,
+        # a few seconds at worst on a saturated machine), then the readers' shutdown
+        if not parent.poll(max_s + 60 + presses * 5):
             proc.kill()
             raise RuntimeError("the load process did not finish")
         load = parent.recv()

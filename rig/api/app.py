@@ -189,8 +189,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.get("/api/sweeps/{sweep_id}/points/{index}", response_model=PointDetail)
     def get_point(request: Request, sweep_id: SweepId, index: PointIndex) -> Response:
-        body = service.point(sweep_id, index).model_dump_json().encode()
-        return _conditional(request, body, etag_of(body))
+        body, etag = service.point_json(sweep_id, index)
+        return _conditional(request, body, etag)
 
     @app.get("/api/sweeps/{sweep_id}/diagnosis")
     def get_diagnosis(request: Request, sweep_id: SweepId) -> Response:

@@ -748,18 +748,17 @@ class Store:
         use it as a cache key and ETag; it costs a few index lookups, not a read of the sweep."""
         op = f"read version of sweep {sweep_id}"
         with self._read(op) as conn:
-            (updated,) = self._one(conn, "SELECT updated_at FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
-            n_points, p_updated = conn.execute(
-                "SELECT count(*), max(updated_at) FROM points WHERE sweep_id = ?", (sweep_id,)).fetchone()
-            (n_runs,) = conn.execute(
-                "SELECT count(*) FROM runs r JOIN points p ON p.id = r.point_id WHERE p.sweep_id = ?", (sweep_id,)
-            ).fetchone()
-            (m_updated,) = conn.execute(
-                "SELECT max(m.updated_at) FROM metrics m JOIN points p ON p.id = m.point_id WHERE p.sweep_id = ?",
-                (sweep_id,),
-            ).fetchone()
-            (last_event,) = conn.execute("SELECT max(id) FROM events WHERE sweep_id = ?", (sweep_id,)).fetchone()
-        return f"{updated}|{n_points}|{p_updated}|{n_runs}|{m_updated}|{last_event}"
+            row = self._one(
+                conn,
+                "SELECT s.updated_at,"
+                " (SELECT count(*) || '/' || ifnull(max(updated_at), '') FROM points WHERE sweep_id = s.id),"
+                " (SELECT count(*) FROM runs r JOIN points p ON p.id = r.point_id WHERE p.sweep_id = s.id),"
+                " (SELECT max(m.updated_at) FROM metrics m JOIN points p ON p.id = m.point_id WHERE p.sweep_id = s.id),"
+                " (SELECT max(id) FROM events WHERE sweep_id = s.id)"
+                " FROM sweeps s WHERE s.id = ?",
+                (sweep_id,), op, f"sweep {sweep_id}",
+            )
+        return "|".join(str(x) for x in row)
 
     def get_point(self, sweep_id: int, index: int) -> dict:
         """One point of the sweep with its runs (without samples) and its metrics with curves."""
