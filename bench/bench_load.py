@@ -362,9 +362,40 @@ TARGETS = {  # issue 14
 }
 
 
+def request_costs(repeats: int = 200) -> dict[str, float]:
+    """CPU milliseconds per call of what a poll does in the service (no load, one thread): the
+    store's sweep version, a cached and a rebuilt sweep resource, a point's curves, the list."""
+    from tests.stack import rig_stack
+
+    with tempfile.TemporaryDirectory() as tmp, rig_stack(Path(tmp)) as st:
+        sid = st.post("/api/sweeps", {"frequencies_hz": [20, 50], "commands_pct": [40, 100], "periods": 8}).json()["id"]
+        st.wait_state(sid, {"done"})
+        svc = st.service
+        calls = {
+            "sweep version (Store.sweep_version)": lambda: svc.store.sweep_version(sid),
+            "sweep resource, cached": lambda: svc.sweep_json(sid),
+            "sweep resource, rebuilt": lambda: (svc._views.clear(), svc.sweep_json(sid)),
+            "point curves, cached": lambda: svc.point_json(sid, 0),
+            "point curves, rebuilt": lambda: (svc._point_views.clear(), svc.point_json(sid, 0)),
+            "list": svc.list_json,
+        }
+        out = {}
+        for name, fn in calls.items():
+            c0 = time.process_time()
+            for _ in range(repeats):
+                fn()
+            out[name] = (time.process_time() - c0) / repeats * 1e3
+        return out
+
+
 def run(profiles=None) -> None:
-    """Both profiles; ``BENCH_LOAD_PROFILE=stress`` (or ``dashboard``) runs one."""
+    """Both profiles; ``BENCH_LOAD_PROFILE=stress`` (or ``dashboard``, or ``cost`` for the CPU
+    cost per call of a poll's work in the service) runs one."""
     profiles = profiles or [p for p in os.environ.get("BENCH_LOAD_PROFILE", "").split(",") if p]
+    if "cost" in profiles:
+        print(f"CPU per call (load average {', '.join(f'{x:.1f}' for x in os.getloadavg())}):")
+        for name, ms in request_costs().items():
+            print(f"  {name:<38} {ms:6.3f} ms")
     for name, prof in PROFILES.items():
         if profiles and name not in profiles:
             continue
