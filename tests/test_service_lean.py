@@ -49,6 +49,21 @@ def big(stack, finished):
 
 
 def test_a_50_point_sweep_resource_is_under_20_kb_and_has_figures_not_curves(stack, big):
+    # with a diagnosis of the shape the fit makes: its per-point table stays out of the resource
+    per_point = [{"frequency_hz": 5.0 + k, "command_pct": 20.0, **{f"amplitude_pct_single_{w}": 0.123456789 for w in ("before", "after")},
+                  **{f"phase_deg_dual_{w}": 0.123456789 for w in ("before", "after")}} for k in range(50)]
+    stack.service.store.log_event(big, "diagnosis", {
+        "cause": "valve_mismatch", "parameters": {"valve2_gain_ratio": 0.8}, "interval": {"valve2_gain_ratio": [0.79, 0.81]},
+        "gain": {"error_reduction_pct": 90.0, "per_point": per_point}, "summary": "valve 2 gives 80 % of valve 1's flow",
+        "parameter_info": {"valve2_gain_ratio": {"cause": "valve_mismatch", "symbol": "g2/g1", "unit": "-", "confidence": 0.95,
+                                                 "at_search_bound": False}},
+        "decision": {"rule": "the extension with the lowest validated error that cuts it by at least 30 %",
+                     "baseline_within_accuracy": False, "baseline_max_amplitude_pct": 12.345678, "baseline_max_phase_deg": 3.4567,
+                     "agreement_threshold": {"amplitude_pct": 0.5, "phase_deg": 0.5}, "min_validated_reduction_pct": 30.0,
+                     "validation": "leave one frequency out (10 folds)",
+                     "information_criterion": "AIC and BIC from the residual sum of squares (floored at the chain accuracy)",
+                     "tie": None, "residual_units": "one unit = 0.5 % amplitude, 0.5° phase, 0.5 % of the fundamental for harmonics 2-3"},
+        "signatures": {"runs": per_point * 2}})
     r = stack.http.get(f"/api/sweeps/{big}", headers=IDENTITY)
     assert r.status_code == 200
     assert len(r.content) < 20_000, len(r.content)
@@ -58,6 +73,9 @@ def test_a_50_point_sweep_resource_is_under_20_kb_and_has_figures_not_curves(sta
     p = s["points"][0]
     assert set(p["measured"]) == {"amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain"}
     assert all(isinstance(p["measured"][k], float) for k in p["measured"])
+    assert s["diagnosis"]["gain"] == {"error_reduction_pct": 90.0} and "signatures" not in s["diagnosis"]
+    full = stack.http.get(f"/api/sweeps/{big}/diagnosis").json()
+    assert len(full["gain"]["per_point"]) == 50 and full["signatures"]
 
 
 def test_the_point_resource_carries_the_stored_curves(stack, finished):

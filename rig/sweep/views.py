@@ -152,7 +152,7 @@ class EstopDone(_Record):
 # ------------------------------------------------------------------ builders
 
 
-SUMMARY_DIGITS = 12  # significant digits of a figure in the sweep resource (the point resource has all 17)
+SUMMARY_DIGITS = 10  # significant digits of a figure in the sweep resource (the point resource has all 17)
 
 
 def _short(x):
@@ -160,8 +160,8 @@ def _short(x):
 
 
 def _summary(m: dict | None) -> MetricSummary | None:
-    """A point's figures for the sweep resource, to 12 significant digits: a relative 5e-13, far
-    below any measurement's resolution, and 40 % of the resource's size saved."""
+    """A point's figures for the sweep resource, to 10 significant digits: a relative 5e-11, far
+    below any measurement's resolution (the chain's is ~5e-3), and a third of the resource's size."""
     if not m:
         return None
     s = m.get("summary") or {}
@@ -240,9 +240,14 @@ def progress_of(raw: dict, plc_period: float) -> Progress:
 
 
 def diagnosis_summary(d: dict | None) -> dict | None:
+    """The diagnosis without its per-run and per-point tables (``gain.per_point`` alone is ~400
+    bytes a point): those are in ``/api/sweeps/{id}/diagnosis``."""
     if d is None:
         return None
-    return {k: d[k] for k in DIAGNOSIS_SUMMARY_KEYS if k in d}
+    out = {k: d[k] for k in DIAGNOSIS_SUMMARY_KEYS if k in d}
+    if isinstance(out.get("gain"), dict):
+        out["gain"] = {k: v for k, v in out["gain"].items() if k != "per_point"}
+    return out
 
 
 def sweep_view(raw: dict, plc_period: float, diagnosis: dict | None, overlay: tuple[str, str] | None = None) -> SweepView:
