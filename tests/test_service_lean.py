@@ -2,6 +2,8 @@
 a point's curves are its own resource; ETag/If-None-Match gives 304; large bodies are gzipped.
 Also issue 15.6 (progress of finished sweeps) and 15.11 (start right after an abort)."""
 
+import json
+
 import pytest
 
 from tests.stack import rig_stack
@@ -166,3 +168,20 @@ def test_a_start_while_the_aborted_sweep_is_still_ending_says_so(tmp_path):
         assert st.service.runner.wait_ended(20)
         assert st.sweep(sid)["state"] == "aborted"
         assert st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6}).status_code == 202
+
+
+def test_a_reconnecting_listener_is_told_what_was_replayed(stack, finished):
+    """Issue 15.10 over HTTP: after Last-Event-ID the stream first says what it replays (and
+    whether events are lost), then replays them with their ids."""
+    last = stack.service.bus.last_id
+    assert last >= 3
+    with stack.http.stream("GET", "/api/events", headers={"Last-Event-ID": "1"}) as resp:
+        lines = []
+        for line in resp.iter_lines():
+            lines.append(line)
+            if line == f"id: {last}":
+                break
+    i = lines.index("event: resync")
+    resync = json.loads(lines[i + 1].removeprefix("data: "))
+    assert resync == {"after": 1, "replayed": last - 1, "last_id": last, "lost": None}
+    assert [int(x[4:]) for x in lines if x.startswith("id: ")] == list(range(2, last + 1))
