@@ -40,18 +40,6 @@ def etag_of(body: bytes) -> str:
     return '"' + hashlib.blake2b(body, digest_size=12).hexdigest() + '"'
 
 
-class NotFound(RigError):
-    pass
-
-
-class PathOutsideRoot(RigError):
-    pass
-
-
-class BadPath(RigError, ValueError):
-    """A client-given folder name that is no usable path (NUL byte, symlink loop, ...)."""
-
-
 class DiagnosisInputError(RigError, ValueError):
     """The stored sweep cannot be diagnosed (too few frequencies, no runs, ...)."""
 
