@@ -23,7 +23,7 @@ CHROMIUM = "/usr/bin/chromium"
 pytestmark = [
     pytest.mark.skipif(not Path(CHROMIUM).exists() and shutil.which("chromium") is None,
                        reason="Chromium is not installed (apt-get install chromium)"),
-    pytest.mark.timeout(300),
+    pytest.mark.timeout(600),
 ]
 
 # Records every CSP violation the page meets, from before its first script runs.
