@@ -237,7 +237,12 @@ def test_a_body_that_never_ends_gets_408(stack):
         s.sendall(f"POST /api/reset HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: 100\r\n"
                   f"Authorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\n\r\n{{".encode())
         t0 = time.monotonic()
-        reply = s.recv(4096)
+        reply = b""
+        while b"did not arrive" not in reply and time.monotonic() - t0 < 10:
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            reply += chunk
         took = time.monotonic() - t0
     assert reply.startswith(b"HTTP/1.1 408") and b"did not arrive within 1 s" in reply, reply[:300]
     assert 0.9 < took < 5.0, took

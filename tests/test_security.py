@@ -168,9 +168,14 @@ def test_token_expires_after_its_lifetime():
 
 def test_expired_token_is_refused_by_the_service(tmp_path):
     with rig_stack(tmp_path, token_lifetime_s=1.5) as st:
+        # The guard's clock is stepped by the test: on a busy machine the start-up alone took longer
+        # than the 1.5 s lifetime, and the first call was refused as expired.
+        now = [1000.0]
+        st.guard._clock = lambda: now[0]
+        st.guard.rotate(TOKEN)  # issued at the test's "now"
         r = st.post("/api/token/rotate", {"token": TOKEN})
-        assert r.status_code == 200 and 0 < r.json()["expires_in_s"] <= 1.5
-        time.sleep(1.6)
+        assert r.status_code == 200 and r.json()["expires_in_s"] == 1.5
+        now[0] += 1.6
         r = st.post("/api/reset")
         assert r.status_code == 401 and "expired" in r.json()["detail"] and TOKEN not in r.text
         assert st.http.post("/api/estop").status_code == 200  # the e-stop needs no token, ever
