@@ -57,6 +57,10 @@ class LinkProxy:
             except OSError:
                 conn.close()
                 continue
+            # The 2 s were for connecting only: a link idle for longer (the host waiting for an
+            # export on a busy machine) must stay up, as a cable does.
+            up.settimeout(None)
+            conn.settimeout(None)
             with self._lock:
                 self._socks |= {conn, up}
             for a, b in ((conn, up), (up, conn)):
@@ -102,7 +106,7 @@ class LinkProxy:
 
 class Stack:
     def __init__(self, tmp: Path, effects=None, time_scale=0.0, sweep_settings=None, seed=0, service_settings=None,
-                 token_lifetime_s=None, link_proxy=False, emulator=None):
+                 token_lifetime_s=None, link_proxy=False, emulator=None, token_clock=None):
         self.tmp = tmp
         self.exports = tmp / "exports"
         # emulator: an already running PLC (anything with .port and .stop()) writing into tmp/exports
@@ -118,7 +122,7 @@ class Stack:
             sweep=sweep_settings or SweepSettings(export_timeout_s=20.0),
         )
         self.service = build_service(self.settings, load_params(), PlcDriver(self.settings.plc))
-        self.guard = TokenGuard(TOKEN, token_lifetime_s)
+        self.guard = TokenGuard(TOKEN, token_lifetime_s, **({"clock": token_clock} if token_clock else {}))
         self.app = create_app(self.service, self.guard)
         self.url = f"http://127.0.0.1:{self.settings.service.port}"
         self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.settings.service.port, log_level="warning"))

@@ -345,19 +345,27 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
 
     proc = start()
     try:
-        sid = httpx.post(f"{url}/api/sweeps", json=SWEEP, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10).json()["id"]
-        wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 1600, 60, "point 1 running")
+        # 20 periods: point 1 (5 Hz) plays 4 s, so on a busy machine it is still playing when the
+        # service dies after the look-ups below (with 1.6 s it could end first: no watchdog trip).
+        sweep = {**SWEEP, "periods": 20}
+        sid = httpx.post(f"{url}/api/sweeps", json=sweep, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10).json()["id"]
+        wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 4000, 60, "point 1 running")
         before = {p["index"]: p for p in httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()["points"] if p["state"] == "done"}
         assert list(before) == [0]
-        c0 = emu.cycle_count
         children = _children(proc.pid)
         assert children, "the live simulator's worker process"
+        c0 = emu.cycle_count  # right before the kill: the watchdog is timed from here
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         wait_until(lambda: emu.status().state == State.FAULT, 2.0, "watchdog trip")
         st_ = emu.status()
         assert st_.fault == Fault.WATCHDOG and st_.flags & StatusFlags.WATCHDOG_TRIPPED and emu.outputs == (0, 0)
-        assert (emu.status().cycle_count - c0) * 1e-3 < 1.0
+        # the outputs were live for less than 1 s after the kill (measured in PLC cycles, from the
+        # output trace, not from when this busy test process got round to looking)
+        cyc, u1, _ = emu.output_trace(c0)
+        live = cyc[u1 != 0]
+        assert live.size > 0, "the run was playing when the service was killed"
+        assert (int(live.max()) - c0) * 1e-3 < 1.0, int(live.max()) - c0
         # the simulator worker does not outlive the killed service
         wait_until(lambda: not any(Path(f"/proc/{c}").exists() for c in children), 5, "orphaned simulator worker exits")
         proc = start()

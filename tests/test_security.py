@@ -166,10 +166,13 @@ def test_token_expires_after_its_lifetime():
 
 
 def test_expired_token_is_refused_by_the_service(tmp_path):
-    with rig_stack(tmp_path, token_lifetime_s=1.5) as st:
+    now = [0.0]  # the guard's clock: the lifetime must not run out while a busy machine starts the stack
+    with rig_stack(tmp_path, token_lifetime_s=1.5, token_clock=lambda: now[0]) as st:
         r = st.post("/api/token/rotate", {"token": TOKEN})
-        assert r.status_code == 200 and 0 < r.json()["expires_in_s"] <= 1.5
-        time.sleep(1.6)
+        assert r.status_code == 200 and r.json()["expires_in_s"] == 1.5
+        now[0] += 1.4
+        assert st.post("/api/reset").status_code != 401  # not yet expired
+        now[0] += 0.2
         r = st.post("/api/reset")
         assert r.status_code == 401 and "expired" in r.json()["detail"] and TOKEN not in r.text
         assert st.http.post("/api/estop").status_code == 200  # the e-stop needs no token, ever
