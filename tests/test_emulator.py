@@ -183,7 +183,12 @@ def test_end_stop_faults_the_run_and_zeroes_outputs(emu, raw):
     table = np.full(10, 27648, np.int16)  # +10 V held: the piston runs into the end stop within ~0.5 s
     _arm(raw, table, 1, 1000)
     raw.wait_ack(raw.command(I.Command.START))
-    st = wait_until(lambda: (s := raw.status()).state == State.FAULT and s, 5.0, what="FAULT")
+
+    def faulted():  # keep beating: on a busy machine the ~0.5 emulated s can take longer than the 500 ms watchdog
+        raw.beat()
+        return (s := raw.status()).state == State.FAULT and s
+
+    st = wait_until(faulted, 5.0, what="FAULT")
     assert st.fault == Fault.END_STOP and st.outputs_zero
     assert 0 < st.sample_index < 1000
     assert emu.runs == []  # a faulted run leaves no export

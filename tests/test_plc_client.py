@@ -140,6 +140,7 @@ def test_watchdog_trips_when_heartbeats_stop():
         cli.upload_tables(tab.counts)
         cli.start_run("dual", 5000)
         wait_until(lambda: cli.status().state == State.RUNNING, 2.0, what="RUNNING")
+        late0 = emu.late_cycles
         cli.stop_heartbeat()
         t0 = time.monotonic()
         with pytest.raises(PlcFault, match="watchdog") as exc:
@@ -151,8 +152,12 @@ def test_watchdog_trips_when_heartbeats_stop():
         last_beat = [w for w in emu.control_writes() if w.start == I.CTL_HEARTBEAT][-1]
         cyc, u1, u2 = emu.output_trace(last_beat.cycle)
         live = cyc[(u1 != 0) | (u2 != 0)]
-        # outputs were live for ~500 emulated ms (= wall ms at scale 1) after the last beat, then 0
-        assert 400 <= live[-1] - last_beat.cycle <= 800
+        # outputs were live for ~500 ms after the last beat, then 0. At scale 1 a PLC cycle is a wall
+        # ms, except the cycles the emulator skipped when its host was too busy (late_cycles): the
+        # watchdog runs on wall time, so those count as time that passed.
+        skipped = emu.late_cycles - late0
+        assert live[-1] - last_beat.cycle <= 800
+        assert 400 <= live[-1] - last_beat.cycle + skipped, (live[-1] - last_beat.cycle, skipped)
         assert emu.outputs == (0, 0)
 
 
