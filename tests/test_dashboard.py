@@ -1,11 +1,14 @@
 """The operator dashboard in a real browser (Playwright + Debian's chromium) against the emulator.
 
-Skips only where no Chromium is installed; CI installs it (.ci/run).
+Skips only where no Chromium is installed; CI installs it (.ci/run). Every test fails on a
+console error, a failed request or an HTTP error response it did not provoke on purpose.
 """
 
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import pytest
 
@@ -33,18 +36,81 @@ def browser():
         b.close()
 
 
+class PageWatch:
+    """Everything that went wrong in the browser: console errors, failed requests, HTTP errors.
+
+    A test declares the error responses it provokes on purpose with ``allow(status, path)``;
+    the browser's console line for such a response ("Failed to load resource: ... 422") is
+    then allowed too. Anything else fails the test.
+    """
+
+    def __init__(self):
+        self.problems: list[str] = []
+        self.allowed: set[tuple[int, str]] = set()
+        self.responses: list[tuple[int, str]] = []
+        self.stopped = False
+
+    def allow(self, status: int, path: str) -> None:
+        self.allowed.add((status, path))
+
+    def _path(self, url: str) -> str:
+        return urlsplit(url).path
+
+    def on_console(self, msg) -> None:
+        if self.stopped or msg.type != "error":
+            return
+        url = (msg.location or {}).get("url", "")
+        if msg.text.startswith("Failed to load resource") and any(
+                self._path(url) == p and str(s) in msg.text for s, p in self.allowed):
+            return
+        self.problems.append(f"console error: {msg.text} ({url})")
+
+    def on_request_failed(self, req) -> None:
+        if not self.stopped:
+            self.problems.append(f"request failed: {req.method} {req.url}: {req.failure}")
+
+    def on_response(self, resp) -> None:
+        if self.stopped:
+            return
+        self.responses.append((resp.status, self._path(resp.url)))
+        if resp.status >= 400 and (resp.status, self._path(resp.url)) not in self.allowed:
+            self.problems.append(f"HTTP {resp.status}: {resp.request.method} {resp.url}")
+
+    def stop(self) -> None:
+        """Stop watching (before the test's server goes away and the page's live stream breaks)."""
+        self.stopped = True
+
+
 @pytest.fixture()
 def page(browser):
     ctx = browser.new_context(viewport={"width": 1500, "height": 1300})
     pg = ctx.new_page()
+    # Loading the page (3.5 MB of plotly.js) took 27-40 s with the machine's load average at 22:
+    # wait for it with a bound that holds on a busy machine, not Playwright's 30 s default.
+    pg.set_default_navigation_timeout(120_000)
     errors = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     external = []
     pg.on("request", lambda r: external.append(r.url) if not r.url.startswith(("http://127.0.0.1", "data:")) else None)
+    watch = PageWatch()
+    pg.on("console", watch.on_console)
+    pg.on("requestfailed", watch.on_request_failed)
+    pg.on("response", watch.on_response)
+    pg.watch = watch
     yield pg
+    watch.stop()
     ctx.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
     assert not external, f"the page loaded something from outside the rig network: {external}"
+    assert not watch.problems, "the browser met errors:\n  " + "\n  ".join(watch.problems)
+
+
+@contextmanager
+def served(tmp_path, page, **kw):
+    """rig_stack, and the page's error watch stopped before the stack shuts down (its SSE stream then breaks)."""
+    with rig_stack(tmp_path, **kw) as st:
+        yield st
+        page.watch.stop()
 
 
 def _enter_token(page):
@@ -58,7 +124,7 @@ def _traces(page, plot_id):
 
 
 def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
-    with rig_stack(tmp_path, time_scale=0.1) as st:
+    with served(tmp_path, page, time_scale=0.1) as st:
         page.goto(st.url + "/")
         assert page.title() == "EHES rig"
         page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=15000)
@@ -104,7 +170,8 @@ def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
 
 
 def test_bad_form_value_shows_the_api_message(tmp_path, page):
-    with rig_stack(tmp_path) as st:
+    with served(tmp_path, page) as st:
+        page.watch.allow(422, "/api/sweeps")  # provoked: the API refuses the bad values
         page.goto(st.url + "/")
         _enter_token(page)
         page.fill("#f-frequencies", "7.3")
@@ -119,7 +186,8 @@ def test_bad_form_value_shows_the_api_message(tmp_path, page):
 
 
 def test_start_without_token_shows_401(tmp_path, page):
-    with rig_stack(tmp_path) as st:
+    with served(tmp_path, page) as st:
+        page.watch.allow(401, "/api/sweeps")  # provoked: no token
         page.goto(st.url + "/")
         page.click("#start")
         page.wait_for_function("() => document.getElementById('message').textContent.includes('401')", timeout=10000)
@@ -127,9 +195,10 @@ def test_start_without_token_shows_401(tmp_path, page):
 
 
 def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
-    with rig_stack(tmp_path, time_scale=1.0) as st:
-        sid = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [100], "periods": 8}).json()["id"]
+    with served(tmp_path, page, time_scale=1.0) as st:
         page.goto(st.url + "/")  # no token entered in this page
+        # the sweep starts once the page is there: loading it on a busy machine can outlast the 3.2 s point
+        sid = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [100], "periods": 8}).json()["id"]
         deadline = time.monotonic() + 20
         while st.emulator.outputs == (0, 0) and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -145,7 +214,7 @@ def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
 
 
 def test_diagnosis_shows_cause_parameter_and_gain(tmp_path, page):
-    with rig_stack(tmp_path, effects={"valve2_gain_ratio": 0.8}) as st:
+    with served(tmp_path, page, effects={"valve2_gain_ratio": 0.8}) as st:
         sid = st.post("/api/sweeps", {"frequencies_hz": [5, 20, 50], "commands_pct": [20, 100], "periods": 8}).json()["id"]
         assert st.wait_state(sid, {"done"}, timeout=180)["state"] == "done"
         page.goto(st.url + "/")
