@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = [
     "rig.vibxpert.cli",  # import
     "rig.sim.cli",  # emulator
     "rig.api.cli",  # serve
+    "rig.plc.commission_cli",  # commission
     "rig.sim.demo",  # demo
     "rig.store.cli",  # export
     "rig.diagnose.cli",  # diagnose

@@ -53,6 +53,7 @@ from rig.plc.interface import Fault, State
 from rig.vibxpert.record import ExportRecord
 from rig.vibxpert.writer import write_export
 from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, Inputs, PlcProgram
+from rig.sim.wiring import HEALTHY, Wiring
 
 log = logging.getLogger(__name__)
 
@@ -185,6 +186,7 @@ class EmulatedPlc:
         tick_offset_ms: int = 0,
         tick_resolution_ms: int = I.TICK_RESOLUTION_MS,
         homing_physics: bool = False,
+        wiring: Wiring = HEALTHY,
         substeps: int = 32,
         max_chunk: int = 50,
         noise: bool = True,
@@ -220,12 +222,15 @@ class EmulatedPlc:
         # is held (it is reset when the run starts anyway). True: the SCL's P controller drives the
         # model's valve 1 on the model's position, cycle by cycle (slow; see docs/plc-interface.md).
         self.homing_physics = bool(homing_physics)
+        self.wiring = wiring  # installation faults (rig/sim/wiring.py), apart from the model's physics
         # what OB35 reads from the modules, and test hooks to make them lie
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
         self._end_stop_open = False  # a limit switch opened (I0.0/I0.1): the end_stop_open property
         self.end_stop_changed_cycle = 0  # the first cycle that read the last change of it
         self.overruns = 0  # DB103.Overruns, as OB80 would count them (inject_overrun())
         self.signature_override: tuple[int, int] | None = None  # (version, magic): another program's DB102
+        if wiring.program_version is not None:
+            self.signature_override = (wiring.program_version, I.PROGRAM_MAGIC)
         self.program.run_id = self._first_run_id() - 1
         # the three DBs: retentive, they survive kill()/restart()
         self._ctrl = bytearray(I.CONTROL_SIZE)
@@ -287,10 +292,14 @@ class EmulatedPlc:
         self.stop()
 
     def _make_server(self) -> None:
-        srv = Cpu314Server(on_control_write=self._on_control_write)
-        srv.register_area(SrvArea.DB, I.DB_CONTROL, self._ctrl)
-        srv.register_area(SrvArea.DB, I.DB_WAVEFORM, self._wave)
-        srv.register_area(SrvArea.DB, I.DB_STATUS, self._stat)
+        srv = Cpu314Server(pdu_bytes=self.wiring.pdu_bytes, on_control_write=self._on_control_write)
+        for db, buf in ((I.DB_CONTROL, self._ctrl), (I.DB_WAVEFORM, self._wave), (I.DB_STATUS, self._stat)):
+            if db in self.wiring.db_sizes:  # another program's DB of that number, or none at all
+                size = self.wiring.db_sizes[db]
+                if size is not None:
+                    srv.register_area(SrvArea.DB, db, bytearray(size))
+                continue
+            srv.register_area(SrvArea.DB, db, buf)
         srv.host = self.host
         srv.start(tcp_port=self.port)
         self.port = srv.server_socket.getsockname()[1]
@@ -431,6 +440,12 @@ class EmulatedPlc:
         self._ctrl_event.set()
         return ok
 
+    def _control(self) -> Control:
+        ctrl = Control.decode(bytes(self._ctrl))
+        if self.wiring.dead_heartbeat:
+            ctrl = dataclasses.replace(ctrl, heartbeat=0)
+        return ctrl
+
     def _read_tables(self, length: int) -> tuple[bytes, bytes]:
         n = 2 * max(0, min(length, I.WAVEFORM_SIZE // 4))
         return (bytes(self._wave[I.WAV_TABLE1:I.WAV_TABLE1 + n]), bytes(self._wave[I.WAV_TABLE2:I.WAV_TABLE2 + n]))
@@ -463,7 +478,7 @@ class EmulatedPlc:
             if not was_running:  # OB100
                 self._tick_epoch = time.monotonic()  # TIME_TCK restarts at 0
                 with self._ctrl_lock:
-                    events = self.program.startup(Control.decode(bytes(self._ctrl)), self.tick(), self.inputs())
+                    events = self.program.startup(self._control(), self.tick(), self.inputs())
                 self._handle_events(events)
                 self._write_status()
                 was_running = True
@@ -494,7 +509,7 @@ class EmulatedPlc:
     def _step(self, n: int) -> None:
         prog = self.program
         with self._ctrl_lock:
-            ctrl = Control.decode(bytes(self._ctrl))
+            ctrl = self._control()
             events = prog.begin_cycle(ctrl, self.tick(), self._read_tables, self.inputs())
             k = prog.cycles_available(n, inputs_constant=not self.homing_physics or self.position_override is not None)
             first = prog.cycle_count
@@ -510,7 +525,7 @@ class EmulatedPlc:
             u1 = t1[idx] if prog.valve_mask & 1 else np.zeros(k, np.int16)
             u2 = t2[idx] if prog.valve_mask & 2 else np.zeros(k, np.int16)
             try:
-                self.stepper.advance(u1, u2)
+                self.stepper.advance(*self.wiring.valves(u1, u2))
                 fault = None
             except SimulationError as err:
                 log.warning("emulated rig: %s", err)
@@ -521,7 +536,7 @@ class EmulatedPlc:
             fault = None
             if self.homing_physics and self.position_override is None:  # k == 1: the loop closes on the model
                 try:
-                    self.stepper.advance(u1, u2)
+                    self.stepper.advance(*self.wiring.valves(u1, u2))
                 except SimulationError as err:
                     log.warning("emulated rig while homing: %s", err)
                     fault = Fault.END_STOP
@@ -634,6 +649,7 @@ class EmulatedPlc:
     def _write_export(self, run: RunInfo, stepper, path: Path) -> None:
         duration = run.run_samples * I.CYCLE_S
         _, a = stepper.acceleration_record(VIBXPERT_RATE_HZ, duration)
+        a = a * self.wiring.sensor_factor  # a sensor mounted the other way round, or a wrong sensitivity setting
         if self.noise:
             rng = np.random.default_rng([self.seed, run.run_id & 0x7FFFFFFF])
             sigma = NOISE_RELATIVE * float(np.std(a)) + NOISE_FLOOR

@@ -1,0 +1,398 @@
+"""``rig commission``: first contact with a real rig, stage by stage, with the least motion possible.
+
+Stages (docs/commissioning.md says what each proves):
+
+1. connection - rack/slot, negotiated PDU, CPU identity (SZL), RUN mode; reads only;
+2. program    - DB100/101/102 sizes and the program signature (``rig.plc.identify``); reads only;
+3. watchdog   - a zero table is started (homing centres the piston), the heartbeat is stopped:
+                the PLC must trip within its window with the outputs at 0;
+4. e-stop     - 20 presses from IDLE: request -> acknowledged write, and -> the status showing
+                the e-stop active (the cycle that zeroes the outputs);
+5. valves     - a 5 % sine on valve 1 alone, then on valve 2 alone, measured through the
+                VIBXPERT export: polarity, channel mapping, flow gain and the sensor against the model;
+6. homing     - a zero-table START reaches RUNNING: homing centred the piston on the transducer.
+
+It stops at the first failure with a reason and the outputs at 0 (e-stop). A stage that can move
+the piston asks ``confirm`` first. The figures go into a ``CommissionReport`` (JSON and HTML).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import statistics
+import time
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import snap7
+
+from rig.model import RigParams, command_table, expand_table, load_params
+from rig.model.simulate import simulate_counts, trajectory_harmonics
+from rig.plc import identify
+from rig.plc import interface as I
+from rig.plc.client import PlcClient
+from rig.plc.errors import PlcError
+from rig.plc.interface import CpuMode, Fault, State
+
+VALVE_TEST_HZ = 20.0
+VALVE_TEST_PCT = 5.0  # at most 5 % command
+VALVE_TEST_PERIODS = 8
+GAIN_TOLERANCE = 0.20  # flow gain and sensor sensitivity against the model: +-20 %
+PHASE_LIMIT_DEG = 90.0  # beyond this a response is called inverted
+ESTOP_PRESSES = 20
+ESTOP_WRITE_LIMIT_S = 0.050
+ESTOP_SEEN_LIMIT_S = 0.100
+WATCHDOG_WINDOW_S = (I.WATCHDOG_TIMEOUT_S - I.HEARTBEAT_PERIOD_S - 0.1,  # the last beat is up to ~100 ms before the stop
+                     I.WATCHDOG_TIMEOUT_S + I.HEARTBEAT_PERIOD_S + I.TICK_RESOLUTION_MS * 1e-3 + 0.2)
+
+MOVES = {"watchdog", "valves", "homing"}
+TITLES = {
+    "connection": "Connection: rack/slot, PDU, CPU identity, RUN mode",
+    "program": "Program: DB sizes and program signature",
+    "watchdog": "Watchdog: heartbeat stopped, the PLC trips and zeroes the outputs",
+    "estop": f"E-stop: latency over {ESTOP_PRESSES} presses",
+    "valves": "Each valve alone: polarity, channel mapping, flow gain, sensor",
+    "homing": "Homing on the position transducer",
+}
+STAGES = list(TITLES)
+
+
+class StageFailed(Exception):
+    pass
+
+
+@dataclass
+class StageResult:
+    name: str
+    title: str
+    passed: bool | None  # None: not run (an earlier stage failed, or declined)
+    reason: str = ""
+    figures: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class CommissionReport:
+    plc: str
+    started: str
+    model: str
+    stages: list[StageResult]
+
+    @property
+    def passed(self) -> bool:
+        return all(s.passed for s in self.stages)
+
+    @property
+    def failure(self) -> StageResult | None:
+        return next((s for s in self.stages if s.passed is False), None)
+
+    def to_dict(self) -> dict:
+        return {"plc": self.plc, "started": self.started, "model": self.model, "passed": self.passed,
+                "stages": [asdict(s) for s in self.stages]}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, default=float)
+
+    def to_html(self) -> str:
+        e = html.escape
+        rows = []
+        for s in self.stages:
+            verdict = {True: "PASS", False: "FAIL", None: "not run"}[s.passed]
+            figs = "".join(f"<li>{e(str(k))}: {e(_fmt(v))}</li>" for k, v in s.figures.items())
+            notes = "".join(f"<li><em>{e(n)}</em></li>" for n in s.notes)
+            rows.append(f"<tr class='{verdict.split()[0].lower()}'><td>{e(s.title)}</td><td>{verdict}</td>"
+                        f"<td>{e(s.reason)}<ul>{figs}{notes}</ul></td></tr>")
+        overall = "PASSED" if self.passed else "FAILED"
+        return ("<!doctype html><html><head><meta charset='utf-8'><title>EHES rig commissioning</title>"
+                "<style>td{vertical-align:top;padding:4px 8px;border-bottom:1px solid #ccc}"
+                ".pass td:nth-child(2){color:green}.fail td:nth-child(2){color:#b00}</style></head><body>"
+                f"<h1>EHES rig commissioning: {overall}</h1><p>PLC {e(self.plc)}, started {e(self.started)}, "
+                f"model {e(self.model)}</p><table><tr><th>stage</th><th>result</th><th>figures</th></tr>"
+                + "".join(rows) + "</table></body></html>")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _wrap_deg(d: float) -> float:
+    return (d + 180.0) % 360.0 - 180.0
+
+
+class Commissioning:
+    def __init__(self, host: str, port: int = I.DEFAULT_PORT, *, rack: int = I.RACK, slot: int = I.SLOT,
+                 export_dir: str | Path | None = None, confirm: Callable[[str], bool] = lambda prompt: False,
+                 params: RigParams | None = None, export_timeout_s: float = 30.0, log: Callable[[str], None] = lambda s: None):
+        self.host, self.port, self.rack, self.slot = host, int(port), int(rack), int(slot)
+        self.export_dir = Path(export_dir) if export_dir is not None else None
+        self.confirm = confirm
+        self.params = params if params is not None else load_params()
+        self.export_timeout_s = export_timeout_s
+        self.log = log
+        self.client: PlcClient | None = None
+
+    # ------------------------------------------------------------------ driver
+    def run(self) -> CommissionReport:
+        report = CommissionReport(f"{self.host}:{self.port} (rack {self.rack}, slot {self.slot})",
+                                  datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                                  "baseline (model version 0)", [StageResult(n, TITLES[n], None) for n in STAGES])
+        try:
+            for result in report.stages:
+                if result.name in MOVES and not self.confirm(f"Stage '{result.title}' may move the piston. Go on?"):
+                    result.passed, result.reason = False, "the operator declined a stage that moves the piston"
+                    break
+                self.log(f"stage {result.name}: {result.title}")
+                try:
+                    getattr(self, f"_stage_{result.name}")(result)
+                except StageFailed as err:
+                    result.passed, result.reason = False, str(err)
+                except PlcError as err:
+                    result.passed, result.reason = False, f"{type(err).__name__}: {err}"
+                else:
+                    result.passed = True
+                if not result.passed:
+                    break
+        finally:
+            self._finish(report)
+        return report
+
+    def _finish(self, report: CommissionReport) -> None:
+        cli, self.client = self.client, None
+        if cli is None:
+            return
+        try:
+            if report.passed:
+                st = cli.status()
+                if st.state in (State.HOMING, State.RUNNING):
+                    cli.stop()
+            else:
+                cli.outputs_zero(f"commissioning stopped: {report.failure.reason if report.failure else 'failure'}")
+        except PlcError:
+            cli.outputs_zero("commissioning ended with an error")
+        finally:
+            cli.close()
+
+    def _connected_client(self) -> PlcClient:
+        if self.client is None:
+            self.client = PlcClient().connect(self.host, self.port, self.rack, self.slot)
+            deadline = time.monotonic() + 2.0
+            while not self.client.heartbeat_running and time.monotonic() < deadline:
+                time.sleep(0.01)
+        return self.client
+
+    # ------------------------------------------------------------------ 1. connection (reads only)
+    def _stage_connection(self, r: StageResult) -> None:
+        raw = snap7.Client()
+        try:
+            try:
+                raw.connect(self.host, self.rack, self.slot, self.port)
+            except Exception as err:  # noqa: BLE001 - every connect failure is this stage's answer
+                raise StageFailed(f"no S7 connection to {self.host}:{self.port} at rack {self.rack}, slot {self.slot}: {err}") from err
+            pdu = int(raw.get_pdu_length())
+            r.figures["rack"], r.figures["slot"], r.figures["pdu_bytes"] = self.rack, self.slot, pdu
+            try:
+                info = raw.get_cpu_info()
+                r.figures["cpu_module"] = info.ModuleName.decode(errors="replace").strip("\x00 ")
+                r.figures["cpu_type"] = info.ModuleTypeName.decode(errors="replace").strip("\x00 ")
+            except Exception as err:  # noqa: BLE001 - identity is a figure, not a gate
+                r.notes.append(f"CPU identity (SZL 0x001C) not readable: {err}")
+            mode = int(raw.read_szl(0x0424, 0).Data[7])
+            r.figures["cpu_mode"] = "RUN" if mode == CpuMode.RUN else f"STOP ({mode})"
+        finally:
+            try:
+                raw.disconnect()
+            except Exception:  # noqa: BLE001
+                pass
+        if pdu != I.CPU_PDU_BYTES:
+            raise StageFailed(f"the CPU negotiated a PDU of {pdu} bytes; a CPU 314 negotiates {I.CPU_PDU_BYTES}: "
+                              "is this the rig's CPU?")
+        if mode != CpuMode.RUN:
+            raise StageFailed("the CPU is in STOP: put it in RUN (mode switch) and start again")
+
+    # ------------------------------------------------------------------ 2. program (reads only)
+    def _stage_program(self, r: StageResult) -> None:
+        raw = snap7.Client()
+        try:
+            raw.connect(self.host, self.rack, self.slot, self.port)
+            problem = identify.program_problem(raw)
+            sig = identify.read_signature(raw) if problem is None else None
+        except identify.LINK_ERRORS as err:
+            raise StageFailed(f"the link broke while reading the program's DBs: {err}") from err
+        finally:
+            try:
+                raw.disconnect()
+            except Exception:  # noqa: BLE001
+                pass
+        r.figures["db_sizes_expected"] = {f"DB{k}": v for k, v in I.DB_SIZES.items()}
+        if problem is not None:
+            raise StageFailed(f"{problem}. A CPU with an empty or a foreign program is never driven")
+        version = int.from_bytes(sig[:2], "big", signed=True)
+        r.figures["program_version"], r.figures["magic"] = version, f"{int.from_bytes(sig[2:6], 'big'):#010x}"
+
+    # ------------------------------------------------------------------ 3. watchdog
+    def _stage_watchdog(self, r: StageResult) -> None:
+        cli = self._connected_client()
+        cli.upload_tables(np.zeros(10, np.int16))
+        cli.start_run(I.ValveMask.VALVE1, 60000)  # zero table: only homing moves the piston (to the centre)
+        self._wait(cli, lambda s: s.state != State.HOMING, 15.0, "homing to end")
+        st = cli.status()
+        if st.state != State.RUNNING:
+            raise StageFailed(f"the zero-table run did not start: state {st.state.name}, fault {_fault(st)}")
+        cli.stop_heartbeat()
+        t0 = time.monotonic()
+        st = self._wait(cli, lambda s: s.state != State.RUNNING, 2.0, "the watchdog to trip", soft=True)
+        trip = time.monotonic() - t0
+        cli.resume_heartbeat()
+        r.figures["trip_after_heartbeat_stop_s"] = round(trip, 3)
+        r.figures["window_s"] = [round(w, 3) for w in WATCHDOG_WINDOW_S]
+        if st is None or st.state != State.FAULT or st.fault != Fault.WATCHDOG:
+            raise StageFailed("the PLC did not trip its watchdog within 2 s of the heartbeat stopping")
+        r.figures["outputs_after"] = [st.out1, st.out2]
+        if not st.outputs_zero:
+            raise StageFailed(f"outputs {st.out1}, {st.out2} counts after the watchdog trip; they must be 0")
+        if not WATCHDOG_WINDOW_S[0] <= trip <= WATCHDOG_WINDOW_S[1]:
+            raise StageFailed(f"the watchdog tripped {trip:.3f} s after the heartbeat stopped, outside "
+                              f"{WATCHDOG_WINDOW_S[0]:.2f}..{WATCHDOG_WINDOW_S[1]:.2f} s")
+        cli.reset()
+
+    # ------------------------------------------------------------------ 4. e-stop
+    def _stage_estop(self, r: StageResult) -> None:
+        cli = self._connected_client()
+        writes, seen = [], []
+        for _ in range(ESTOP_PRESSES):
+            t0 = time.perf_counter()
+            cli.estop()
+            t1 = time.perf_counter()
+            st = self._wait(cli, lambda s: s.estop_active and s.state == State.FAULT and s.outputs_zero, 1.0,
+                            "the e-stop to be seen", poll=0.0005)
+            seen.append(time.perf_counter() - t0)
+            writes.append(t1 - t0)
+            if st.fault != Fault.ESTOP:
+                raise StageFailed(f"e-stop gave fault {_fault(st)}, not an e-stop")
+            cli.reset()
+        r.figures.update({
+            "presses": len(writes),
+            "write_ms": _stats(writes), "outputs_zero_seen_ms": _stats(seen),
+            "limits_ms": {"write": ESTOP_WRITE_LIMIT_S * 1e3, "seen": ESTOP_SEEN_LIMIT_S * 1e3},
+        })
+        if max(writes) > ESTOP_WRITE_LIMIT_S:
+            raise StageFailed(f"an e-stop write took {max(writes) * 1e3:.1f} ms (limit {ESTOP_WRITE_LIMIT_S * 1e3:g} ms)")
+        if max(seen) > ESTOP_SEEN_LIMIT_S:
+            raise StageFailed(f"an e-stop took {max(seen) * 1e3:.1f} ms to show in the status (limit "
+                              f"{ESTOP_SEEN_LIMIT_S * 1e3:g} ms)")
+
+    # ------------------------------------------------------------------ 5. each valve alone
+    def _stage_valves(self, r: StageResult) -> None:
+        if self.export_dir is None:
+            raise StageFailed("this stage measures through the VIBXPERT export: give --export-dir")
+        from rig.vibxpert.parser import parse_export
+
+        cli = self._connected_client()
+        tab = command_table(VALVE_TEST_HZ, VALVE_TEST_PCT)
+        n = tab.run_samples(VALVE_TEST_PERIODS)
+        cli.upload_tables(tab.counts)
+        played = expand_table(tab.counts, n)
+        zero = np.zeros_like(played)
+        model = {}
+        for valve, (u1, u2) in {1: (played, zero), 2: (zero, played)}.items():
+            traj = simulate_counts(self.params, u1, u2)
+            model[valve] = trajectory_harmonics(traj, VALVE_TEST_HZ, VALVE_TEST_PERIODS).coeffs[0]
+        measured = {}
+        for channel, mask in ((0, I.ValveMask.VALVE1), (1, I.ValveMask.VALVE2)):
+            rid = cli.start_run(mask, n)
+            cli.wait_done(n * I.CYCLE_S + 20.0, rid)
+            path = self._wait_export(rid)
+            rec = parse_export(path)
+            measured[channel] = rec.harmonics(VALVE_TEST_HZ, n * I.CYCLE_S, VALVE_TEST_PERIODS).coeffs[0]
+        ratio = {c: measured[c] / model[c + 1] for c in (0, 1)}
+        gain = {c: float(abs(ratio[c])) for c in ratio}
+        phase = {c: _wrap_deg(float(np.degrees(np.angle(ratio[c])))) for c in ratio}
+        r.figures.update({"command_pct": VALVE_TEST_PCT, "frequency_hz": VALVE_TEST_HZ,
+                          "gain_vs_model": {"valve 1 (channel 0)": gain[0], "valve 2 (channel 1)": gain[1]},
+                          "phase_vs_model_deg": {"valve 1 (channel 0)": phase[0], "valve 2 (channel 1)": phase[1]},
+                          "tolerance": GAIN_TOLERANCE})
+        inverted = {c: abs(phase[c]) > PHASE_LIMIT_DEG for c in (0, 1)}
+        if inverted[0] and inverted[1]:
+            raise StageFailed("the accelerometer is inverted: both valves respond 180 degrees against the model, "
+                              "while homing on the position transducer ran the right way (check the sensor's "
+                              "mounting direction and sign)")
+        if inverted[1]:
+            raise StageFailed("valve 2 is inverted: a positive command on channel 1 moves the rod the wrong way "
+                              f"({phase[1]:.0f} degrees against the model); check its wiring")
+        if inverted[0]:
+            raise StageFailed(f"valve 1 is inverted ({phase[0]:.0f} degrees against the model); check its wiring")
+        # channel mapping: can the two valves be told apart by their response at all?
+        valves_differ = abs(abs(model[2]) / abs(model[1]) - 1.0) > GAIN_TOLERANCE / 2
+        if valves_differ:
+            straight = abs(np.log(gain[0])) + abs(np.log(gain[1]))
+            crossed = abs(np.log(abs(measured[0] / model[2]))) + abs(np.log(abs(measured[1] / model[1])))
+            r.figures["mapping_misfit"] = {"as wired": float(straight), "swapped": float(crossed)}
+            if crossed < straight:
+                raise StageFailed("the output channels are swapped: channel 0 drives the valve the model calls "
+                                  "valve 2 (its response fits valve 2); swap the SM332 wiring")
+        else:
+            r.notes.append("channel mapping cannot be told from the response: the model's valves are identical. "
+                           "Confirm by hand that channel 0 (PQW256) drives valve 1.")
+        off = {c: abs(gain[c] - 1.0) > GAIN_TOLERANCE for c in (0, 1)}
+        if off[0] and off[1] and abs(gain[0] / gain[1] - 1.0) < GAIN_TOLERANCE / 2:
+            k = (gain[0] + gain[1]) / 2
+            raise StageFailed(f"the sensor's sensitivity is {k:.3g} times what the model expects on both valves "
+                              "(or both flow gains are): check the sensor sensitivity setting and its calibration sheet")
+        for c in (0, 1):
+            if off[c]:
+                raise StageFailed(f"valve {c + 1}'s flow gain is {gain[c]:.3g} times the model's "
+                                  f"(tolerance +-{GAIN_TOLERANCE:.0%})")
+
+    def _wait_export(self, run_id: int) -> Path:
+        path = self.export_dir / I.export_name(run_id)
+        deadline = time.monotonic() + self.export_timeout_s
+        while not path.exists():
+            if time.monotonic() > deadline:
+                raise StageFailed(f"no VIBXPERT export {path.name} in {self.export_dir} within "
+                                  f"{self.export_timeout_s:g} s of run {run_id}")
+            time.sleep(0.05)
+        time.sleep(0.1)  # let the writer finish the file
+        return path
+
+    # ------------------------------------------------------------------ 6. homing
+    def _stage_homing(self, r: StageResult) -> None:
+        cli = self._connected_client()
+        cli.upload_tables(np.zeros(10, np.int16))
+        t0 = time.monotonic()
+        rid = cli.start_run(I.ValveMask.VALVE1, 1)
+        st = cli.wait_done(I.HOMING_MAX_CYCLES * I.CYCLE_S + 5.0, rid)
+        r.figures["homing_and_run_s"] = round(time.monotonic() - t0, 3)
+        r.figures["tolerance_counts"] = I.HOMING_TOL_COUNTS
+        if st.state != State.DONE:
+            raise StageFailed(f"homing did not end in a run: state {st.state.name}, fault {_fault(st)}")
+        r.notes.append("the end stops are not driven: open each limit switch by hand while a zero-table run "
+                       "plays and check that the PLC faults with 'end stop' (docs/commissioning.md)")
+
+    # ------------------------------------------------------------------ helpers
+    def _wait(self, cli: PlcClient, pred, timeout: float, what: str, soft: bool = False, poll: float = 0.005):
+        deadline = time.monotonic() + timeout
+        while True:
+            st = cli.status()
+            if pred(st):
+                return st
+            if time.monotonic() > deadline:
+                if soft:
+                    return st
+                raise StageFailed(f"timed out after {timeout:g} s waiting for {what}: state {st.state.name}, "
+                                  f"fault {_fault(st)}")
+            time.sleep(poll)
+
+
+def _fault(st) -> str:
+    return I.FAULT_TEXT.get(st.fault, str(st.fault))
+
+
+def _stats(xs: list[float]) -> dict:
+    ms = [x * 1e3 for x in xs]
+    return {"min": round(min(ms), 3), "median": round(statistics.median(ms), 3), "max": round(max(ms), 3)}

@@ -1,0 +1,109 @@
+"""`rig commission` against the emulator: a healthy rig passes every stage, each wiring fault is found
+at its stage and named in plain words, and the outputs are at 0 afterwards (issue 19)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rig.model import load_params
+from rig.plc.commission import Commissioning
+from rig.plc.commission_cli import parse_address
+from rig.errors import ConfigError
+from rig.sim.emulator import EmulatedPlc
+from rig.sim.wiring import FAULTS, Wiring
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def commission(tmp_path, wiring=Wiring(), effects=None, params=None, confirm=lambda prompt: True):
+    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=wiring, effects=effects or {}) as emu:
+        report = Commissioning("127.0.0.1", emu.port, export_dir=tmp_path, confirm=confirm,
+                               params=params if params is not None else load_params(overrides=effects or {})).run()
+        st = emu.status() if wiring.db_sizes == {} else None
+        return report, emu.outputs, st
+
+
+def test_a_healthy_rig_passes_every_stage_with_its_figures(tmp_path):
+    report, outputs, st = commission(tmp_path)
+    assert report.passed, report.failure
+    fig = {s.name: s.figures for s in report.stages}
+    assert fig["connection"]["pdu_bytes"] == 240 and fig["connection"]["cpu_mode"] == "RUN"
+    assert "CPU 314" in fig["connection"]["cpu_module"]
+    assert fig["program"]["program_version"] == 2 and fig["program"]["magic"] == "0x45484553"
+    lo, hi = fig["watchdog"]["window_s"]
+    assert lo <= fig["watchdog"]["trip_after_heartbeat_stop_s"] <= hi and fig["watchdog"]["outputs_after"] == [0, 0]
+    assert fig["estop"]["presses"] == 20 and fig["estop"]["write_ms"]["max"] < 50
+    for valve in ("valve 1 (channel 0)", "valve 2 (channel 1)"):
+        assert fig["valves"]["gain_vs_model"][valve] == pytest.approx(1.0, abs=0.02)  # the emulator is the model
+        assert abs(fig["valves"]["phase_vs_model_deg"][valve]) < 2.0
+    assert any("channel mapping cannot be told" in n for n in report.stages[4].notes)  # said, not claimed
+    assert outputs == (0, 0) and st.state.name in ("IDLE", "DONE")
+    data = json.loads(report.to_json())
+    assert data["passed"] is True and [s["name"] for s in data["stages"]] == [s.name for s in report.stages]
+    assert "PASSED" in report.to_html()
+
+
+@pytest.mark.parametrize("fault,stage,words", [
+    ("other_pdu", "connection", "PDU of 480 bytes"),
+    ("db101_missing", "program", "DB101 (waveform DB) is missing"),
+    ("db100_wrong_size", "program", "DB100 (control DB) is longer than the 32 bytes"),
+    ("other_version", "program", "program version 3"),
+    ("dead_heartbeat", "watchdog", "does not see the host's heartbeat"),
+    ("valve2_inverted", "valves", "valve 2 is inverted"),
+    ("sensor_inverted", "valves", "accelerometer is inverted"),
+    ("sensor_misscaled", "valves", "sensitivity is 1.5 times"),
+])
+def test_each_wiring_fault_is_found_at_its_stage_and_named(tmp_path, fault, stage, words):
+    report, outputs, st = commission(tmp_path, FAULTS[fault])
+    failed = report.failure
+    assert failed is not None and failed.name == stage, (failed, fault)
+    assert words in failed.reason, failed.reason
+    later = report.stages[[s.name for s in report.stages].index(stage) + 1:]
+    assert all(s.passed is None for s in later)  # it stopped at the first failure
+    assert outputs == (0, 0)
+    if st is not None:
+        assert st.outputs_zero
+
+
+def test_swapped_channels_are_found_when_the_model_tells_the_valves_apart(tmp_path):
+    effects = {"valve2_gain_ratio": 0.7}  # the rig's valve 2 is known (in its model) to be weaker
+    report, outputs, _ = commission(tmp_path, FAULTS["swapped_channels"], effects=effects)
+    assert report.failure is not None and report.failure.name == "valves"
+    assert "channels are swapped" in report.failure.reason and outputs == (0, 0)
+
+
+def test_a_declined_moving_stage_stops_before_anything_moves(tmp_path):
+    report, outputs, st = commission(tmp_path, confirm=lambda prompt: False)
+    assert [s.passed for s in report.stages[:3]] == [True, True, False]
+    assert "declined" in report.stages[2].reason and st.run_id == 0 and outputs == (0, 0)
+
+
+def test_a_foreign_s7_server_is_refused_without_a_write(tmp_path):
+    from tests.test_plc_identify import foreign_server
+
+    with foreign_server("foreign") as srv:
+        report = Commissioning("127.0.0.1", srv.port, export_dir=tmp_path, confirm=lambda p: True).run()
+        dump = srv.dump()
+    assert report.failure.name in ("connection", "program")
+    assert "DB100" in report.failure.reason or "PDU" in report.failure.reason
+    assert dump["writes"] == []
+
+
+def test_rig_commission_command(tmp_path):
+    rig = Path(sys.executable).with_name("rig")
+    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=FAULTS["other_version"]) as emu:
+        out = subprocess.run([str(rig), "commission", "--plc", f"127.0.0.1:{emu.port}", "--json", "--yes",
+                              "--report", str(tmp_path / "rec.html")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    data = json.loads(out.stdout)
+    assert data["passed"] is False and "version 3" in data["stages"][1]["reason"]
+    assert (tmp_path / "rec.html").exists() and json.loads((tmp_path / "rec.json").read_text()) == data
+    bad = subprocess.run([str(rig), "commission", "--plc", "host:notaport"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
+    with pytest.raises(ConfigError):
+        parse_address("h:99999")
