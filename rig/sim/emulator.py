@@ -101,6 +101,12 @@ class Cpu314Server(Server):
             self.max_response_bytes = max(self.max_response_bytes, len(response))
         return response
 
+    def _read_from_memory_area(self, area, db_number, start, count):
+        data = self.memory_areas.get((area, db_number))
+        if data is not None and (start < 0 or count < 0 or start + count > len(data)):
+            return (0x05, bytearray())  # "address out of range", as a CPU answers it: no log line (clients probe sizes)
+        return super()._read_from_memory_area(area, db_number, start, count)
+
     def _write_to_memory_area(self, area, db_number, start, write_data):
         if area == S7Area.DB and db_number == I.DB_CONTROL and self.on_control_write is not None:
             return self.on_control_write(lambda: super(Cpu314Server, self)._write_to_memory_area(
