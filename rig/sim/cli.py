@@ -40,18 +40,27 @@ def register(subparsers) -> None:
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="wall seconds per emulated second: 1 real time (default), 0 as fast as possible")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.add_argument("--wiring", default="healthy", metavar="NAME",
+                   help="an installation fault for `rig commission` to find: healthy (default), "
+                        "swapped_channels, valve2_inverted, sensor_inverted, sensor_misscaled, db101_missing, "
+                        "db100_wrong_size, other_version, other_pdu, dead_heartbeat")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from rig.sim.emulator import EmulatedPlc
 
+    from rig.sim.wiring import FAULTS, HEALTHY
+
     effects = dict(parse_effect(e) for e in args.effect)
+    if args.wiring != "healthy" and args.wiring not in FAULTS:
+        raise ConfigError(f"--wiring {args.wiring!r} must be healthy or one of {', '.join(FAULTS)}")
+    wiring = FAULTS.get(args.wiring, HEALTHY)
     if not 0 < args.port < 65536:
         raise ConfigError(f"--port {args.port} must be 1..65535")
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
-        time_scale=args.time_scale, seed=args.seed,
+        time_scale=args.time_scale, seed=args.seed, wiring=wiring,
     )
     try:
         emu.start()
@@ -59,7 +68,8 @@ def run(args) -> int:
         raise ConfigError(f"cannot start the emulator on {args.host}:{args.port}: {err}") from err
     shown = ", ".join(f"{k}={v:g}" for k, v in effects.items()) or "none (baseline model)"
     print(f"rig emulator: CPU 314 on {args.host}:{emu.port} (rack 0, slot 2, PDU {emu.negotiated_pdu}); "
-          f"time scale {args.time_scale:g}; effects: {shown}; exports: {args.export_dir or 'off'}", flush=True)
+          f"time scale {args.time_scale:g}; effects: {shown}; wiring: {args.wiring}; exports: {args.export_dir or 'off'}",
+          flush=True)
     try:
         while emu.error is None:
             time.sleep(0.2)
