@@ -37,7 +37,12 @@ class Rig:
         self.ctrl = dict(command=0, command_seq=0, estop=0, heartbeat=1, valve_mask=3,
                          table_length=N, run_samples=20, expected_checksum=CS)
         self.events: list[str] = []
-        self.cycle()  # sees the first heartbeat
+        assert self.p.startup(Control(**self.ctrl), self.now) == []  # OB100, as the emulator runs it first
+        self.cycle()
+        assert not self.p.heartbeat_ok  # the value at start-up is not a live heartbeat ...
+        self.beat()
+        self.cycle()  # ... a change is
+        assert self.p.heartbeat_ok
 
     def cycle(self, n: int = 1, out: int = 7) -> int:
         ev = self.p.begin_cycle(Control(**self.ctrl), self.now, tables)
@@ -348,3 +353,13 @@ def test_status_block_reports_the_program():
     assert st.command_ack == r.seq and st.command_result == CommandResult.OK
     assert st.cycle_count == r.p.cycle_count and st.heartbeat_seen == r.ctrl["heartbeat"]
     assert st.flags == StatusFlags.HEARTBEAT_OK and st.cpu_mode_word == int(I.CpuMode.RUN)
+
+
+def test_a_new_program_publishes_an_all_clear_status():
+    """Power-on before the first cycle: IDLE, no fault, no flags, every counter and checksum 0."""
+    st = PlcProgram().status_block()
+    assert st.state == State.IDLE and st.fault == Fault.NONE and st.flags == StatusFlags(0)
+    assert (st.cycle_count, st.run_id, st.sample_index, st.run_samples) == (0, 0, 0, 0)
+    assert (st.checksum1, st.checksum2, st.checksum_length) == (0, 0, 0)
+    assert (st.command_ack, st.command_result, st.out1, st.out2) == (0, CommandResult.OK, 0, 0)
+    assert (st.valve_mask, st.table_length, st.heartbeat_seen) == (0, 0, 0)
