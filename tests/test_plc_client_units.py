@@ -1,0 +1,62 @@
+"""The client's pure input checks, without a PLC: valve selections and waveform tables.
+
+A wrong mapping here would drive the other valve, or send a table the SM332 cannot play; the
+tests over S7 (test_plc_client.py, test_plc_upload_checks.py) only try a few values.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.model.table import MAX_TABLE_SAMPLES
+from rig.plc import interface as I
+from rig.plc.client import _valve_mask, validate_counts
+from rig.plc.errors import PlcValueError
+
+
+@pytest.mark.parametrize("given,mask", [
+    ("single", 1), ("valve1", 1), ("valve2", 2), ("dual", 3), ("both", 3),
+    ("SINGLE", 1), ("Valve1", 1), ("VALVE2", 2), ("Dual", 3), ("BOTH", 3),
+    (1, 1), (2, 2), (3, 3), (np.int16(2), 2), (3.0, 3),
+])
+def test_valve_selections_map_to_the_documented_masks(given, mask):
+    assert _valve_mask(given) == mask
+
+
+@pytest.mark.parametrize("given", [0, 4, -1, 1.5, "triple", "", "valve3", None, [1]])
+def test_other_valve_selections_are_refused_by_name(given):
+    with pytest.raises(PlcValueError) as exc:
+        _valve_mask(given)
+    msg = str(exc.value)
+    if isinstance(given, str):
+        assert msg == (f"valve selection {given!r} must be one of single, valve1, valve2, dual, both "
+                       "or a mask 1, 2, 3")
+    else:
+        assert msg == f"valve mask {given!r} must be 1 (valve 1), 2 (valve 2) or 3 (both)"
+
+
+def test_a_table_within_range_passes_as_int16():
+    counts = [0, I.MAX_COUNTS, -I.MAX_COUNTS, 5]
+    out = validate_counts(counts)
+    assert out.dtype == np.int16 and out.tolist() == counts
+    assert validate_counts(np.array([1.0, -2.0])).tolist() == [1, -2]  # whole floats are fine
+    assert validate_counts([7]).tolist() == [7]
+    assert validate_counts(np.zeros(MAX_TABLE_SAMPLES)).size == MAX_TABLE_SAMPLES
+
+
+@pytest.mark.parametrize("counts,message", [
+    (np.zeros((2, 3)), "a waveform table is one-dimensional; got shape (2, 3)"),
+    ([], f"a waveform table holds 1..{MAX_TABLE_SAMPLES} samples; got 0"),
+    (np.zeros(MAX_TABLE_SAMPLES + 1), f"a waveform table holds 1..{MAX_TABLE_SAMPLES} samples; got {MAX_TABLE_SAMPLES + 1}"),
+    ([0.0, 0.5], "table counts must be whole numbers; convert volts with upload_volts()"),
+    ([0.0, float("nan")], "table counts must be whole numbers; convert volts with upload_volts()"),
+    ([0.0, float("inf")], "table counts must be whole numbers; convert volts with upload_volts()"),
+    ([0, 1, I.MAX_COUNTS + 1], f"table sample 2 = {I.MAX_COUNTS + 1} counts is beyond the SM332 range ±{I.MAX_COUNTS} (±10 V)"),
+    ([-I.MAX_COUNTS - 1, 0], f"table sample 0 = {-I.MAX_COUNTS - 1} counts is beyond the SM332 range ±{I.MAX_COUNTS} (±10 V)"),
+    ([0, 40000, -50000], f"table sample 2 = -50000 counts is beyond the SM332 range ±{I.MAX_COUNTS} (±10 V)"),
+])
+def test_bad_tables_are_refused_with_what_is_wrong(counts, message):
+    with pytest.raises(PlcValueError) as exc:
+        validate_counts(counts)
+    assert str(exc.value) == message
