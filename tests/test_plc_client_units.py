@@ -60,3 +60,21 @@ def test_bad_tables_are_refused_with_what_is_wrong(counts, message):
     with pytest.raises(PlcValueError) as exc:
         validate_counts(counts)
     assert str(exc.value) == message
+
+
+def test_run_length_is_checked_before_anything_is_sent():
+    """1..2**31 - 1 samples (a DINT); checked locally, so an unconnected client shows it."""
+    from rig.plc.client import PlcClient
+    from rig.plc.errors import PlcStateError
+
+    cli = PlcClient()
+    for n in (1, 2**31 - 1):  # within range: refused only for want of a verified table
+        with pytest.raises(PlcStateError, match="no verified table upload"):
+            cli.start_run(1, n)
+    for n in (0, -1, 2**31, 2**32 - 1):
+        with pytest.raises(PlcValueError) as exc:
+            cli.start_run(1, n)
+        assert str(exc.value) == f"run length {n} must be 1..2147483647 samples"
+    for n in (10.5, True, "100"):
+        with pytest.raises(PlcValueError, match="must be a whole number of samples"):
+            cli.start_run(1, n)
