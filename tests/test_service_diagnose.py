@@ -12,10 +12,12 @@ def test_service_diagnoses_a_hidden_valve_mismatch(tmp_path):
         sid = st.post("/api/sweeps", body).json()["id"]
         assert st.wait_state(sid, {"done", "failed"}, timeout=180)["state"] == "done"
         assert st.post(f"/api/sweeps/{sid}/diagnose", auth=False).status_code == 401
-        r = st.post(f"/api/sweeps/{sid}/diagnose")
+        # The diagnosis runs inside the request (up to 3 causes by simulation): wait for it, bounded.
+        r = st.http.post(f"/api/sweeps/{sid}/diagnose", headers=st.auth, timeout=600)
         assert r.status_code == 200, r.text
         d = r.json()
-        assert d["cause"] == "valve_mismatch"
+        assert d["cause"] == "valve_mismatch" and d["verdict"] == "explained"
+        assert [c["cause"] for c in d["causes"]] == ["valve_mismatch"]
         lo, hi = d["interval"]["valve2_gain_ratio"]
         assert lo <= 0.8 <= hi
         assert d["gain"]["error_reduction_pct"] > 30
