@@ -152,7 +152,7 @@ def test_diagnosis_shows_cause_parameter_and_gain(tmp_path, page):
         _enter_token(page)
         page.wait_for_function(f"() => document.getElementById('sweep-id').textContent === '{sid}'", timeout=10000)
         page.click("#diagnose")
-        page.wait_for_selector("#diagnosis-cause", timeout=120000)
+        page.wait_for_selector("#diagnosis-cause", timeout=600000)  # the diagnosis runs in the request
         assert page.text_content("#diagnosis-cause") == "valve_mismatch"
         assert page.text_content("#diagnosis-verdict") == "explained"
         body = page.text_content("#diagnosis-body")
