@@ -19,7 +19,7 @@ def test_service_diagnoses_a_hidden_valve_mismatch(tmp_path):
         # Issue 15.7: the fit runs in a process apart, one at a time, and never beside a sweep.
         box = {}
         def diagnose():  # a fresh diagnosis process imports and compiles the model first: allow for it
-            box["r"] = httpx.post(f"{st.url}/api/sweeps/{sid}/diagnose", headers=st.auth, timeout=300)
+            box["r"] = httpx.post(f"{st.url}/api/sweeps/{sid}/diagnose", headers=st.auth, timeout=600)
 
         t = threading.Thread(target=diagnose, daemon=True)
         t.start()
@@ -31,11 +31,12 @@ def test_service_diagnoses_a_hidden_valve_mismatch(tmp_path):
         assert second.status_code == 409 and "one runs at a time" in second.json()["detail"], second.text
         beside = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6})
         assert beside.status_code == 409 and f"a diagnosis of sweep {sid} is running" in beside.json()["detail"]
-        t.join(300)
+        t.join(600)
         r = box["r"]
         assert r.status_code == 200, r.text
         d = r.json()
-        assert d["cause"] == "valve_mismatch"
+        assert d["cause"] == "valve_mismatch" and d["verdict"] == "explained"
+        assert [c["cause"] for c in d["causes"]] == ["valve_mismatch"]
         lo, hi = d["interval"]["valve2_gain_ratio"]
         assert lo <= 0.8 <= hi
         assert d["gain"]["error_reduction_pct"] > 30
