@@ -93,3 +93,16 @@ def test_make_executor_is_local_without_an_address(monkeypatch):
     monkeypatch.setenv("RIG_DASK_SCHEDULER", "tcp://127.0.0.1:9")
     with pytest.raises(RigError, match="127.0.0.1:9"):
         make_executor(connect_timeout_s=1.0)
+
+
+def test_reduce_runs_per_group_and_never_splits_one():
+    specs = study_specs(9)
+    blocks = plan_blocks(specs, 10, 7_000, group=2)  # 7000 steps: not a whole number of pairs of 50 Hz runs
+    assert all(a % 2 == 0 and b % 2 == 0 for a, b in blocks) and len(blocks) > 2
+    ex = LocalExecutor(target_task_s=1e-6, block_steps=7_000)
+    got = {}
+    for start, chunk in ex.as_completed(specs, reduce=lambda pair: (pair[0].frequency_hz, len(pair)), group=2):
+        got.update({start + j: v for j, v in enumerate(chunk)})
+    assert got == {k: (specs[2 * k].frequency_hz, 2) for k in range(len(specs) // 2)}
+    with pytest.raises(ValueError, match="whole groups"):
+        plan_blocks(specs[:3], 10, group=2)

@@ -18,6 +18,10 @@ The whole API::
   called after every chunk.
 - ``as_completed`` streams the same results by chunk, in the order the chunks finish. Closing
   the generator early (``break``, an exception, Ctrl-C) cancels every chunk not yet started.
+  ``as_completed(specs, reduce=fn, group=k)`` keeps every k consecutive runs in one block and
+  returns ``fn(results of the k runs)`` per group instead, computed where the runs ran (a
+  picklable module-level function): a study reduces its single/dual pairs on the workers, so
+  the client does not become the bottleneck. The index is then the group's.
 - Runs are cut into fixed blocks (``plan_blocks``: consecutive runs of at most ``block_steps`` =
   1e5 RK4 steps, about 0.5 s on one core), each one ``simulate_batch`` call. Blocks depend on the
   runs only, so every executor makes the same calls and the results are bit-for-bit equal
@@ -54,6 +58,7 @@ from rig.model.simulate import DEFAULT_SUBSTEPS, Mode, RunSpec, run_spec, simula
 
 RunResult = Harmonics | SimulationError
 Progress = Callable[[int, int], None]
+Reduce = Callable[[list], object]  # results of one group of runs -> one value, on the worker
 
 SCHEDULER_ENV = "RIG_DASK_SCHEDULER"
 TARGET_TASK_S = 1.0  # one chunk's estimated compute on one core
@@ -86,21 +91,25 @@ def run_steps(spec: RunSpec, substeps: int) -> int:
 
 
 def plan_blocks(specs: Sequence[RunSpec], substeps: int, block_steps: float = BLOCK_STEPS,
-                max_bytes: float = BATCH_BYTES) -> list[tuple[int, int]]:
+                max_bytes: float = BATCH_BYTES, group: int = 1) -> list[tuple[int, int]]:
     """Contiguous [start, stop) ranges of ``specs``, each one ``simulate_batch`` call of at most
-    ``block_steps`` RK4 steps (or one run) within ``max_bytes`` of record memory.
+    ``block_steps`` RK4 steps (or one group) within ``max_bytes`` of record memory; blocks hold
+    whole groups of ``group`` consecutive runs (len(specs) must be a multiple of it).
 
     The blocks depend on the runs only, never on the machine: a block's harmonic fits are one
     least-squares solve over its runs, and BLAS rounds differently for different column counts,
     so equal blocks are what makes every executor's results bit-for-bit equal.
     """
+    if group < 1 or len(specs) % group:
+        raise ValueError(f"{len(specs)} runs are not whole groups of {group}")
     out: list[tuple[int, int]] = []
     start, steps, longest = 0, 0, 0
-    for i, s in enumerate(specs):
-        cost = run_steps(s, substeps)
-        rows = s.n_samples * substeps + 1
+    for i in range(0, len(specs), group):
+        members = specs[i : i + group]
+        cost = sum(run_steps(s, substeps) for s in members)
+        rows = max(s.n_samples * substeps + 1 for s in members)
         too_slow = steps + cost > block_steps
-        too_big = max(longest, rows) * 8 * (i - start + 1) > max_bytes
+        too_big = max(longest, rows) * 8 * (i + group - start) > max_bytes
         if i > start and (too_slow or too_big):
             out.append((start, i))
             start, steps, longest = i, 0, 0
@@ -112,12 +121,12 @@ def plan_blocks(specs: Sequence[RunSpec], substeps: int, block_steps: float = BL
 
 
 def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
-                block_steps: float = BLOCK_STEPS) -> list[list[tuple[int, int]]]:
+                block_steps: float = BLOCK_STEPS, group: int = 1) -> list[list[tuple[int, int]]]:
     """Whole consecutive blocks (``plan_blocks``) grouped into chunks of about ``steps_per_chunk``
     RK4 steps; a chunk is one task (at least one block)."""
     chunks: list[list[tuple[int, int]]] = []
     steps = 0.0
-    for a, b in plan_blocks(specs, substeps, block_steps):
+    for a, b in plan_blocks(specs, substeps, block_steps, group=group):
         cost = sum(run_steps(s, substeps) for s in specs[a:b])
         if chunks and steps + cost <= steps_per_chunk:
             chunks[-1].append((a, b))
@@ -128,11 +137,17 @@ def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
     return chunks
 
 
-def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]], substeps: int) -> list[RunResult]:
-    """simulate_batch on each block of ``specs`` (offsets relative to ``specs``), concatenated."""
-    out: list[RunResult] = []
+def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]], substeps: int,
+                     reduce: Reduce | None = None, group: int = 1) -> list:
+    """simulate_batch on each block of ``specs`` (offsets relative to ``specs``), concatenated;
+    with ``reduce``, one ``reduce(results of a group)`` per group of ``group`` runs instead."""
+    out: list = []
     for a, b in blocks:
-        out.extend(simulate_batch(specs[a:b], substeps, raise_errors=False))
+        res = simulate_batch(specs[a:b], substeps, raise_errors=False)
+        if reduce is None:
+            out.extend(res)
+        else:
+            out.extend(reduce(res[k : k + group]) for k in range(0, len(res), group))
     return out
 
 
@@ -199,19 +214,19 @@ class LocalExecutor(AbstractContextManager):
             self._seconds_per_step = probe_seconds_per_step(1)["seconds_per_step"]
         return self._seconds_per_step
 
-    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS,
-                     raise_errors: bool = True) -> Iterator[tuple[int, list[RunResult]]]:
+    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
+                     reduce: Reduce | None = None, group: int = 1) -> Iterator[tuple[int, list]]:
         specs = list(specs)
         # All cores work on one chunk: its budget is target_task_s of wall time.
         budget = self.target_task_s * self._threads / self.seconds_per_step()
-        for blocks in plan_chunks(specs, substeps, budget, self.block_steps):
+        for blocks in plan_chunks(specs, substeps, budget, self.block_steps, group):
             a, b = blocks[0][0], blocks[-1][1]
-            chunk = _simulate_blocks(specs[a:b], [(x - a, y - a) for x, y in blocks], substeps)
-            if raise_errors:
+            chunk = _simulate_blocks(specs[a:b], [(x - a, y - a) for x, y in blocks], substeps, reduce, group)
+            if raise_errors and reduce is None:
                 err = _first_error(chunk)
                 if err is not None:
                     raise err
-            yield a, chunk
+            yield (a if reduce is None else a // group), chunk
 
     def run(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
             progress: Progress | None = None) -> list[RunResult]:
@@ -244,7 +259,8 @@ def _collect(stream, total: int, raise_errors: bool, progress: Progress | None) 
 _WORKER_LOCK = threading.Lock()
 
 
-def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: int) -> list[RunResult]:
+def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: int, reduce: Reduce | None = None,
+               group: int = 1) -> list:
     """One Dask task: one simulate_batch call on this worker's threads, one chunk at a time."""
     import numba
 
@@ -258,7 +274,7 @@ def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: in
         old = numba.get_num_threads()
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
         try:
-            return _simulate_blocks(specs, blocks, substeps)
+            return _simulate_blocks(specs, blocks, substeps, reduce, group)
         finally:
             numba.set_num_threads(old)
 
@@ -358,13 +374,13 @@ class DaskExecutor(AbstractContextManager):
     def seconds_per_step(self) -> float:
         return self._seconds_per_step
 
-    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS,
-                     raise_errors: bool = True) -> Iterator[tuple[int, list[RunResult]]]:
+    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
+                     reduce: Reduce | None = None, group: int = 1) -> Iterator[tuple[int, list]]:
         from distributed import as_completed as dask_as_completed
 
         specs = list(specs)
         # One task runs on one worker thread: its budget is target_task_s of one core.
-        chunks = plan_chunks(specs, substeps, self.target_task_s / self._seconds_per_step, self.block_steps)
+        chunks = plan_chunks(specs, substeps, self.target_task_s / self._seconds_per_step, self.block_steps, group)
         pending = iter(chunks)
         live: dict = {}  # future -> start
         queue = dask_as_completed(loop=self.client.loop)
@@ -381,7 +397,7 @@ class DaskExecutor(AbstractContextManager):
                     return
                 a, b = nxt[0][0], nxt[-1][1]
                 blocks = [(x - a, y - a) for x, y in nxt]
-                fut = self.client.submit(_run_chunk, specs[a:b], blocks, substeps, pure=False)
+                fut = self.client.submit(_run_chunk, specs[a:b], blocks, substeps, reduce, group, pure=False)
                 live[fut] = (a, b)
                 queue.add(fut)
 
@@ -398,11 +414,11 @@ class DaskExecutor(AbstractContextManager):
                                    f"{_first_line(err)}") from None
                 fut.release()
                 submit_more()
-                if raise_errors:
+                if raise_errors and reduce is None:
                     err = _first_error(chunk)
                     if err is not None:
                         raise err
-                yield start, chunk
+                yield (start if reduce is None else start // group), chunk
         finally:
             if live:  # interrupted or failed: nothing of ours stays queued or running
                 self.client.cancel(list(live), force=True)

@@ -63,43 +63,39 @@ class Progress:
         self.stream.flush()
 
 
+def pair_metrics(pair: list) -> tuple[tuple[float, ...] | None, str]:
+    """(METRICS values, "ok") of a [single, dual] pair of results, or (None, why not).
+    Runs on the worker that simulated the pair (see Executor.as_completed's ``reduce``)."""
+    single, dual = pair
+    for name, r in (("single", single), ("dual", dual)):
+        if isinstance(r, SimulationError):
+            return None, f"{name} run: {r}"
+    try:
+        m = point_metrics(single, dual).summary()
+    except RigError as err:
+        return None, str(err)
+    return tuple(float(m[k]) for k in METRICS), "ok"
+
+
 def run_pairs(executor, param_sets: Sequence[RigParams], specs_of: PointSpecs, substeps: int,
               progress: Progress | None = None) -> tuple[np.ndarray, list[str]]:
     """Metrics of every (parameter set, point): array (sets, points, len(METRICS)) and a status
     per (set, point) in the same order, "ok" or why the metrics are NaN."""
     n_points = len(specs_of.points)
     specs = [s for p in param_sets for s in specs_of(p)]
-    values = np.full((len(param_sets) * n_points, len(METRICS)), np.nan)
-    status = ["ok"] * (len(param_sets) * n_points)
-    waiting: dict[int, object] = {}  # the first-arrived run of a pair whose partner is not back yet
+    n_pairs = len(param_sets) * n_points
+    values = np.full((n_pairs, len(METRICS)), np.nan)
+    status = [""] * n_pairs
     done = 0
-    with closing(executor.as_completed(specs, substeps, raise_errors=False)) as stream:
+    with closing(executor.as_completed(specs, substeps, raise_errors=False, reduce=pair_metrics, group=2)) as stream:
         for start, chunk in stream:
-            for j, res in enumerate(chunk):
-                idx = start + j
-                pair, partner = idx // 2, idx ^ 1
-                if partner not in waiting:
-                    waiting[idx] = res
-                    continue
-                other = waiting.pop(partner)
-                single, dual = (res, other) if idx % 2 == 0 else (other, res)
-                _reduce(pair, single, dual, values, status)
-            done += len(chunk)
+            for j, (vals, why) in enumerate(chunk):
+                status[start + j] = why
+                if vals is not None:
+                    values[start + j] = vals
+            done += 2 * len(chunk)
             if progress is not None:
                 progress(done, len(specs))
-    if waiting:  # pragma: no cover - every run is returned exactly once
-        raise RigError(f"{len(waiting)} runs came back without their pair")
+    if not all(status):  # pragma: no cover - every pair is returned exactly once
+        raise RigError(f"{status.count('')} pairs did not come back")
     return values.reshape(len(param_sets), n_points, len(METRICS)), status
-
-
-def _reduce(pair: int, single, dual, values: np.ndarray, status: list[str]) -> None:
-    for name, r in (("single", single), ("dual", dual)):
-        if isinstance(r, SimulationError):
-            status[pair] = f"{name} run: {r}"
-            return
-    try:
-        m = point_metrics(single, dual).summary()
-    except RigError as err:
-        status[pair] = str(err)
-        return
-    values[pair] = [m[k] for k in METRICS]
