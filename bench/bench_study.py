@@ -109,12 +109,13 @@ def run() -> None:
     c = _client_costs(specs)
     print(f"client per run: build spec {c['build_s'] * 1e6:.0f} us, pickle {c['pickle_s'] * 1e6:.0f} us "
           f"({c['bytes']:.0f} B), reduce pair {c['metrics_s'] * 1e6:.0f} us")
-    # projection: 10^7 runs of 20 Hz (4000 steps) on 100 single-thread workers
+    # projection: 10^7 runs of 20 Hz (4000 steps) on 100 single-thread workers; the study reduces
+    # each single/dual pair on the worker (rig.study.runner.pair_metrics), so that cost is theirs
     runs, workers, steps20 = 1e7, 100, 4000
-    run_s = steps20 * sps
+    run_s = steps20 * sps + c["metrics_s"] / 2
     compute_s = runs * run_s / workers
     tasks_n = runs * run_s / max(mean_task, 1e-9)
-    client_s = runs * (c["build_s"] + c["pickle_s"] + c["metrics_s"])
-    print(f"projection, 10^7 runs at 20 Hz on {workers} workers: compute {compute_s / 60:.1f} min, "
+    client_s = runs * (c["build_s"] + c["pickle_s"])
+    print(f"projection, 10^7 runs at 20 Hz on {workers} workers: compute incl. metrics {compute_s / 60:.1f} min, "
           f"{tasks_n:.0f} tasks (scheduler at ~1 ms/task: {tasks_n * 1e-3 / 60:.1f} min, in parallel), "
           f"client serial work {client_s / 60:.1f} min, data sent {runs * c['bytes'] / 1e9:.1f} GB")
