@@ -13,7 +13,8 @@ The whole API::
 - ``run`` takes and returns exactly what ``simulate_batch`` does (a list of ``RunSpec``; a
   list of ``Harmonics``, or with ``raise_errors=False`` a ``SimulationError`` in place of a
   failed run), so a caller switches with one line: ``simulate_batch(specs, ...)`` ->
-  ``ex.run(specs, ...)``. With ``raise_errors=True`` it raises the first failed run in the
+  ``ex.run(specs, ...)``. The numbers equal ``simulate_batch``'s to rounding (a few ulp: the
+  fits are solved per block, see below), and each executor's equal the other's exactly. With ``raise_errors=True`` it raises the first failed run in the
   order of ``specs``, as ``simulate_batch`` does. ``progress(done_runs, total_runs)`` is
   called after every chunk.
 - ``as_completed`` streams the same results by chunk, in the order the chunks finish. Closing
@@ -25,12 +26,14 @@ The whole API::
 - Runs are cut into fixed blocks (``plan_blocks``: consecutive runs of at most ``block_steps`` =
   1e5 RK4 steps, about 0.5 s on one core), each one ``simulate_batch`` call. Blocks depend on the
   runs only, so every executor makes the same calls and the results are bit-for-bit equal
-  (tests/test_executor.py checks local against a LocalCluster); BLAS rounds a least-squares fit
+  (tests/test_study_cluster.py checks local against a LocalCluster); BLAS rounds a least-squares fit
   of 5 runs differently from one of 64, so this is not automatic.
 - Blocks are grouped into chunks (``plan_chunks``) whose cost, estimated as PLC samples x
   substeps x the measured seconds per RK4 step, is about ``target_task_s`` (default 1 s, within
   the 0.5-2 s that keeps scheduler overhead small and Ctrl-C prompt). Locally a chunk runs on all
-  numba threads; on a cluster it is one Dask task on one worker thread.
+  numba threads; on a cluster it is one Dask task on one worker thread. A block of long
+  (low-frequency) runs holds few of them, so on a many-core machine the local executor keeps
+  fewer threads busy than one big ``simulate_batch`` call would; on 2-8 cores it does not matter.
 
 Cluster workers must have this package installed (the same version; checked at connect) and
 are best started with one thread each, one worker per core::
