@@ -13,20 +13,27 @@ The whole API::
 - ``run`` takes and returns exactly what ``simulate_batch`` does (a list of ``RunSpec``; a
   list of ``Harmonics``, or with ``raise_errors=False`` a ``SimulationError`` in place of a
   failed run), so a caller switches with one line: ``simulate_batch(specs, ...)`` ->
-  ``ex.run(specs, ...)``. With ``raise_errors=True`` it raises the first failed run in the
+  ``ex.run(specs, ...)``. The numbers equal ``simulate_batch``'s to rounding (a few ulp: the
+  fits are solved per block, see below), and each executor's equal the other's exactly. With ``raise_errors=True`` it raises the first failed run in the
   order of ``specs``, as ``simulate_batch`` does. ``progress(done_runs, total_runs)`` is
   called after every chunk.
 - ``as_completed`` streams the same results by chunk, in the order the chunks finish. Closing
   the generator early (``break``, an exception, Ctrl-C) cancels every chunk not yet started.
+  ``as_completed(specs, reduce=fn, group=k)`` keeps every k consecutive runs in one block and
+  returns ``fn(results of the k runs)`` per group instead, computed where the runs ran (a
+  picklable module-level function): a study reduces its single/dual pairs on the workers, so
+  the client does not become the bottleneck. The index is then the group's.
 - Runs are cut into fixed blocks (``plan_blocks``: consecutive runs of at most ``block_steps`` =
   1e5 RK4 steps, about 0.5 s on one core), each one ``simulate_batch`` call. Blocks depend on the
   runs only, so every executor makes the same calls and the results are bit-for-bit equal
-  (tests/test_executor.py checks local against a LocalCluster); BLAS rounds a least-squares fit
+  (tests/test_study_cluster.py checks local against a LocalCluster); BLAS rounds a least-squares fit
   of 5 runs differently from one of 64, so this is not automatic.
 - Blocks are grouped into chunks (``plan_chunks``) whose cost, estimated as PLC samples x
   substeps x the measured seconds per RK4 step, is about ``target_task_s`` (default 1 s, within
   the 0.5-2 s that keeps scheduler overhead small and Ctrl-C prompt). Locally a chunk runs on all
-  numba threads; on a cluster it is one Dask task on one worker thread.
+  numba threads; on a cluster it is one Dask task on one worker thread. A block of long
+  (low-frequency) runs holds few of them, so on a many-core machine the local executor keeps
+  fewer threads busy than one big ``simulate_batch`` call would; on 2-8 cores it does not matter.
 
 Cluster workers must have this package installed (the same version; checked at connect) and
 are best started with one thread each, one worker per core::
@@ -54,6 +61,7 @@ from rig.model.simulate import DEFAULT_SUBSTEPS, Mode, RunSpec, run_spec, simula
 
 RunResult = Harmonics | SimulationError
 Progress = Callable[[int, int], None]
+Reduce = Callable[[list], object]  # results of one group of runs -> one value, on the worker
 
 SCHEDULER_ENV = "RIG_DASK_SCHEDULER"
 TARGET_TASK_S = 1.0  # one chunk's estimated compute on one core
@@ -86,21 +94,25 @@ def run_steps(spec: RunSpec, substeps: int) -> int:
 
 
 def plan_blocks(specs: Sequence[RunSpec], substeps: int, block_steps: float = BLOCK_STEPS,
-                max_bytes: float = BATCH_BYTES) -> list[tuple[int, int]]:
+                max_bytes: float = BATCH_BYTES, group: int = 1) -> list[tuple[int, int]]:
     """Contiguous [start, stop) ranges of ``specs``, each one ``simulate_batch`` call of at most
-    ``block_steps`` RK4 steps (or one run) within ``max_bytes`` of record memory.
+    ``block_steps`` RK4 steps (or one group) within ``max_bytes`` of record memory; blocks hold
+    whole groups of ``group`` consecutive runs (len(specs) must be a multiple of it).
 
     The blocks depend on the runs only, never on the machine: a block's harmonic fits are one
     least-squares solve over its runs, and BLAS rounds differently for different column counts,
     so equal blocks are what makes every executor's results bit-for-bit equal.
     """
+    if group < 1 or len(specs) % group:
+        raise ValueError(f"{len(specs)} runs are not whole groups of {group}")
     out: list[tuple[int, int]] = []
     start, steps, longest = 0, 0, 0
-    for i, s in enumerate(specs):
-        cost = run_steps(s, substeps)
-        rows = s.n_samples * substeps + 1
+    for i in range(0, len(specs), group):
+        members = specs[i : i + group]
+        cost = sum(run_steps(s, substeps) for s in members)
+        rows = max(s.n_samples * substeps + 1 for s in members)
         too_slow = steps + cost > block_steps
-        too_big = max(longest, rows) * 8 * (i - start + 1) > max_bytes
+        too_big = max(longest, rows) * 8 * (i + group - start) > max_bytes
         if i > start and (too_slow or too_big):
             out.append((start, i))
             start, steps, longest = i, 0, 0
@@ -112,12 +124,12 @@ def plan_blocks(specs: Sequence[RunSpec], substeps: int, block_steps: float = BL
 
 
 def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
-                block_steps: float = BLOCK_STEPS) -> list[list[tuple[int, int]]]:
+                block_steps: float = BLOCK_STEPS, group: int = 1) -> list[list[tuple[int, int]]]:
     """Whole consecutive blocks (``plan_blocks``) grouped into chunks of about ``steps_per_chunk``
     RK4 steps; a chunk is one task (at least one block)."""
     chunks: list[list[tuple[int, int]]] = []
     steps = 0.0
-    for a, b in plan_blocks(specs, substeps, block_steps):
+    for a, b in plan_blocks(specs, substeps, block_steps, group=group):
         cost = sum(run_steps(s, substeps) for s in specs[a:b])
         if chunks and steps + cost <= steps_per_chunk:
             chunks[-1].append((a, b))
@@ -128,11 +140,17 @@ def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
     return chunks
 
 
-def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]], substeps: int) -> list[RunResult]:
-    """simulate_batch on each block of ``specs`` (offsets relative to ``specs``), concatenated."""
-    out: list[RunResult] = []
+def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]], substeps: int,
+                     reduce: Reduce | None = None, group: int = 1) -> list:
+    """simulate_batch on each block of ``specs`` (offsets relative to ``specs``), concatenated;
+    with ``reduce``, one ``reduce(results of a group)`` per group of ``group`` runs instead."""
+    out: list = []
     for a, b in blocks:
-        out.extend(simulate_batch(specs[a:b], substeps, raise_errors=False))
+        res = simulate_batch(specs[a:b], substeps, raise_errors=False)
+        if reduce is None:
+            out.extend(res)
+        else:
+            out.extend(reduce(res[k : k + group]) for k in range(0, len(res), group))
     return out
 
 
@@ -199,19 +217,19 @@ class LocalExecutor(AbstractContextManager):
             self._seconds_per_step = probe_seconds_per_step(1)["seconds_per_step"]
         return self._seconds_per_step
 
-    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS,
-                     raise_errors: bool = True) -> Iterator[tuple[int, list[RunResult]]]:
+    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
+                     reduce: Reduce | None = None, group: int = 1) -> Iterator[tuple[int, list]]:
         specs = list(specs)
         # All cores work on one chunk: its budget is target_task_s of wall time.
         budget = self.target_task_s * self._threads / self.seconds_per_step()
-        for blocks in plan_chunks(specs, substeps, budget, self.block_steps):
+        for blocks in plan_chunks(specs, substeps, budget, self.block_steps, group):
             a, b = blocks[0][0], blocks[-1][1]
-            chunk = _simulate_blocks(specs[a:b], [(x - a, y - a) for x, y in blocks], substeps)
-            if raise_errors:
+            chunk = _simulate_blocks(specs[a:b], [(x - a, y - a) for x, y in blocks], substeps, reduce, group)
+            if raise_errors and reduce is None:
                 err = _first_error(chunk)
                 if err is not None:
                     raise err
-            yield a, chunk
+            yield (a if reduce is None else a // group), chunk
 
     def run(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
             progress: Progress | None = None) -> list[RunResult]:
@@ -244,7 +262,8 @@ def _collect(stream, total: int, raise_errors: bool, progress: Progress | None) 
 _WORKER_LOCK = threading.Lock()
 
 
-def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: int) -> list[RunResult]:
+def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: int, reduce: Reduce | None = None,
+               group: int = 1) -> list:
     """One Dask task: one simulate_batch call on this worker's threads, one chunk at a time."""
     import numba
 
@@ -258,7 +277,7 @@ def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: in
         old = numba.get_num_threads()
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
         try:
-            return _simulate_blocks(specs, blocks, substeps)
+            return _simulate_blocks(specs, blocks, substeps, reduce, group)
         finally:
             numba.set_num_threads(old)
 
@@ -358,13 +377,13 @@ class DaskExecutor(AbstractContextManager):
     def seconds_per_step(self) -> float:
         return self._seconds_per_step
 
-    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS,
-                     raise_errors: bool = True) -> Iterator[tuple[int, list[RunResult]]]:
+    def as_completed(self, specs: Sequence[RunSpec], substeps: int = DEFAULT_SUBSTEPS, raise_errors: bool = True,
+                     reduce: Reduce | None = None, group: int = 1) -> Iterator[tuple[int, list]]:
         from distributed import as_completed as dask_as_completed
 
         specs = list(specs)
         # One task runs on one worker thread: its budget is target_task_s of one core.
-        chunks = plan_chunks(specs, substeps, self.target_task_s / self._seconds_per_step, self.block_steps)
+        chunks = plan_chunks(specs, substeps, self.target_task_s / self._seconds_per_step, self.block_steps, group)
         pending = iter(chunks)
         live: dict = {}  # future -> start
         queue = dask_as_completed(loop=self.client.loop)
@@ -381,7 +400,7 @@ class DaskExecutor(AbstractContextManager):
                     return
                 a, b = nxt[0][0], nxt[-1][1]
                 blocks = [(x - a, y - a) for x, y in nxt]
-                fut = self.client.submit(_run_chunk, specs[a:b], blocks, substeps, pure=False)
+                fut = self.client.submit(_run_chunk, specs[a:b], blocks, substeps, reduce, group, pure=False)
                 live[fut] = (a, b)
                 queue.add(fut)
 
@@ -398,11 +417,11 @@ class DaskExecutor(AbstractContextManager):
                                    f"{_first_line(err)}") from None
                 fut.release()
                 submit_more()
-                if raise_errors:
+                if raise_errors and reduce is None:
                     err = _first_error(chunk)
                     if err is not None:
                         raise err
-                yield start, chunk
+                yield (start if reduce is None else start // group), chunk
         finally:
             if live:  # interrupted or failed: nothing of ours stays queued or running
                 self.client.cancel(list(live), force=True)
