@@ -1,8 +1,8 @@
 """``make mutate``: mutation testing with mutmut, then the score per module.
 
-    python -m tests.mutation                 # every module in [tool.mutmut] only_mutate
-    python -m tests.mutation rig.plc.client  # one module (mutant names start with it)
-    python -m tests.mutation --score         # only print the score of the last run
+    python -m tests.mutation                   # the focused set (FOCUS below)
+    python -m tests.mutation rig.sweep.runner  # a whole module, or mutmut name patterns
+    python -m tests.mutation --score [...]     # only print the score of the last run
 
 mutmut keeps its results in mutants/, so an interrupted run continues where it stopped and a
 re-run re-tests only functions that changed. Not part of ``make test``: it runs the focused test
@@ -11,6 +11,7 @@ selection of pyproject.toml once per mutant (docs/reliability.md, "Mutation test
 
 from __future__ import annotations
 
+import fnmatch
 import os
 import re
 import subprocess
@@ -18,7 +19,21 @@ import sys
 from collections import Counter, defaultdict
 
 MODULES = ["rig.plc.client", "rig.sim.program", "rig.sweep.runner", "rig.diagnose.diagnosis"]
-_LINE = re.compile(r"^\s*(?P<name>[\w.ǁ]+__mutmut_\d+): (?P<status>.+?)\s*$")
+# What `make mutate` runs: the client's upload and start path, the whole emulated PLC program and
+# the diagnosis' decision rule. The rest of the client (reconnect, heartbeat supervisor), the sweep
+# runner and diagnose() itself need the slow stack tests; name them to run them too, e.g.
+# `python -m tests.mutation rig.sweep.runner` (docs/reliability.md says what that costs).
+FOCUS = [
+    *(f"rig.plc.client.xǁPlcClientǁ{f}__mutmut_*" for f in
+      ("upload_tables", "start_run", "_command", "_read_chunked", "_write_chunked", "upload_volts")),
+    "rig.plc.client.x_validate_counts__mutmut_*",
+    "rig.plc.client.x__valve_mask__mutmut_*",
+    "rig.sim.program.*",
+    "rig.diagnose.diagnosis.x_significant_reduction__mutmut_*",
+    "rig.diagnose.diagnosis.x__reduction__mutmut_*",
+]
+_LINE = re.compile(r"^\s*(?P<name>\S+__mutmut_\d+): (?P<status>.+?)\s*$")
+TESTED = ("killed", "survived", "timeout", "suspicious", "segfault")
 
 
 def _mutmut(*args: str) -> subprocess.CompletedProcess:
@@ -26,51 +41,49 @@ def _mutmut(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([exe, *args], text=True, capture_output=args[0] == "results", check=False)
 
 
-def results() -> dict[str, Counter]:
+def results(patterns: list[str]) -> dict[str, Counter]:
+    """Status counts per function group of the mutants that match ``patterns``."""
     out = _mutmut("results", "--all", "true")
-    by_module: dict[str, Counter] = defaultdict(Counter)
+    by_group: dict[str, Counter] = defaultdict(Counter)
     for line in out.stdout.splitlines():
         m = _LINE.match(line)
-        if m:
-            module = m["name"].split(".x")[0].split("ǁ")[0]
-            module = next((mod for mod in MODULES if m["name"].startswith(mod + ".")), module)
-            by_module[module][m["status"]] += 1
-    return by_module
+        if m and any(fnmatch.fnmatchcase(m["name"], p) for p in patterns):
+            module = next((mod for mod in MODULES if m["name"].startswith(mod + ".")), "?")
+            by_group[module][m["status"]] += 1
+    return by_group
 
 
-def print_score(by_module: dict[str, Counter]) -> int:
-    """Score = killed / (killed + survived + timeout); 'no tests' and skipped are listed apart."""
+def print_score(by_group: dict[str, Counter]) -> None:
+    """Score = killed / mutants tested (killed, survived, timeout, ...); 'no tests' and 'not checked' apart."""
     total: Counter = Counter()
-    print(f"{'module':28s} {'mutants':>7s} {'killed':>7s} {'survived':>8s} {'timeout':>7s} {'no tests':>8s} {'score':>6s}")
-    for module in sorted(by_module):
-        c = by_module[module]
-        total.update(c)
-        print(_row(module, c))
-    print(_row("all", total))
-    survivors = total["survived"]
-    print(f"\n{survivors} survived: `mutmut results` lists them, `mutmut show NAME` shows one "
-          "(run from the repository root).")
-    return 0
+    cols = ["killed", "survived", "timeout", "no tests", "not checked"]
+    print(f"{'module':26s} {'mutants':>7s} " + " ".join(f"{c:>11s}" for c in cols) + f" {'score':>7s}")
+    for group in sorted(by_group):
+        total.update(by_group[group])
+        print(_row(group, by_group[group], cols))
+    print(_row("all", total, cols))
+    other = {k: v for k, v in total.items() if k not in cols}
+    if other:
+        print("other statuses:", ", ".join(f"{k} {v}" for k, v in sorted(other.items())))
+    print(f"\n{total['survived']} survived: `.venv/bin/mutmut results` lists them, `.venv/bin/mutmut show NAME` "
+          "shows one (from the repository root).")
 
 
-def _row(name: str, c: Counter) -> str:
-    tested = c["killed"] + c["survived"] + c["timeout"]
-    score = f"{100 * c['killed'] / tested:5.1f}%" if tested else "   -  "
-    return (f"{name:28s} {sum(c.values()):7d} {c['killed']:7d} {c['survived']:8d} {c['timeout']:7d} "
-            f"{c['no tests']:8d} {score:>6s}")
+def _row(name: str, c: Counter, cols: list[str]) -> str:
+    tested = sum(c[k] for k in TESTED)
+    score = f"{100 * c['killed'] / tested:6.1f}%" if tested else "      -"
+    return f"{name:26s} {sum(c.values()):7d} " + " ".join(f"{c[k]:11d}" for k in cols) + f" {score}"
 
 
 def main(argv: list[str]) -> int:
-    if argv[:1] == ["--score"]:
-        return print_score(results())
-    wanted = argv or MODULES
-    unknown = [w for w in wanted if w not in MODULES]
-    if unknown:
-        print(f"unknown module(s) {', '.join(unknown)}; choose from {', '.join(MODULES)}", file=sys.stderr)
-        return 2
-    children = os.environ.get("MUTATE_CHILDREN", "2")
-    rc = _mutmut("run", "--max-children", children, *[f"{w}.*" for w in wanted]).returncode
-    print_score(results())
+    score_only = argv[:1] == ["--score"]
+    args = argv[1:] if score_only else argv
+    patterns = [f"{a}.*" if a in MODULES else a for a in args] or FOCUS
+    rc = 0
+    if not score_only:
+        children = os.environ.get("MUTATE_CHILDREN", "2")
+        rc = _mutmut("run", "--max-children", children, *patterns).returncode
+    print_score(results(patterns))
     return rc
 
 
