@@ -254,3 +254,34 @@ def test_start_refused_by_the_plc_raises_and_plays_nothing(rig, result):
     cyc, u1, u2 = emu.output_trace(cycle)
     assert not np.any(u1) and not np.any(u2)
     _recovers(emu, cli)
+
+
+# --------------------------------------------------------------------- START refused by the client
+def test_start_in_fault_is_refused_by_the_client_with_the_fault(rig):
+    emu, cli = rig
+    cli.upload_tables(TABLE)
+    emu.program.raise_fault(Fault.END_STOP)
+    wait_until(lambda: cli.status().state == State.FAULT, 2.0, what="FAULT")
+    with pytest.raises(PlcFault) as exc:
+        cli.start_run(3, 4 * N)
+    assert str(exc.value) == ("cannot start a run: the PLC is in fault "
+                              f"({I.FAULT_TEXT[Fault.END_STOP]}); reset() first")
+    assert exc.value.status.state == State.FAULT and exc.value.fault == Fault.END_STOP
+    _recovers(emu, cli)
+
+
+def test_start_without_a_running_heartbeat_is_refused_by_the_client(rig):
+    emu, cli = rig
+    cli.upload_tables(TABLE)
+    run_id = cli.status().run_id
+    cli.stop_heartbeat()
+    try:
+        wait_until(lambda: not cli.heartbeat_running, 2.0, what="heartbeat stopped")
+        with pytest.raises(PlcStateError) as exc:
+            cli.start_run(3, 4 * N)
+        assert str(exc.value) == "cannot start a run: the heartbeat is not running"
+        assert cli.status().run_id == run_id
+    finally:
+        cli.resume_heartbeat()
+    wait_until(lambda: cli.heartbeat_running, 2.0, what="heartbeat back")
+    _recovers(emu, cli)
