@@ -93,7 +93,7 @@ def _ratio(field, value, points=GRID):
 
 def test_measurement_delay_is_a_pure_phase_lag_linear_in_frequency():
     tau = 1.5e-3
-    for (f, c, m), r in _ratio("measurement_delay", tau).items():
+    for (f, _c, _m), r in _ratio("measurement_delay", tau).items():
         assert abs(r) == pytest.approx(1.0, abs=1e-12)
         assert math.degrees(np.angle(r)) == pytest.approx(-360.0 * f * tau, abs=1e-9)
 

@@ -46,7 +46,7 @@ def _lag_deg(r):
 
 def test_measurement_delay_is_a_phase_lag_of_360_f_tau(tmp_path, baseline):
     r = _ratios(tmp_path, baseline, "tau_m=0.0015")
-    for (f, c, m), v in r.items():
+    for (f, _c, m), v in r.items():
         assert abs(v) == pytest.approx(1.0, abs=2e-4), (f, m)
         assert _lag_deg(v) == pytest.approx(360 * f * 1.5e-3, abs=0.05), (f, m)
 

@@ -4,7 +4,6 @@ import threading
 import time
 
 import httpx
-import pytest
 
 from tests.stack import rig_stack
 
