@@ -14,6 +14,8 @@ for fc in (150.0, 300.0, 600.0, 1000.0):
     p = base.with_updates(coulomb_friction=fc)
     specs = [run_spec(p, f, c, m) for f in (8, 50) for c in (20, 100) for m in ("single", "dual")]
     n = substeps_for(p)
-    a = simulate_batch(specs, substeps=n); b = simulate_batch(specs, substeps=4 * n)
+    a = simulate_batch(specs, substeps=n)
+    b = simulate_batch(specs, substeps=4 * n)
     r = max(float(np.max(np.abs(residual(x, y)))) for x, y in zip(a, b))
-    print(f"F_c {fc:6.0f} N: {n} substeps, largest residual component vs {4*n}: {r:.4f} units"); worst = max(worst, r)
+    print(f"F_c {fc:6.0f} N: {n} substeps, largest residual component vs {4*n}: {r:.4f} units")
+    worst = max(worst, r)

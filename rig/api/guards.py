@@ -46,7 +46,7 @@ SECURITY_HEADERS = [
 ]
 
 
-async def _answer(send, status: int, content, headers: list[tuple[bytes, bytes]] = ()) -> None:
+async def _answer(send, status: int, content, headers: tuple[tuple[bytes, bytes], ...] | list[tuple[bytes, bytes]] = ()) -> None:
     body = json.dumps(json_safe(content), ensure_ascii=True, allow_nan=False).encode("ascii")
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),

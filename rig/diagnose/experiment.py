@@ -37,7 +37,7 @@ def propose(params: RigParams, explanations: Sequence[tuple[Sequence[str], dict]
         return []
     grid = [(f, c, m) for f in FREQUENCIES for c in COMMANDS for m in MODES]
     preds = []
-    for names, assign in explanations:
+    for _names, assign in explanations:
         try:
             p = params.with_updates(**assign)
         except Exception:  # noqa: BLE001 - an explanation the model rejects predicts nothing

@@ -129,7 +129,7 @@ def lm(causes: Sequence[Cause], z0, runs: list[int] | None = None, max_iter: int
     lam = 1e-2
     J = None
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 - the count is reported after the loop
         pts = _fd_points(params, z)
         evs = yield [Request(assignment(params, p), runs) for p in pts]
         J = _jacobian(cur, z, pts, evs)
