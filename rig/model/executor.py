@@ -154,6 +154,13 @@ def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]]
     return out
 
 
+def _max_threads() -> int:
+    """The number of threads numba was started with (NUMBA_NUM_THREADS)."""
+    import numba
+
+    return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]  # set at numba import, not in its stubs
+
+
 def _first_error(results: Sequence[RunResult]) -> SimulationError | None:
     return next((r for r in results if isinstance(r, SimulationError)), None)
 
@@ -179,7 +186,7 @@ def probe_seconds_per_step(threads: int = 1) -> dict:
 
     specs = _probe_specs()
     old = numba.get_num_threads()
-    used = max(1, min(threads, numba.config.NUMBA_NUM_THREADS))
+    used = max(1, min(threads, _max_threads()))
     numba.set_num_threads(used)
     try:
         simulate_batch(specs[:1])  # load / compile
@@ -275,7 +282,7 @@ def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: in
         threads = 1
     with _WORKER_LOCK:
         old = numba.get_num_threads()
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        numba.set_num_threads(max(1, min(threads, _max_threads())))
         try:
             return _simulate_blocks(specs, blocks, substeps, reduce, group)
         finally:
@@ -311,7 +318,7 @@ class DaskExecutor(AbstractContextManager):
         self.in_flight = in_flight
         connect_timeout_s = CONNECT_TIMEOUT_S if connect_timeout_s is None else connect_timeout_s
         if isinstance(address, Client):
-            self.client, self._own_client, self.address = address, False, address.scheduler.address
+            self.client, self._own_client, self.address = address, False, address.scheduler.address  # type: ignore[union-attr]
         else:
             self.address = str(address).strip()
             if not self.address:
@@ -418,9 +425,9 @@ class DaskExecutor(AbstractContextManager):
                 fut.release()
                 submit_more()
                 if raise_errors and reduce is None:
-                    err = _first_error(chunk)
-                    if err is not None:
-                        raise err
+                    bad = _first_error(chunk)
+                    if bad is not None:
+                        raise bad
                 yield (start if reduce is None else start // group), chunk
         finally:
             if live:  # interrupted or failed: nothing of ours stays queued or running

@@ -90,7 +90,6 @@ def envelope_report(res: EnvelopeResult, path: str | Path, axes: tuple[str, str]
     xa, ya = axes
     others = [a.name for a in res.axes if a.name not in axes]
     panels = [p for p in res.points] if not set(axes) & set(POINT_AXES) else [None]
-    reduce_note = f"worst case over {', '.join(others)}" if others else ""
     figures = []
     for metric, label, scale, worst in (("improvement", "improvement [%]", 100.0, np.nanmin),
                                         ("peak_bias_gain", "peak bias gain [-]", 1.0, np.nanmax)):
@@ -130,7 +129,7 @@ def envelope_report(res: EnvelopeResult, path: str | Path, axes: tuple[str, str]
     intro = [f"Command: {command_line}" if command_line else "",
              f"{len(res.grid)} grid points × {len(res.points)} (f, c) points, single and dual: "
              f"{2 * len(res.grid) * len(res.points)} model runs.",
-             f"Varied: " + "; ".join(f"{a.name} {a.low:g}…{a.high:g} ({len(a.values)} values)" for a in res.axes),
+             "Varied: " + "; ".join(f"{a.name} {a.low:g}…{a.high:g} ({len(a.values)} values)" for a in res.axes),
              (f"{fails} rows have no metrics (end stop or divergence; see the status column); "
               "their cells are blank." if fails else "Every run gave a result."),
              "Metrics are the model's (rig.model.metrics.point_metrics) and are as good as the model's "
@@ -149,6 +148,7 @@ def sensitivity_report(res: SensitivityResult, path: str | Path, command_line: s
         fig = make_subplots(rows=1, cols=len(outs), subplot_titles=outs)
         for j, out in enumerate(outs):
             idx = res.indices[(k, out)]
+            bars: tuple[tuple[str, str | None, str], ...]
             if res.method == "sobol":
                 bars = (("S1", "S1_conf", "first order S1"), ("ST", "ST_conf", "total order ST"))
             else:
