@@ -145,7 +145,7 @@ def test_any_command_line_exits_0_or_2_without_a_traceback(place, argv):
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (["demo", "--fast", "--token", "T"], "rig demo: error: the API token must be at least 8 characters"),
+    (["demo", "--fast", "--token", "T"], "rig demo: error: the API token is not usable: it has 1 characters; 8 to 200 are allowed"),
     (["demo", "--fast", "--token", "abcdefgh", "--port", "70000"], "rig demo: error: --port 70000"),
     (["demo", "--fast", "--token", "abcdefgh", "--seed", "-1"], "rig demo: error: --seed -1"),
     (["serve", "--port", "0"], "rig serve: error: --port 0"),

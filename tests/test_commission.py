@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(180)
 
 
 def commission(tmp_path, wiring=None, effects=None, params=None, confirm=lambda prompt: True):
-    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=wiring or Wiring(), effects=effects or {}) as emu:
+    wiring = wiring if wiring is not None else Wiring()
+    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=wiring, effects=effects or {}) as emu:
         report = Commissioning("127.0.0.1", emu.port, export_dir=tmp_path, confirm=confirm,
                                params=params if params is not None else load_params(overrides=effects or {})).run()
         st = emu.status() if wiring.db_sizes == {} else None

@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 ECHO_CHARS = 200  # an echoed input is cut to this many characters
 ECHO_ITEMS = 20  # ... and an echoed list or dict to this many entries
 ECHO_DEPTH = 6
+DETAIL_CHARS = 2000  # the message of an error answer
 
 
 def safe_text(text: str, limit: int | None = ECHO_CHARS) -> str:
@@ -77,7 +78,12 @@ class SafeJSONResponse(JSONResponse):
     """A JSONResponse whose rendering cannot fail: the content goes through ``json_safe`` first."""
 
     def render(self, content) -> bytes:
-        return json.dumps(json_safe(content), ensure_ascii=True, allow_nan=False, separators=(",", ":")).encode("ascii")
+        safe = json_safe(content)
+        if isinstance(content, dict) and isinstance(content.get("detail"), str):
+            # the message is the service's own sentence (already cut by its handler): echoed
+            # values are cut short, the sentence that says what happened is not
+            safe["detail"] = safe_text(content["detail"], DETAIL_CHARS)
+        return json.dumps(safe, ensure_ascii=True, allow_nan=False, separators=(",", ":")).encode("ascii")
 
 
 def _text(obj) -> str:
@@ -94,7 +100,7 @@ def validation_message(err: RequestValidationError) -> str:
         loc = ".".join(_text(p) for p in e.get("loc", ()) if p != "body")
         msg = _text(e.get("msg", "invalid")).removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc else msg)
-    return safe_text("; ".join(parts), 2000) or "invalid request"
+    return safe_text("; ".join(parts), DETAIL_CHARS) or "invalid request"
 
 
 def _validation_errors(err: RequestValidationError) -> list:
@@ -116,7 +122,7 @@ def install_error_handlers(app: FastAPI, status_of) -> None:
 
     @app.exception_handler(RigError)
     async def _rig_error(request: Request, err: RigError):
-        return SafeJSONResponse({"detail": safe_text(_text(err), 2000), "error": type(err).__name__},
+        return SafeJSONResponse({"detail": safe_text(_text(err), DETAIL_CHARS), "error": type(err).__name__},
                                 status_code=status_of(err))
 
     @app.exception_handler(StarletteHTTPException)
