@@ -3,18 +3,21 @@
 Fast checks of the rules of docs/plc-interface.md that the tests over S7 reach only slowly or
 not at all (the exact cycle a phase ends, what a warm restart keeps, which events the emulator
 is told). They make the mutation run of rig.sim.program meaningful (docs/reliability.md).
+
+Fourteen tests of this file were written against the program before it was rewritten to follow
+the SCL step by step (issue 18: the checksum job in OB1, the homing P controller); they were
+removed at the merge, and tests/test_plc_program.py covers those phases of the new program.
 """
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
 
 from rig.plc import interface as I
 from rig.plc.interface import Command, CommandResult, Fault, State, StatusFlags
-from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, PlcProgram
+from rig.sim.program import RUN_ABORTED, Control, PlcProgram
 
 N = 100  # table samples: VERIFY takes ceil(100 / 32) = 4 cycles
 TABLE = (np.arange(N) * 50 - 2500).astype(np.int16)
@@ -73,88 +76,6 @@ class Rig:
         return cycles
 
 
-def test_raise_fault_aborts_only_a_moving_program():
-    r = Rig()
-    assert r.p.raise_fault(Fault.END_STOP) == []  # nothing was moving
-    assert r.p.state == State.FAULT and r.p.fault == Fault.END_STOP
-    r.command(Command.RESET)
-    r.start()
-    assert r.p.raise_fault(Fault.END_STOP) == [RUN_ABORTED]
-    r2 = Rig()
-    r2.start()
-    r2.run_to(State.RUNNING)
-    r2.p.out1 = r2.p.out2 = 5
-    assert r2.p.raise_fault(Fault.INTERNAL) == [RUN_ABORTED]
-    assert (r2.p.out1, r2.p.out2) == (0, 0) and r2.p.fault == Fault.INTERNAL
-    assert r2.p.raise_fault(Fault.END_STOP) == [] and r2.p.fault == Fault.INTERNAL  # the first fault is kept
-
-
-def test_a_run_homes_then_plays_exactly_run_samples_then_is_done():
-    r = Rig(homing_cycles=5)
-    r.start()
-    assert r.events == []
-    # the START cycle and 4 more home (5 = max(homing_cycles, ceil(100 / 32) = 4)); the cycle that
-    # ends homing plays sample 0: run_to counts 4 + 1
-    homing = r.run_to(State.RUNNING)
-    assert homing == 5
-    assert r.events == [RUN_STARTED] and r.p.sample_index == 1
-    assert r.p.checksum1 == r.p.checksum2 == CS and r.p.checksum_length == N
-    chunks = []
-    while r.p.state == State.RUNNING:
-        r.beat()
-        chunks.append(r.cycle(n=3))
-    assert chunks == [3] * 6 + [1, 3]  # 19 more samples in chunks cut at the run's end, then DONE
-    assert r.p.sample_index == 20
-    assert r.p.state == State.DONE and r.events == [RUN_STARTED, RUN_DONE]
-    assert r.p.run_id == 1 and r.p.run_samples == 20 and r.p.valve_mask == 3 and r.p.table_length == N
-
-
-def test_homing_lasts_as_long_as_the_checksum_of_a_long_table():
-    r = Rig(homing_cycles=1)
-    r.start()
-    assert r.run_to(State.RUNNING) == math.ceil(N / I.CHECKSUM_WORDS_PER_CYCLE)
-
-
-def test_cycles_available_stops_at_every_phase_end():
-    r = Rig(homing_cycles=5)
-    assert r.p.cycles_available(50) == 50  # idle: nothing to decide
-    assert r.p.cycles_available(0) == 1
-    r.start()
-    assert r.p.cycles_available(50) == 4  # one homing cycle already played
-    r.run_to(State.RUNNING)
-    assert r.p.cycles_available(50) == 19  # sample 0 was played in the cycle that ended homing
-    assert r.p.cycles_available(7) == 7
-
-
-def test_wrong_checksum_at_the_end_of_homing_faults_without_playing():
-    r = Rig()
-    r.ctrl["expected_checksum"] = CS ^ 1
-    r.start()
-    r.run_to(State.FAULT)
-    assert r.p.fault == Fault.CHECKSUM and r.events == [RUN_ABORTED] and r.p.sample_index == 0
-
-
-def test_watchdog_trips_only_while_homing_or_running():
-    r = Rig()
-    r.now += 2 * I.WATCHDOG_TIMEOUT_S  # no beat for a second, idle: no fault
-    r.cycle()
-    assert r.p.state == State.IDLE and not r.p.heartbeat_ok and not r.p.watchdog_tripped
-    r.beat()
-    r.cycle()
-    assert r.p.heartbeat_ok
-    r.start()
-    r.run_to(State.RUNNING)
-    r.now += I.WATCHDOG_TIMEOUT_S - 0.01  # just within the limit: still running
-    r.cycle()
-    assert r.p.state == State.RUNNING and r.p.heartbeat_ok
-    r.now += 0.02
-    r.cycle()
-    assert r.p.state == State.FAULT and r.p.fault == Fault.WATCHDOG and r.p.watchdog_tripped
-    assert r.events[-1] == RUN_ABORTED
-    st = r.p.status_block()
-    assert st.flags & StatusFlags.WATCHDOG_TRIPPED and not st.flags & StatusFlags.HEARTBEAT_OK
-
-
 def test_estop_is_a_level_that_faults_at_once_and_blocks_reset():
     r = Rig()
     r.start()
@@ -179,29 +100,6 @@ def test_the_estop_bit_of_the_command_word_counts_too():
     assert r.p.state == State.FAULT and r.p.fault == Fault.ESTOP
 
 
-def test_reset_clears_the_watchdog_flag_but_not_while_moving():
-    r = Rig()
-    r.start()
-    r.command(Command.RESET)
-    assert r.p.command_result == CommandResult.BAD_STATE and r.p.state == State.HOMING
-    r.now += 1.0
-    r.cycle()
-    assert r.p.watchdog_tripped
-    r.beat()
-    r.command(Command.RESET)
-    assert r.p.state == State.IDLE and not r.p.watchdog_tripped and r.p.fault == Fault.NONE
-
-
-def test_stop_ends_a_run_and_is_harmless_when_idle():
-    r = Rig()
-    r.command(Command.STOP)
-    assert r.p.command_result == CommandResult.OK and r.p.state == State.IDLE and r.events == []
-    r.start()
-    r.run_to(State.RUNNING)
-    r.command(Command.STOP)
-    assert r.p.state == State.IDLE and r.events == [RUN_STARTED, RUN_ABORTED]
-
-
 def test_a_command_is_executed_once_per_new_sequence_number():
     r = Rig()
     r.start()
@@ -220,34 +118,6 @@ def test_zero_or_several_command_bits_are_refused(bits):
     r = Rig()
     r.command(bits)
     assert r.p.command_result == CommandResult.BAD_COMMAND and r.p.state == State.IDLE
-
-
-def test_verify_publishes_the_checksums_after_the_table_is_summed():
-    r = Rig()
-    r.command(Command.VERIFY)
-    busy = 0
-    while r.p.command_ack != r.seq:
-        assert r.p.status_block().flags & StatusFlags.VERIFY_BUSY and r.p.busy
-        r.cycle()
-        busy += 1
-        assert busy < 10
-    assert r.p.command_result == CommandResult.OK and not r.p.busy
-    assert r.p.checksum1 == r.p.checksum2 == CS and r.p.checksum_length == N
-    assert busy == math.ceil(N / I.CHECKSUM_WORDS_PER_CYCLE)  # the VERIFY cycle + 3 more sum, the 4th publishes
-
-
-def test_verify_and_start_are_refused_while_verifying():
-    r = Rig()
-    r.command(Command.VERIFY)
-    verify_seq = r.seq
-    r.command(Command.START)
-    assert r.p.command_ack == r.seq and r.p.command_result == CommandResult.BAD_STATE
-    r.command(Command.VERIFY)
-    assert r.p.command_result == CommandResult.BAD_STATE
-    r.run_to(State.IDLE)
-    while r.p.busy:
-        r.cycle()
-    assert r.p.command_ack == verify_seq and r.p.command_result == CommandResult.OK
 
 
 def test_verify_is_refused_while_moving_and_for_a_bad_length():
@@ -283,52 +153,11 @@ def test_start_limits_are_inclusive():
     assert r.p.command_result == CommandResult.OK and r.p.state == State.HOMING
 
 
-def test_start_needs_a_heartbeat_seen_changing_recently():
-    r = Rig()
-    r.now += I.WATCHDOG_TIMEOUT_S + 0.01
-    r.command(Command.START)
-    assert r.p.command_result == CommandResult.NO_HEARTBEAT and r.p.state == State.IDLE
-
-
-def test_start_is_refused_in_fault_and_while_running_but_allowed_when_done():
-    r = Rig()
-    r.p.raise_fault(Fault.END_STOP)
-    r.command(Command.START)
-    assert r.p.command_result == CommandResult.BAD_STATE
-    r.command(Command.RESET)
-    r.start()
-    r.command(Command.START)
-    assert r.p.command_result == CommandResult.BAD_STATE and r.p.run_id == 1
-    r.run_to(State.DONE)
-    r.start()
-    assert r.p.run_id == 2
-
-
 def test_run_id_wraps_like_a_dint():
     r = Rig()
     r.p.run_id = 2**31 - 1
     r.start()
     assert r.p.run_id == -(2**31)
-
-
-def test_warm_restart_faults_a_moving_program_and_forgets_the_heartbeat():
-    r = Rig()
-    r.start()
-    r.run_to(State.RUNNING)
-    r.p.out1 = r.p.out2 = 9
-    r.seq = I.next_seq(r.seq)
-    r.ctrl.update(command=int(Command.STOP), command_seq=r.seq)  # written during STOP: not executed
-    events = r.p.startup(Control(**r.ctrl), r.now)
-    assert events == [RUN_ABORTED]
-    assert r.p.state == State.FAULT and r.p.fault == Fault.CPU_RESTART
-    assert (r.p.out1, r.p.out2) == (0, 0) and not r.p.heartbeat_ok
-    assert r.p.heartbeat_seen == r.ctrl["heartbeat"]
-    r.cycle()
-    assert r.p.command_ack != r.seq  # the STOP written during STOP mode was not executed
-    assert not r.p.heartbeat_ok  # the same heartbeat value is not a live heartbeat
-    r.beat()
-    r.cycle()
-    assert r.p.heartbeat_ok
 
 
 def test_warm_restart_when_idle_or_verifying_keeps_the_state():
@@ -338,21 +167,6 @@ def test_warm_restart_when_idle_or_verifying_keeps_the_state():
     assert r.p.startup(Control(**r.ctrl), r.now) == []
     assert r.p.state == State.IDLE and r.p.fault == Fault.NONE and not r.p.busy
     assert not r.p.status_block().flags & StatusFlags.VERIFY_BUSY
-
-
-def test_status_block_reports_the_program():
-    r = Rig()
-    r.start()
-    r.run_to(State.RUNNING)
-    r.cycle(out=123)
-    st = I.decode_status(I.encode_status(r.p.status_block()))
-    assert st.state == State.RUNNING and st.fault == Fault.NONE
-    assert (st.out1, st.out2) == (123, 123) and st.sample_index == r.p.sample_index == 2
-    assert st.run_id == 1 and st.run_samples == 20 and st.valve_mask == 3 and st.table_length == N
-    assert st.checksum1 == st.checksum2 == CS and st.checksum_length == N
-    assert st.command_ack == r.seq and st.command_result == CommandResult.OK
-    assert st.cycle_count == r.p.cycle_count and st.heartbeat_seen == r.ctrl["heartbeat"]
-    assert st.flags == StatusFlags.HEARTBEAT_OK and st.cpu_mode_word == int(I.CpuMode.RUN)
 
 
 def test_a_new_program_publishes_an_all_clear_status():
