@@ -223,8 +223,9 @@ START_REFUSALS = {
     CommandResult.BAD_TABLE_LENGTH: dict(table_length=0),
     CommandResult.BAD_RUN_SAMPLES: dict(run_samples=0),
     CommandResult.BAD_VALVE_MASK: dict(valve_mask=0),
-    # the program's clock is 10 s past the last heartbeat it saw
-    CommandResult.NO_HEARTBEAT: dict(clock_offset=10.0),
+    # the program's clock is 10 s past the last heartbeat it saw, at every START: the client asks
+    # again after a NO_HEARTBEAT refusal (a late beat on a busy host), within its bound, then raises
+    CommandResult.NO_HEARTBEAT: dict(clock_offset=10.0, times=1000),
     CommandResult.BAD_COMMAND: dict(command=int(Command.START | Command.STOP)),
     CommandResult.ESTOP_ACTIVE: dict(estop=1),
 }
@@ -248,7 +249,7 @@ def test_start_refused_by_the_plc_raises_and_plays_nothing(rig, result):
     assert cli._run_in_flight is None
     with pytest.raises(PlcStateError, match="no run in flight"):
         cli.wait_done(1.0)
-    st = wait_until(lambda: (s := cli.status()).command_ack == fired[0] and s, 2.0, what="START acknowledged")
+    st = wait_until(lambda: (s := cli.status()).command_ack == fired[-1] and s, 2.0, what="START acknowledged")
     assert st.command_result == result and st.run_id == run_id
     assert st.state in (State.IDLE, State.DONE, State.FAULT)
     cyc, u1, u2 = emu.output_trace(cycle)

@@ -110,28 +110,31 @@ def program_reports(emu: EmulatedPlc, **fields):
 
 
 @contextlib.contextmanager
-def program_receives(emu: EmulatedPlc, on: Command, /, *, before=None, clock_offset: float = 0.0, **fields):
+def program_receives(emu: EmulatedPlc, on: Command, /, *, before=None, clock_offset: float = 0.0, times: int = 1,
+                     **fields):
     """In the cycle that executes the next new ``on`` command, the program reads the control DB with
     ``fields`` (``Control`` names) replaced and its clock ``clock_offset`` s ahead; ``before(program)``
-    runs just before that cycle (e.g. a limit switch trips). Once only; later cycles are untouched."""
+    runs just before that cycle (e.g. a limit switch trips). For the first ``times`` such commands
+only (default once); later cycles are untouched."""
     prog = emu.program
     orig = prog.begin_cycle
     last_seq = Control.decode(bytes(emu._ctrl)).command_seq
     fired: list[int] = []
 
-    def cycle(ctrl: Control, now: float, tables):
+    def cycle(ctrl: Control, tick: int, tables, *rest):
         nonlocal last_seq
         new = ctrl.command_seq != last_seq
         last_seq = ctrl.command_seq
-        if new and not fired and ctrl.command & on:
+        if new and len(fired) < times and ctrl.command & on:
             fired.append(ctrl.command_seq)
             if before is not None:
                 before(prog)
             changes = dict(fields)
             if clock_offset:
                 changes.setdefault("heartbeat", prog.heartbeat_seen)  # no beat seen in this cycle either
-            return orig(dataclasses.replace(ctrl, **changes), now + clock_offset, tables)
-        return orig(ctrl, now, tables)
+            ahead = (int(tick) + round(clock_offset * 1000)) % 2**31  # TIME_TCK in ms, wrapping
+            return orig(dataclasses.replace(ctrl, **changes), ahead, tables, *rest)
+        return orig(ctrl, tick, tables, *rest)
 
     prog.begin_cycle = cycle  # type: ignore[method-assign]
     try:
