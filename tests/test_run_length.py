@@ -91,13 +91,16 @@ def test_service_sweeps_odd_frequencies_to_done(tmp_path):
         r = st.post("/api/sweeps", {"frequencies_hz": ODD_FREQUENCIES, "commands_pct": [60], "periods": 8,
                                     "label": "odd frequencies"})
         assert r.status_code == 202, r.text
-        s = st.wait_state(r.json()["id"], {"done", "failed", "aborted"}, timeout=180)
+        sid = r.json()["id"]
+        s = st.wait_state(sid, {"done", "failed", "aborted"}, timeout=180)
+        # the curves are in the point resource (the sweep resource is lean: figures only)
+        curves = [st.http.get(f"/api/sweeps/{sid}/points/{i}").json() for i in range(len(s["points"]))]
     assert s["state"] == "done", s["reason"]
     assert [p["frequency_hz"] for p in s["points"]] == ODD_FREQUENCIES
     failed = [(p["frequency_hz"], p["reason"]) for p in s["points"] if p["state"] != "done"]
     assert not failed, failed
     assert s["progress"]["failed"] == 0 and s["progress"]["done"] == len(ODD_FREQUENCIES)
-    for p in s["points"]:
+    for p, detail in zip(s["points"], curves):
         meas, sim = p["measured"], p["simulated"]
         for key in ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain"):
             assert math.isfinite(meas[key]) and math.isfinite(sim[key]), (p["frequency_hz"], key)
@@ -106,4 +109,4 @@ def test_service_sweeps_odd_frequencies_to_done(tmp_path):
         assert meas["amp_dual_mm"] == pytest.approx(sim["amp_dual_mm"], rel=2e-3), p["frequency_hz"]
         assert meas["amp_single_mm"] == pytest.approx(sim["amp_single_mm"], rel=2e-3), p["frequency_hz"]
         assert abs(meas["peak_bias_gain"] - sim["peak_bias_gain"]) < 0.01, p["frequency_hz"]
-        assert len(meas["bias_gain"]) == 400
+        assert len(detail["measured"]["bias_gain"]) == 400 and len(detail["simulated"]["bias_gain"]) == 400
