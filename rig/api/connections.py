@@ -14,8 +14,9 @@ e-stop timed out (issue 15). Here:
   e-stop's included, always gets in; connections busy with a request are never closed for it.
   Only if every connection is busy is the newcomer closed;
 - the cap stays below the process's open-file limit, less a reserve for the store, the PLC
-  link and a burst of accepts (asyncio accepts up to the listen backlog at once), so
-  ``accept()`` never meets EMFILE; the soft limit is raised to the hard one at start.
+  link and two bursts of accepts (asyncio accepts up to the listen backlog at once, and evicted
+  connections close a loop turn later), so ``accept()`` never meets EMFILE; the backlog itself
+  shrinks under a small limit; the soft limit is raised to the hard one at start.
 
 uvicorn's own ``limit_concurrency`` is not used: it answers *every* request, the e-stop's
 included, with 503 once the open connections reach it, which is what an attacker wants.
@@ -58,9 +59,18 @@ def raise_open_file_limit(target: int = NOFILE_TARGET) -> int:
     return soft
 
 
+def listen_backlog(nofile_soft: int) -> int:
+    """The listen backlog: BACKLOG, smaller under a small open-file limit (a quarter of what the reserve leaves)."""
+    return max(16, min(BACKLOG, (nofile_soft - FD_RESERVE) // 4))
+
+
 def connection_cap(wanted: int, nofile_soft: int) -> int:
-    """The connection cap in force: ``wanted``, but never so many that accepting a burst runs out of descriptors."""
-    room = nofile_soft - FD_RESERVE - BACKLOG
+    """The connection cap in force: ``wanted``, but never so many that accepting runs out of descriptors.
+
+    Room is kept for two bursts of accepts: asyncio accepts up to the backlog at once, and the
+    connections evicted for them close only on a later turn of the event loop, while the next
+    burst may already be accepted (a flood at ``ulimit -n 256`` met EMFILE with room for one)."""
+    room = nofile_soft - FD_RESERVE - 2 * listen_backlog(nofile_soft)
     if room < wanted:
         log.warning("open-file limit %d allows only %d HTTP connections (asked for %d); raise `ulimit -n`",
                     nofile_soft, max(room, 8), wanted)
@@ -152,7 +162,7 @@ def server_config(app, host: str, port: int, service_settings, **kwargs):
     limits = ConnectionLimits(connection_cap(s.max_connections, soft), s.header_timeout_s, s.keep_alive_timeout_s)
     protocol = guarded_protocol(limits)
     config = uvicorn.Config(
-        app, host=host, port=port, http=protocol, backlog=BACKLOG,
+        app, host=host, port=port, http=protocol, backlog=listen_backlog(soft),
         timeout_keep_alive=max(1, round(s.keep_alive_timeout_s)),
         h11_max_incomplete_event_size=s.max_header_bytes,
         **{"log_level": "warning", "access_log": False, **kwargs},
