@@ -54,7 +54,7 @@ def test_a_healthy_rig_passes_every_stage_with_its_figures(tmp_path):
     ("db101_missing", "program", "DB101 (waveform DB) is missing"),
     ("db100_wrong_size", "program", "DB100 (control DB) is longer than the 32 bytes"),
     ("other_version", "program", "program version 3"),
-    ("dead_heartbeat", "watchdog", "does not see the host's heartbeat"),
+    ("dead_heartbeat", "watchdog", "has not seen the host's heartbeat"),
     ("valve2_inverted", "valves", "valve 2 is inverted"),
     ("sensor_inverted", "valves", "accelerometer is inverted"),
     ("sensor_misscaled", "valves", "sensitivity is 1.5 times"),
