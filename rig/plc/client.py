@@ -565,8 +565,14 @@ class PlcClient:
         params = bytearray(struct.pack(">hhiI", mask, length, int(n_samples), checksum))
         self._io(self._main, "run parameters write", lambda c: c.db_write(I.DB_CONTROL, I.CTL_VALVE_MASK, params))
         deadline = time.monotonic() + self.start_heartbeat_wait_s
+        refused: PlcCommandRejected | None = None
         while True:
-            self._wait_heartbeat_seen(st, deadline)
+            try:
+                self._wait_heartbeat_seen(st, deadline)
+            except PlcStateError:
+                if refused is not None:  # the bound ran out after the PLC refused: its word is the answer
+                    raise refused from None
+                raise
             try:
                 st = self._command(Command.START)
                 break
@@ -576,6 +582,7 @@ class PlcClient:
                 # ask again, within the same bound.
                 if err.result != CommandResult.NO_HEARTBEAT or time.monotonic() >= deadline:
                     raise
+                refused = err
                 st = self.status()
         self._run_in_flight = st.run_id
         return st.run_id
