@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from rig.model import load_params
-from rig.plc.commission import Commissioning
+from rig.plc import interface as I
+from rig.plc.commission import CommissionLimits, Commissioning
 from rig.plc.commission_cli import parse_address
 from rig.errors import ConfigError
 from rig.sim.emulator import EmulatedPlc
@@ -19,11 +20,17 @@ from rig.sim.wiring import FAULTS, Wiring
 
 pytestmark = pytest.mark.timeout(180)
 
+# The stages' logic is under test here, not this machine's scheduling: a busy CI box once took 320 ms to
+# show an e-stop. The rig's own limits are the defaults of CommissionLimits; the latency figures are
+# measured by `python -m bench` and the limit checks themselves by the tests at the end of this file.
+HARNESS_LIMITS = CommissionLimits(estop_write_s=5.0, estop_seen_s=5.0, estop_wait_s=5.0,
+                                  watchdog_window_s=(0.0, I.WATCHDOG_TIMEOUT_S + 5.0), watchdog_wait_s=8.0)
 
-def commission(tmp_path, wiring=None, effects=None, params=None, confirm=lambda prompt: True):
+
+def commission(tmp_path, wiring=None, effects=None, params=None, confirm=lambda prompt: True, limits=HARNESS_LIMITS):
     wiring = wiring if wiring is not None else Wiring()
     with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=wiring, effects=effects or {}) as emu:
-        report = Commissioning("127.0.0.1", emu.port, export_dir=tmp_path, confirm=confirm,
+        report = Commissioning("127.0.0.1", emu.port, export_dir=tmp_path, confirm=confirm, limits=limits,
                                params=params if params is not None else load_params(overrides=effects or {})).run()
         st = emu.status() if wiring.db_sizes == {} else None
         return report, emu.outputs, st
@@ -38,7 +45,8 @@ def test_a_healthy_rig_passes_every_stage_with_its_figures(tmp_path):
     assert fig["program"]["program_version"] == 2 and fig["program"]["magic"] == "0x45484553"
     lo, hi = fig["watchdog"]["window_s"]
     assert lo <= fig["watchdog"]["trip_after_heartbeat_stop_s"] <= hi and fig["watchdog"]["outputs_after"] == [0, 0]
-    assert fig["estop"]["presses"] == 20 and fig["estop"]["write_ms"]["max"] < 50
+    assert fig["estop"]["presses"] == 20 and fig["estop"]["limits_ms"] == {"write": 5000.0, "seen": 5000.0}
+    assert 0 < fig["estop"]["write_ms"]["min"] <= fig["estop"]["write_ms"]["max"]
     for valve in ("valve 1 (channel 0)", "valve 2 (channel 1)"):
         assert fig["valves"]["gain_vs_model"][valve] == pytest.approx(1.0, abs=0.02)  # the emulator is the model
         assert abs(fig["valves"]["phase_vs_model_deg"][valve]) < 2.0
@@ -108,3 +116,29 @@ def test_rig_commission_command(tmp_path):
     assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
     with pytest.raises(ConfigError):
         parse_address("h:99999")
+
+
+def test_the_rig_limits_are_the_defaults():
+    lim = CommissionLimits()
+    assert (lim.estop_write_s, lim.estop_seen_s) == (0.050, 0.100)
+    lo, hi = lim.watchdog_window_s
+    assert lo < I.WATCHDOG_TIMEOUT_S < hi < I.WATCHDOG_TIMEOUT_S + 0.5
+    with pytest.raises(ValueError, match="watchdog window ordered"):
+        CommissionLimits(watchdog_window_s=(1.0, 0.5))
+
+
+def test_an_e_stop_slower_than_its_limit_fails_the_stage_and_says_by_how_much(tmp_path):
+    # no wall-clock race: a limit no e-stop can meet (1 ns) must fail, with the figure in the reason
+    tight = CommissionLimits(estop_write_s=5.0, estop_seen_s=1e-9, watchdog_window_s=HARNESS_LIMITS.watchdog_window_s,
+                             watchdog_wait_s=8.0, estop_wait_s=5.0)
+    report, outputs, _ = commission(tmp_path, limits=tight)
+    assert report.failure is not None and report.failure.name == "estop"
+    assert "to show in the status (limit 1e-06 ms)" in report.failure.reason and outputs == (0, 0)
+
+
+def test_a_watchdog_outside_its_window_fails_the_stage(tmp_path):
+    early = CommissionLimits(estop_write_s=5.0, estop_seen_s=5.0, estop_wait_s=5.0,
+                             watchdog_window_s=(I.WATCHDOG_TIMEOUT_S + 10.0, I.WATCHDOG_TIMEOUT_S + 11.0), watchdog_wait_s=8.0)
+    report, outputs, _ = commission(tmp_path, limits=early)
+    assert report.failure is not None and report.failure.name == "watchdog"
+    assert "outside" in report.failure.reason and outputs == (0, 0)

@@ -49,6 +49,26 @@ ESTOP_SEEN_LIMIT_S = 0.100
 WATCHDOG_WINDOW_S = (I.WATCHDOG_TIMEOUT_S - I.HEARTBEAT_PERIOD_S - 0.1,  # the last beat is up to ~100 ms before the stop
                      I.WATCHDOG_TIMEOUT_S + I.HEARTBEAT_PERIOD_S + I.TICK_RESOLUTION_MS * 1e-3 + 0.2)
 
+
+
+@dataclass(frozen=True)
+class CommissionLimits:
+    """The real-time limits the commissioning checks. The defaults are the rig's; a test harness on a
+    shared machine passes its own (wall-clock latency of a busy CI box says nothing about the rig)."""
+
+    estop_write_s: float = ESTOP_WRITE_LIMIT_S
+    estop_seen_s: float = ESTOP_SEEN_LIMIT_S
+    estop_wait_s: float = 1.0  # how long to wait for an e-stop to show before calling it missing
+    watchdog_window_s: tuple[float, float] = WATCHDOG_WINDOW_S
+    watchdog_wait_s: float = 2.0  # how long to wait for the watchdog to trip before calling it dead
+
+    def __post_init__(self) -> None:
+        lo, hi = self.watchdog_window_s
+        if not (0 < self.estop_write_s and 0 < self.estop_seen_s and 0 < self.estop_wait_s and 0 <= lo <= hi
+                and 0 < self.watchdog_wait_s):
+            raise ValueError(f"commissioning limits must be positive and the watchdog window ordered: {self}")
+
+
 MOVES = {"watchdog", "valves", "homing"}
 TITLES = {
     "connection": "Connection: rack/slot, PDU, CPU identity, RUN mode",
@@ -128,7 +148,9 @@ def _wrap_deg(d: float) -> float:
 class Commissioning:
     def __init__(self, host: str, port: int = I.DEFAULT_PORT, *, rack: int = I.RACK, slot: int = I.SLOT,
                  export_dir: str | Path | None = None, confirm: Callable[[str], bool] = lambda prompt: False,
-                 params: RigParams | None = None, export_timeout_s: float = 30.0, log: Callable[[str], None] = lambda s: None):
+                 params: RigParams | None = None, export_timeout_s: float = 30.0, log: Callable[[str], None] = lambda s: None,
+                 limits: CommissionLimits = CommissionLimits()):
+        self.limits = limits
         self.host, self.port, self.rack, self.slot = host, int(port), int(rack), int(slot)
         self.export_dir = Path(export_dir) if export_dir is not None else None
         self.confirm = confirm
@@ -246,30 +268,32 @@ class Commissioning:
             raise StageFailed(f"the zero-table run did not start: state {st.state.name}, fault {_fault(st)}")
         cli.stop_heartbeat()
         t0 = time.monotonic()
-        st = self._wait(cli, lambda s: s.state != State.RUNNING, 2.0, "the watchdog to trip", soft=True)
+        lim = self.limits
+        st = self._wait(cli, lambda s: s.state != State.RUNNING, lim.watchdog_wait_s, "the watchdog to trip", soft=True)
         trip = time.monotonic() - t0
         cli.resume_heartbeat()
         r.figures["trip_after_heartbeat_stop_s"] = round(trip, 3)
-        r.figures["window_s"] = [round(w, 3) for w in WATCHDOG_WINDOW_S]
+        r.figures["window_s"] = [round(w, 3) for w in lim.watchdog_window_s]
         if st is None or st.state != State.FAULT or st.fault != Fault.WATCHDOG:
-            raise StageFailed("the PLC did not trip its watchdog within 2 s of the heartbeat stopping")
+            raise StageFailed(f"the PLC did not trip its watchdog within {lim.watchdog_wait_s:g} s of the heartbeat stopping")
         r.figures["outputs_after"] = [st.out1, st.out2]
         if not st.outputs_zero:
             raise StageFailed(f"outputs {st.out1}, {st.out2} counts after the watchdog trip; they must be 0")
-        if not WATCHDOG_WINDOW_S[0] <= trip <= WATCHDOG_WINDOW_S[1]:
+        if not lim.watchdog_window_s[0] <= trip <= lim.watchdog_window_s[1]:
             raise StageFailed(f"the watchdog tripped {trip:.3f} s after the heartbeat stopped, outside "
-                              f"{WATCHDOG_WINDOW_S[0]:.2f}..{WATCHDOG_WINDOW_S[1]:.2f} s")
+                              f"{lim.watchdog_window_s[0]:.2f}..{lim.watchdog_window_s[1]:.2f} s")
         cli.reset()
 
     # ------------------------------------------------------------------ 4. e-stop
     def _stage_estop(self, r: StageResult) -> None:
         cli = self._connected_client()
+        lim = self.limits
         writes, seen = [], []
         for _ in range(ESTOP_PRESSES):
             t0 = time.perf_counter()
             cli.estop()
             t1 = time.perf_counter()
-            st = self._wait(cli, lambda s: s.estop_active and s.state == State.FAULT and s.outputs_zero, 1.0,
+            st = self._wait(cli, lambda s: s.estop_active and s.state == State.FAULT and s.outputs_zero, lim.estop_wait_s,
                             "the e-stop to be seen", poll=0.0005)
             seen.append(time.perf_counter() - t0)
             writes.append(t1 - t0)
@@ -279,13 +303,13 @@ class Commissioning:
         r.figures.update({
             "presses": len(writes),
             "write_ms": _stats(writes), "outputs_zero_seen_ms": _stats(seen),
-            "limits_ms": {"write": ESTOP_WRITE_LIMIT_S * 1e3, "seen": ESTOP_SEEN_LIMIT_S * 1e3},
+            "limits_ms": {"write": lim.estop_write_s * 1e3, "seen": lim.estop_seen_s * 1e3},
         })
-        if max(writes) > ESTOP_WRITE_LIMIT_S:
-            raise StageFailed(f"an e-stop write took {max(writes) * 1e3:.1f} ms (limit {ESTOP_WRITE_LIMIT_S * 1e3:g} ms)")
-        if max(seen) > ESTOP_SEEN_LIMIT_S:
+        if max(writes) > lim.estop_write_s:
+            raise StageFailed(f"an e-stop write took {max(writes) * 1e3:.1f} ms (limit {lim.estop_write_s * 1e3:g} ms)")
+        if max(seen) > lim.estop_seen_s:
             raise StageFailed(f"an e-stop took {max(seen) * 1e3:.1f} ms to show in the status (limit "
-                              f"{ESTOP_SEEN_LIMIT_S * 1e3:g} ms)")
+                              f"{lim.estop_seen_s * 1e3:g} ms)")
 
     # ------------------------------------------------------------------ 5. each valve alone
     def _stage_valves(self, r: StageResult) -> None:
