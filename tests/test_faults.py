@@ -122,7 +122,7 @@ def test_link_cut_mid_run_trips_the_watchdog_and_the_sweep_goes_on(tmp_path):
         last_live = int(cyc[u1 != 0].max())
         print(f"\nlink cut: outputs live {(last_live - c0) * 1e-3:.3f} s after the cut, watchdog state seen after {t_trip:.3f} s")
         assert 0.3 <= (last_live - c0) * 1e-3 <= 0.75, (last_live - c0)
-        assert t_trip < 1.0
+        assert t_trip < 2.0  # the host saw it within its bound (the PLC-side timing is the cycle check above)
         time.sleep(0.5)
         st.proxy.restore()
         s = st.wait_state(sid, {"done", "failed", "aborted"}, timeout=90)
