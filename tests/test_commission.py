@@ -114,8 +114,9 @@ def test_rig_commission_command(tmp_path):
     assert (tmp_path / "rec.html").exists() and json.loads((tmp_path / "rec.json").read_text()) == data
     bad = subprocess.run([str(rig), "commission", "--plc", "host:notaport"], capture_output=True, text=True)
     assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
-    with pytest.raises(ConfigError):
-        parse_address("h:99999")
+    for bad in ("h:99999", "h:8\u00b2", "h:\u0661\u0660\u0662", "h:" + "1" * 5000):  # unicode digits are not a port
+        with pytest.raises(ConfigError, match="HOST:PORT"):
+            parse_address(bad)
 
 
 def test_the_rig_limits_are_the_defaults():

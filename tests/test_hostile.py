@@ -268,6 +268,14 @@ def test_a_foreign_origin_cannot_estop(stack):
         assert not estop_active(stack), origin
 
 
+def test_an_origin_with_unicode_digits_in_its_port_is_foreign_not_a_crash():
+    from rig.api.origins import host_port
+
+    assert host_port("127.0.0.1:8080", 80) == "127.0.0.1:8080"
+    for netloc in ("127.0.0.1:\u00b2", "127.0.0.1:8\u00b9", "127.0.0.1:\u0668\u0660", "127.0.0.1:" + "9" * 5000):
+        assert host_port(netloc, 8080) is None, netloc  # '²' passes str.isdigit and then breaks int()
+
+
 def test_the_dashboards_own_origin_can_estop(stack):
     port = stack.settings.service.port
     for origin in (f"http://127.0.0.1:{port}", f"http://localhost:{port}"):

@@ -147,6 +147,9 @@ MANIFEST_ERRORS = [
     ("file,frequency_hz,command_pct,valves\n../a.txt,5,20,single\n", 2, "plain name"),
     ("file,frequency_hz,command_pct,valves,periods\na.txt,5,20,single,4\n", 2, "settling"),
     ("file,frequency_hz,command_pct,valves,periods\na.txt,5,20,single,8.5\n", 2, "not a whole number"),
+    ("file,frequency_hz,command_pct,valves,periods\na.txt,5,20,single,1\u00b2\n", 2, "not a whole number"),  # '²' passes isdigit
+    ("file,frequency_hz,command_pct,valves,periods\na.txt,5,20,single,\u0664\u0665\n", 2, "not a whole number"),  # Arabic-Indic 45
+    ("file,frequency_hz,command_pct,valves,periods\na.txt,5,20,single," + "9" * 5000 + "\n", 2, "not a whole number"),
     ("file,frequency_hz,command_pct,valves\na.txt,5,20,single\na.txt,5,20,dual\n", 3, "listed twice"),
     ("file,frequency_hz,command_pct,valves\na.txt,5,20,single\nb.txt,5,20,single\n", 3, "second single run"),
 ]

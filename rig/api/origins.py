@@ -25,7 +25,7 @@ def host_port(netloc: str, default_port: int) -> str | None:
         host, _, port = netloc.partition(":") if netloc.count(":") == 1 else (netloc, "", "")
         if ":" in host:
             return None
-    if not host or (port and not (port.isdigit() and len(port) <= 5 and 0 < int(port) < 65536)):
+    if not host or (port and not (port.isascii() and port.isdigit() and len(port) <= 5 and 0 < int(port) < 65536)):
         return None
     return f"{host}:{int(port) if port else default_port}"
 

@@ -13,7 +13,7 @@ def parse_address(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep:
         return text, I.DEFAULT_PORT
-    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+    if not host or not (port.isascii() and port.isdigit() and len(port) <= 5) or not 1 <= int(port) <= 65535:
         raise ConfigError(f"--plc {text!r} must be HOST or HOST:PORT with a port 1..65535")
     return host, int(port)
 

@@ -156,7 +156,7 @@ def parse_manifest(text: str, source: str = MANIFEST) -> list[SweepRun]:
         periods = DEFAULT_PERIODS
         if "periods" in cell and cell["periods"] != "":
             p = cell["periods"]
-            if not p.isdigit():
+            if not (p.isascii() and p.isdigit() and len(p) <= 9):  # "²" is a digit to isdigit, not to int
                 raise fail(n, f"periods {p!r} is not a whole number")
             periods = int(p)
             if periods <= SETTLING_PERIODS:
