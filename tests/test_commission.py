@@ -16,6 +16,8 @@ from rig.plc.commission import CommissionLimits, Commissioning
 from rig.plc.commission_cli import parse_address
 from rig.errors import ConfigError
 from rig.sim.emulator import EmulatedPlc
+from rig.store import NotFoundError, Store
+from rig.store.commissioning import get_commissioning, latest_commissioning, list_commissioning, record_commissioning
 from rig.sim.wiring import FAULTS, Wiring
 
 pytestmark = pytest.mark.timeout(180)
@@ -107,11 +109,16 @@ def test_rig_commission_command(tmp_path):
     rig = Path(sys.executable).with_name("rig")
     with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=FAULTS["other_version"]) as emu:
         out = subprocess.run([str(rig), "commission", "--plc", f"127.0.0.1:{emu.port}", "--json", "--yes",
-                              "--report", str(tmp_path / "rec.html")], capture_output=True, text=True, timeout=120)
+                              "--report", str(tmp_path / "rec.html"), "--database", str(tmp_path / "rig.db")],
+                             capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and "Traceback" not in out.stderr
     data = json.loads(out.stdout)
     assert data["passed"] is False and "version 3" in data["stages"][1]["reason"]
     assert (tmp_path / "rec.html").exists() and json.loads((tmp_path / "rec.json").read_text()) == data
+    with Store(tmp_path / "rig.db", readonly=True) as store:  # a failed commissioning is a record too
+        (rec,) = list_commissioning(store)
+        assert rec["passed"] is False and rec["failed_stage"] == "program" and rec["model_version"] == 0
+        assert get_commissioning(store, rec["id"])["report"] == data
     bad = subprocess.run([str(rig), "commission", "--plc", "host:notaport"], capture_output=True, text=True)
     assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
     for bad in ("h:99999", "h:8\u00b2", "h:\u0661\u0660\u0662", "h:" + "1" * 5000):  # unicode digits are not a port
@@ -143,3 +150,23 @@ def test_a_watchdog_outside_its_window_fails_the_stage(tmp_path):
     report, outputs, _ = commission(tmp_path, limits=early)
     assert report.failure is not None and report.failure.name == "watchdog"
     assert "outside" in report.failure.reason and outputs == (0, 0)
+
+
+def test_a_commissioning_record_is_what_later_sweeps_refer_to(tmp_path):
+    report, _, _ = commission(tmp_path)
+    with Store(tmp_path / "rig.db") as store:
+        assert latest_commissioning(store)["id"] is None
+        first = record_commissioning(store, json.loads(report.to_json()), "test")
+        failed = dict(json.loads(report.to_json()), passed=False)
+        failed["stages"] = [dict(s, passed=False) if s["name"] == "estop" else s for s in failed["stages"]]
+        second = record_commissioning(store, failed, "test")
+        ref = latest_commissioning(store)
+        assert (ref["id"], ref["passed"], ref["failed_stage"], ref["model_version"]) == (second, False, "estop", 0)
+        assert get_commissioning(store, first)["report"]["passed"] is True
+        with pytest.raises(NotFoundError, match="no commissioning record 99"):
+            get_commissioning(store, 99)
+        with pytest.raises(ValueError, match="needs 'stages'"):
+            record_commissioning(store, {"plc": "x", "started": "t", "passed": True}, "test")
+        with pytest.raises(ValueError, match="model version"):
+            record_commissioning(store, json.loads(report.to_json()), "test", model_version=-1)
+        assert [r["id"] for r in list_commissioning(store)] == [second, first]

@@ -57,6 +57,8 @@ def test_sweep_runs_to_done_with_measured_and_simulated(finished):
         assert abs(p["measured"]["peak_bias_gain"] - p["simulated"]["peak_bias_gain"]) < 0.01
         assert p["measured"]["amp_dual_mm"] == pytest.approx(p["simulated"]["amp_dual_mm"], rel=2e-3)
     assert s["plc_identity"]["pdu"] == 240 and s["software_version"]
+    # this stack's store holds no commissioning record: the sweep says so rather than implying a checked rig
+    assert s["plc_identity"]["commissioning"]["id"] is None and "rig commission" in s["plc_identity"]["commissioning"]["note"]
 
 
 def test_store_holds_raw_samples_and_events(stack, finished):

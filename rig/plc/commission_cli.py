@@ -28,6 +28,10 @@ def register(sub) -> None:
     p.add_argument("--yes", action="store_true", help="do not ask before the stages that move the piston")
     p.add_argument("--report", metavar="FILE.html", help="write the report as HTML here (and FILE.json beside it)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of a summary")
+    p.add_argument("--database", metavar="FILE.db",
+                   help="store the report as the rig's commissioning record here (default: the service's store, "
+                        "[service] database of the config)")
+    p.add_argument("--no-record", action="store_true", help="do not store the report as a commissioning record")
     p.set_defaults(func=run)
 
 
@@ -48,6 +52,7 @@ def run(args) -> int:
     com = Commissioning(host, port, rack=args.rack, slot=args.slot, export_dir=args.export_dir, confirm=confirm,
                         params=load_params(args.config), log=progress)
     report = com.run()
+    record = None if args.no_record else _record(report, args)
     if args.report:
         out = Path(args.report)
         out.write_text(report.to_html(), encoding="utf-8")
@@ -61,4 +66,20 @@ def run(args) -> int:
             for note in s.notes:
                 print(f"      note: {note}")
         print("commissioning passed" if report.passed else "commissioning FAILED; the outputs are at 0")
+        if record is not None:
+            print(f"stored as commissioning record {record[0]} in {record[1]}")
     return 0 if report.passed else 1
+
+
+def _record(report, args) -> tuple[int, str]:
+    """Store the report (pass or fail) as the rig's commissioning record; later sweeps refer to it."""
+    import json
+
+    from rig import __version__
+    from rig.settings import load_settings
+    from rig.store import Store
+    from rig.store.commissioning import record_commissioning
+
+    database = args.database or load_settings(args.config).service.database
+    with Store(database) as store:
+        return record_commissioning(store, json.loads(report.to_json()), __version__, model_version=0), str(database)

@@ -142,7 +142,23 @@ ALTER TABLE runs ADD COLUMN periods INTEGER NOT NULL DEFAULT 8 CHECK (periods > 
 CREATE INDEX events_by_sweep ON events (sweep_id, id);
 """
 
-MIGRATIONS: list[str] = [_V1, _V2]
+# v3: the rig's commissioning records (`rig commission`, docs/commissioning.md): every report, pass or
+# fail, with the model version it compared the valves against (0 = the baseline config).
+_V3 = """
+CREATE TABLE commissioning (
+    id               INTEGER PRIMARY KEY,
+    plc              TEXT NOT NULL,
+    started_at       TEXT NOT NULL,
+    passed           INTEGER NOT NULL CHECK (passed IN (0, 1)),
+    failed_stage     TEXT,
+    model_version    INTEGER NOT NULL DEFAULT 0 CHECK (model_version >= 0),
+    software_version TEXT NOT NULL,
+    report_json      TEXT NOT NULL,
+    created_at       TEXT NOT NULL
+);
+"""
+
+MIGRATIONS: list[str] = [_V1, _V2, _V3]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from rig.plc.client import PlcClient
-from rig.plc.errors import PlcConnectionError, PlcError, PlcStopMode
+from rig.plc.errors import PlcConnectionError, PlcError, PlcStopMode, PlcTimeout
 from rig.plc.interface import CpuMode, State
 from rig.settings import PlcSettings
 from rig.sweep.driver import VALVE_MASK
@@ -87,15 +87,17 @@ class PlcDriver:
             while True:
                 try:
                     if self.client.cpu_mode() == CpuMode.RUN:
+                        self.client.reset()
                         break
                     why = "the PLC CPU is in STOP mode"
-                except PlcConnectionError as err:  # the link broke again: wait for the supervisor
+                except (PlcConnectionError, PlcTimeout) as err:
+                    # the link broke again or one answer was late (the reset included): the client
+                    # reconnects in the background, and the deadline is the only limit
                     why = str(err)
                     self.client.wait_connected(max(deadline - time.monotonic(), 0.0))
                 if time.monotonic() > deadline:
                     raise PlcStopMode(f"the rig did not come back within {timeout_s:g} s: {why}")
                 time.sleep(0.05)
-            self.client.reset()
         except PlcError as err:
             self.last_error = f"recover: {err}"
             raise
