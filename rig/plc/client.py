@@ -372,12 +372,22 @@ class PlcClient:
                 delay = min(delay * 2, self.reconnect_max)
                 continue
             self.reconnects += 1
-            self._up = True
-            log.info("reconnected to the PLC at %s:%s", self.host, self.port)
             if self._run_in_flight is not None or self._doubt:
-                what = f"run {self._run_in_flight} was in flight" if self._run_in_flight is not None else "an e-stop was pending"
-                if self.outputs_zero(f"reconnected while {what}"):
-                    self._run_in_flight = None
+                # The pending e-stop goes out before any command sees the link up: a reset() waiting
+                # for the reconnect (a sweep recovering from a failed point) must come after it, or
+                # the late e-stop would land on the freshly reset PLC and refuse the next run.
+                held = self._cmd_lock.acquire(timeout=self.command_timeout + 1.0)  # never wait forever to e-stop
+                try:
+                    self._up = True
+                    what = f"run {self._run_in_flight} was in flight" if self._run_in_flight is not None else "an e-stop was pending"
+                    if self.outputs_zero(f"reconnected while {what}"):
+                        self._run_in_flight = None
+                finally:
+                    if held:
+                        self._cmd_lock.release()
+            else:
+                self._up = True
+            log.info("reconnected to the PLC at %s:%s", self.host, self.port)
             next_beat = time.monotonic()
 
     def _beat(self) -> None:
