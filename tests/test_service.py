@@ -240,14 +240,14 @@ def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
     try:
         sid = httpx.post(f"{url}/api/sweeps", json={"frequencies_hz": [50, 40, 30, 20, 10], "commands_pct": [60]},
                          headers=auth, timeout=10).json()["id"]
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # a bound for a busy machine, not a speed (two points take ~10 s)
         while time.monotonic() < deadline:
             s = httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()
-            if sum(p["state"] == "done" for p in s["points"]) >= 2:
+            if sum(p["state"] == "done" for p in s["points"]) >= 2 or s["state"] in ("done", "failed", "aborted"):
                 break
             time.sleep(0.05)
         before = {p["index"]: p for p in s["points"] if p["state"] == "done"}
-        assert len(before) >= 2
+        assert len(before) >= 2 and s["state"] == "running", (s["state"], s.get("reason"), [p["state"] for p in s["points"]])
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         # The heartbeat stopped with the process: the PLC's watchdog zeroes the outputs.
