@@ -21,12 +21,12 @@ from rig import __version__
 from rig.api.auth import TokenGuard
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.guards import install_guards
+from rig.api.models import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError, PlcTimeout
 from rig.store import StoreError
 from rig.store.errors import NotFoundError
 from rig.sweep.events import event_catalogue, sse_control
-from rig.sweep.request import SweepRequest
 from rig.sweep.service import NotFound, PathOutsideRoot, RigService, etag_of
 from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
@@ -109,8 +109,9 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return service.health()
 
     @app.post("/api/sweeps", status_code=202, dependencies=[auth], response_model=Started)
-    def start_sweep(req: SweepRequest) -> dict:
-        return {"id": service.start_sweep(req)}
+    def start_sweep(req: StartRequest) -> dict:
+        request, confirms = resolve_start(service, req)  # "confirms": a model version (issue 12)
+        return {"id": service.start_sweep(request, confirms=confirms)}
 
     @app.get("/api/sweeps", response_model=list[SweepListItem])
     def list_sweeps(request: Request) -> Response:
@@ -124,7 +125,10 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         return _conditional(request, body, etag)
 
     @app.get("/api/sweeps/{sweep_id}/points/{index}", response_model=PointDetail)
-    def get_point(request: Request, sweep_id: SweepId, index: PointIndex) -> Response:
+    def get_point(request: Request, sweep_id: SweepId, index: PointIndex,
+                  model: Annotated[int | None, Query(ge=0, le=2**62, description="re-simulate against this model version")] = None) -> Response:
+        if model is not None:  # issue 12: the stored INT tables run again through another version
+            return _resimulated(request, service, sweep_id, index, model)
         body, etag = service.point_json(sweep_id, index)
         return _conditional(request, body, etag)
 
@@ -184,6 +188,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         future = await anyio.to_thread.run_sync(service.begin_diagnosis, sweep_id)
         return await asyncio.wrap_future(future)
 
+    app.include_router(model_router(auth))  # /api/models (issue 12)
+
     @app.post("/api/token/rotate", dependencies=[auth])
     def rotate(req: RotateRequest) -> dict:
         return {"token": guard.rotate(req.token), "expires_in_s": guard.expires_in_s()}
@@ -228,6 +234,13 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     mount_dashboard(app)
     mount_docs(app)
     return app
+
+
+def _resimulated(request: Request, service: RigService, sweep_id: int, index: int, model: int) -> Response:
+    from rig.sweep.confirmation import resimulated_point
+
+    body = pydantic_core.to_json(resimulated_point(service, sweep_id, index, model))
+    return _conditional(request, body, etag_of(body))
 
 
 def _sse(ev) -> str:

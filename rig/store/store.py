@@ -324,9 +324,11 @@ class Store:
     # ------------------------------------------------------------ sweeps
 
     def create_sweep(
-        self, label: str, request: dict, config: dict, software_version: str, plc_identity: dict
+        self, label: str, request: dict, config: dict, software_version: str, plc_identity: dict,
+        *, model_id: int | None = None, confirms_model_id: int | None = None,
     ) -> int:
-        """A new sweep in state ``queued``, with JSON snapshots of request, config and PLC identity."""
+        """A new sweep in state ``queued``, with JSON snapshots of request, config and PLC identity,
+        and the model version its live simulation runs (and the one it confirms; rig.store.models)."""
         row = (
             str(label),
             _dumps(request, "request"),
@@ -335,7 +337,11 @@ class Store:
             _dumps(plc_identity, "PLC identity"),
         )
         with self._write("create sweep") as conn:
-            return self._insert_sweep(conn, *row, state="queued")
+            sweep_id = self._insert_sweep(conn, *row, state="queued")
+            if model_id is not None or confirms_model_id is not None:
+                conn.execute("UPDATE sweeps SET model_id = ?, confirms_model_id = ? WHERE id = ?",
+                             (model_id, confirms_model_id, sweep_id))
+            return sweep_id
 
     def _insert_sweep(self, conn, label, request_json, config_json, software_version, plc_json, state) -> int:
         now = utc_now()

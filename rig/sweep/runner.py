@@ -124,6 +124,7 @@ class SweepRunner:
         self._abort_at: float | None = None  # monotonic time of the abort or e-stop of the active sweep
         # sweeps whose end the store refused to record (read-only, full): state and reason, for the API
         self.unrecorded: dict[int, tuple[str, str]] = {}
+        self._sim_params: RigParams | None = None  # the model version the active sweep runs (None: self.params)
 
     # ------------------------------------------------------------ control (any thread)
 
@@ -141,7 +142,9 @@ class SweepRunner:
                 return None
             return p.as_dict()
 
-    def start(self, request: SweepRequest, config_snapshot: dict, software_version: str) -> int:
+    def start(self, request: SweepRequest, config_snapshot: dict, software_version: str, model=None) -> int:
+        """``model``: a callable giving the rig.sweep.models.SweepModel to run (the version the live simulation
+        runs, recorded with the sweep), called once no other sweep is active."""
         points = request.points()
         with self._lock:
             if self._thread is not None and self._thread.is_alive():
@@ -150,10 +153,13 @@ class SweepRunner:
                     raise SweepConflict(f"sweep {self._progress.sweep_id} is ending (abort requested {ago:.1f} s ago; "
                                         "its outputs are at 0 V); retry in 1 s")
                 raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
+            model = model() if model is not None else None
             identity = self._identity()
             sweep_id = self.store.create_sweep(
-                request.label, request.model_dump(), config_snapshot, software_version, identity
+                request.label, request.model_dump(), config_snapshot, software_version, identity,
+                **({"model_id": model.id, "confirms_model_id": model.confirms} if model is not None else {}),
             )
+            self._sim_params = model.params if model is not None else None
             point_ids = self.store.add_points(sweep_id, points)  # one transaction: all or none
             prog = Progress(sweep_id, len(points))
             prog.run_seconds_total = sum(self._nominal_point_s(f, request.periods) for f, _ in points)
@@ -351,7 +357,7 @@ class SweepRunner:
         n = table.run_samples(periods)
         self.store.set_point_state(pid, "running")
         self._publish("point_started", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c})
-        sim = self.simulator.submit(table.counts, n, f, periods)
+        sim = self.simulator.submit(table.counts, n, f, periods, params=self._sim_params)
         sim_done_at: list[float] = []
         sim.add_done_callback(lambda _f: sim_done_at.append(time.monotonic()))
         self.driver.prepare(table.counts)

@@ -27,10 +27,12 @@ from rig.store.errors import NotFoundError
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
+from rig.sweep.models import ModelVersions
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
 from rig.sweep.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
+from rig.sweep.confirmation import with_model_versions
 from rig.sweep.views import PointDetail, SweepView, list_item, point_detail, sweep_view
 
 log = logging.getLogger(__name__)
@@ -91,6 +93,7 @@ class RigService:
             RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
                            recover_timeout_s=s.recover_timeout_s),
         )
+        self.models = ModelVersions(self.store, params, lambda: self.runner.active_id, __version__)  # issue 12
         self._view_lock = threading.Lock()
         self._control_lock = threading.Lock()  # start, diagnose: which of them may run now
         # sweep id -> (store version + overlay, view, its JSON, its ETag); the store is the only source
@@ -164,6 +167,7 @@ class RigService:
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
         view = sweep_view(raw, self.params.plc_period, self.stored_diagnosis(sweep_id), overlay)
+        view = with_model_versions(view, self.store, self.params)  # the version it ran, its confirmation (issue 12)
         body = view.model_dump_json().encode()
         etag = etag_of(body)
         with self._view_lock:
@@ -209,14 +213,17 @@ class RigService:
 
     # ------------------------------------------------------------ control
 
-    def start_sweep(self, request: SweepRequest) -> int:
-        snapshot = {"model": self.params.model_dump(mode="json"), "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
+    def start_sweep(self, request: SweepRequest, confirms: int | None = None) -> int:
+        settings = self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})
+        snapshot = {"model": self.params.model_dump(mode="json"), "service": settings}
+        # the active model version (issue 12; 404/422 for a bad 'confirms'), looked up once no sweep is active
+        model = lambda: self.models.for_sweep(confirms, snapshot)  # noqa: E731
         with self._control_lock:
             if self._diagnosing is not None:
                 sid, t0 = self._diagnosing
                 raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
                                     "start the sweep when it has ended (GET /api/health shows 'diagnosing')")
-            return self.runner.start(request, snapshot, __version__)
+            return self.runner.start(request, snapshot, __version__, model=model)
 
     def pause(self, sweep_id: int) -> None:
         self.runner.pause(sweep_id)
@@ -280,7 +287,7 @@ class RigService:
                 if "__error__" in result:
                     cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
                     raise cls(result["message"])
-                self.store.log_event(sweep_id, "diagnosis", result)
+                result = {"id": self.store.log_event(sweep_id, "diagnosis", result), **result}  # its id: issue 12
             except BaseException as err:  # noqa: BLE001 - handed to the caller
                 error = err
                 if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like
@@ -314,7 +321,7 @@ class RigService:
 
     def stored_diagnosis(self, sweep_id: int) -> dict | None:
         found = self.store.last_event(sweep_id, "diagnosis")
-        return None if found is None else found["payload"]
+        return None if found is None else {"id": found["id"], **found["payload"]}
 
     # ------------------------------------------------------------ sweep folders
 

@@ -69,8 +69,11 @@ class LiveSimulator:
                                          initializer=_exit_with_parent, initargs=(os.getpid(),))
         self._ready = self._pool.submit(_warm_up, params)
 
-    def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> Future:
-        return self._pool.submit(simulate_point_from_counts, self.params, np.asarray(counts), n_samples, frequency_hz, periods)
+    def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int,
+               params: RigParams | None = None) -> Future:
+        """``params``: the model version the sweep runs (default: the baseline the simulator was made with)."""
+        return self._pool.submit(simulate_point_from_counts, params or self.params, np.asarray(counts), n_samples,
+                                 frequency_hz, periods)
 
     def wait_ready(self, timeout: float | None = None) -> bool:
         return self._ready.result(timeout)

@@ -116,6 +116,9 @@ class SweepView(_Record):
     progress: Progress
     points: list[PointSummary]
     diagnosis: dict | None = Field(description="the latest diagnosis in short; all of it at /api/sweeps/{id}/diagnosis")
+    model_id: int | None = Field(None, description="the model version its live simulation ran (None: before versions)")
+    confirms: int | None = Field(None, description="the model version this sweep confirms, if any")
+    confirmation: dict | None = Field(None, description="baseline vs the confirmed version on this sweep's data")
 
 
 class SweepListItem(_Record):
