@@ -106,7 +106,19 @@ def cmd_serve(args) -> int:
     params = load_params(args.config)
     for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
         d.mkdir(parents=True, exist_ok=True)
+    overlay = None
+    if args.model:  # read before anything starts: a bad file stops here, naming file and key
+        from rig.model.overlay import load_overlay
+
+        _, overlay = load_overlay(params, args.model)
     service = build_service(settings, params, PlcDriver(settings.plc))
+    if overlay is not None:  # issue 12: the file's values become the active model version
+        try:
+            vid = service.models.adopt_overlay(overlay, f"file {Path(args.model).name}", "rig serve --model")
+        except BaseException:
+            service.close()
+            raise
+        print(f"model version {vid} ({args.model}) is active", flush=True)
     app = create_app(service, guard)
     s = settings.service
     print(f"rig service on http://{s.host}:{s.port}/  (PLC {service.driver.address}, database {s.database})", flush=True)
@@ -125,4 +137,5 @@ def register(sub) -> None:
     p.add_argument("--db", help="SQLite database file")
     p.add_argument("--export-dir", help="the VIBXPERT export folder")
     p.add_argument("--plc", metavar="HOST:PORT", help="PLC address (default from config)")
+    p.add_argument("--model", metavar="FILE.toml", help="a model overlay (rig diagnose --save-model) to make the active version")
     p.set_defaults(func=cmd_serve)

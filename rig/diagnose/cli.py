@@ -25,6 +25,8 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print only the diagnosis as JSON on stdout")
     p.add_argument("--report", metavar="FILE.html", default=None, help="also write a standalone HTML report")
     p.add_argument("--config", metavar="PATH", default=None, help="rig config file (the baseline); default: the bundled one")
+    p.add_argument("--save-model", metavar="FILE.toml", default=None,
+                   help="write the fitted parameters as a model overlay (for rig simulate/serve --model)")
     p.add_argument("--cause", action="append", default=None, metavar="NAME",
                    help="restrict the candidates to this cause (repeatable); default: the whole catalogue")
     p.set_defaults(func=run)
@@ -62,6 +64,22 @@ def _human(d) -> str:
     return "\n".join(out)
 
 
+def _save_model(d, args) -> None:
+    """The diagnosis' fitted parameters as an overlay; none to save is an error (exit 2), not an empty file."""
+    from rig import __version__
+    from rig.errors import ConfigError
+    from rig.model.overlay import write_overlay
+
+    if d.verdict not in ("explained", "partly_explained") or not d.causes:
+        raise ConfigError(f"--save-model {args.save_model}: the diagnosis ({d.verdict}) names no cause; nothing written")
+    comments = [f"model overlay written by rig {__version__} diagnose {args.folder}",
+                f"verdict {d.verdict}; causes: {', '.join(c['cause'] for c in d.causes)}; "
+                f"validated error reduction {d.gain['error_reduction_pct']:.1f} %"]
+    comments += [f"{k}: 95 % interval [{lo:.6g}, {hi:.6g}]" for k, (lo, hi) in d.interval.items()]
+    path = write_overlay(args.save_model, d.parameters, comments)
+    log.info("model overlay written to %s", path)
+
+
 def run(args: argparse.Namespace) -> int:
     from rig.diagnose.diagnosis import diagnose
     from rig.diagnose.load import load_sweep
@@ -80,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
 
         path = write_report(d, args.report, title=f"Diagnosis of {args.folder}")
         log.info("report written to %s", path)
+    if args.save_model:
+        _save_model(d, args)
     if args.json:
         sys.stdout.write(json.dumps(d.to_dict(), indent=2, allow_nan=False) + "\n")
     else:

@@ -42,7 +42,13 @@ def cmd_simulate(args) -> int:
     if not SETTLING_PERIODS < args.periods <= MAX_PERIODS:
         raise ConfigError(f"--periods {args.periods} must be {SETTLING_PERIODS + 1}..{MAX_PERIODS} "
                           f"({SETTLING_PERIODS} of them settle)")
-    params = load_params(args.config, parse_assignments(args.set))
+    params = load_params(args.config)
+    model = {}
+    if args.model:  # a model overlay (rig diagnose --save-model); --set still goes on top
+        from rig.model.overlay import load_overlay
+
+        params, model = load_overlay(params, args.model)
+    params = params.with_updates(**parse_assignments(args.set)) if args.set else params
     modes = [Mode(args.valves)] if args.valves else list(Mode)
     specs = [run_spec(params, args.frequency, args.command, m, args.periods) for m in modes]
     hs = dict(zip(modes, simulate_batch(specs)))
@@ -51,6 +57,7 @@ def cmd_simulate(args) -> int:
         "command_pct": args.command,
         "periods": args.periods,
         "set": parse_assignments(args.set),
+        "model": {"file": args.model, "parameters": model} if args.model else None,
         "runs": {m.value: _harmonics_row(h) for m, h in hs.items()},
     }
     if Mode.single in hs and Mode.dual in hs:
@@ -105,6 +112,7 @@ def register(sub) -> None:
     p.add_argument("--periods", type=int, default=8)
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (name or symbol)")
     p.add_argument("--config", **common)
+    p.add_argument("--model", metavar="FILE.toml", help="a model overlay on the config (rig diagnose --save-model)")
     p.add_argument("--json", action="store_true", help="JSON on stdout")
     p.set_defaults(func=cmd_simulate)
 
