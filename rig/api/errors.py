@@ -100,7 +100,9 @@ def validation_message(err: RequestValidationError) -> str:
         loc = ".".join(_text(p) for p in e.get("loc", ()) if p != "body")
         msg = _text(e.get("msg", "invalid")).removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc else msg)
-    return safe_text("; ".join(parts), DETAIL_CHARS) or "invalid request"
+    # one line, whatever the client named its keys (a key "a\nb" used to break the line)
+    text = "; ".join(parts).replace("\r", "\\r").replace("\n", "\\n")
+    return safe_text(text, DETAIL_CHARS) or "invalid request"
 
 
 def _validation_errors(err: RequestValidationError) -> list:

@@ -20,7 +20,7 @@ METRIC_KEYS = ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain")
 CURVE_KEYS = ("t_s", "x_single_mm", "x_dual_mm", "bias_gain", "gain_s", "gain_d")
 LIVE_STATES = (SweepState.queued, SweepState.running, SweepState.paused)
 # What the sweep resource shows of a diagnosis; the whole of it is /api/sweeps/{id}/diagnosis.
-DIAGNOSIS_SUMMARY_KEYS = ("verdict", "cause", "causes", "ambiguous", "outliers", "next_experiment", "unexplained",
+DIAGNOSIS_SUMMARY_KEYS = ("id", "verdict", "cause", "causes", "ambiguous", "outliers", "next_experiment", "unexplained",
                           "parameters", "interval", "parameter_info", "gain", "decision", "summary")
 
 

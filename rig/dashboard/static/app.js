@@ -197,6 +197,7 @@ function renderSweep(s) {
   showPoint(s.points.find((p) => p.index === state.selected) || null);
   renderSweepPlots(s);
   renderDiagnosis(s.diagnosis);
+  if (window.rigModels) rigModels.onSweep(s);  // models.js: a confirmation's before/after table
 }
 
 function renderTable(s) {
@@ -237,6 +238,7 @@ function renderPoint(p, detail) {
       traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, line: { ...line(dash), color: "#2563eb" } });
       traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, line: { ...line(dash), color: "#f59e0b" } });
     }
+    if (window.rigModels) rigModels.addPointTraces(p, traces);  // models.js: the baseline and the active version
   }
   Plotly.react("plot-waveforms", traces.wave, layoutBase("Displacement over one period", "phase [°]", "x̃ [mm]"));
   Plotly.react("plot-bias", traces.bias, layoutBase("Bias gain (Fig. 6)", "phase [°]", "gain_e [–]"));
@@ -267,7 +269,9 @@ function seriesBy(points, groupKey, xKey, yKey) {
 }
 
 function renderSweepPlots(s) {
-  Plotly.react("plot-peak-frequency", seriesBy(s.points, "command_pct", "frequency_hz", "peak_bias_gain"),
+  const peakF = seriesBy(s.points, "command_pct", "frequency_hz", "peak_bias_gain");
+  if (window.rigModels) rigModels.addSweepTraces(s, peakF);  // models.js: the baseline and the active version
+  Plotly.react("plot-peak-frequency", peakF,
     layoutBase("Peak bias gain vs frequency (Fig. 8)", "frequency [Hz]", "peak bias gain [–]"));
   Plotly.react("plot-peak-command", seriesBy(s.points, "frequency_hz", "command_pct", "peak_bias_gain"),
     layoutBase("Peak bias gain vs command (Fig. 10)", "command [%]", "peak bias gain [–]"));
@@ -329,6 +333,7 @@ function renderDiagnosis(d) {
     el.appendChild(btn);
   }
   if (d.summary) line(null, d.summary);
+  if (window.rigModels) rigModels.onDiagnosis(d, el);  // models.js: adopt it as the rig's model
 }
 
 // ---------------------------------------------------------------- history
