@@ -57,6 +57,8 @@ def test_an_adopted_diagnosis_is_confirmed_on_a_fresh_sweep(tmp_path, case):
         c = s["confirmation"]
         assert c["state"] == "done" and c["model_id"] == v["id"] and c["points"] == 8
         base, model = c["baseline_error"]["peak_bias_gain_max"], c["model_error"]["peak_bias_gain_max"]
+        print(f"\n{case.name}: hidden {effects}; adopted {v['parameters']}; sweep 2 worst peak-bias-gain error "
+              f"baseline {base:.4f}, adopted {model:.5f} ({base / model:.0f}x)")
         assert model <= 0.005 and base >= 5 * model, c
         for k in ("amplitude_pct_max", "phase_deg_max"):
             assert c["baseline_error"][k] >= 0 and c["model_error"][k] >= 0
