@@ -151,3 +151,25 @@ def test_no_version_is_made_or_activated_while_a_sweep_runs(tmp_path):
         st.http.post("/api/estop")
         st.wait_state(sid, {"aborted"})
         assert [v["id"] for v in st.http.get("/api/models").json()["versions"]] == [0]
+
+
+def test_no_model_runs_beside_a_sweep(tmp_path):
+    """A re-simulation or a confirmation in the service's process would take the CPU the PLC heartbeat
+    needs: while a sweep runs, a point's re-simulation is 409 and a confirmation waits."""
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        first = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [60], "periods": 6}).json()["id"]
+        st.wait_state(first, {"done"})
+        running = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [60], "periods": 8}).json()["id"]
+        st.wait_state(running, {"running"})
+        r = st.http.get(f"/api/sweeps/{first}/points/0?model=0")
+        assert r.status_code == 409 and f"sweep {running} is running" in r.json()["detail"]
+        st.http.post("/api/estop")
+        st.wait_state(running, {"aborted"})
+        r = st.http.get(f"/api/sweeps/{first}/points/0?model=0")
+        assert r.status_code == 200 and r.json()["model"]["table"] == "stored"
+        # the sweep ran the baseline: re-simulated against it, the figures are the stored ones
+        model, stored_sim = r.json()["model"], r.json()["simulated"]
+        shared = [k for k in ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain") if k in stored_sim]
+        assert len(shared) == 4
+        assert {k: model["summary"][k] for k in shared} == pytest.approx({k: stored_sim[k] for k in shared}, rel=1e-9)
+        assert model["curves"]["bias_gain"] == pytest.approx(stored_sim["bias_gain"], rel=1e-9, abs=1e-12)

@@ -132,6 +132,13 @@ def sweep_models(store: Store, sweep_id: int) -> tuple[int | None, int | None]:
     return row[0], row[1]
 
 
+def live_sweep(store: Store) -> int | None:
+    """The sweep the store shows queued, running or paused (the rig's CPU is busy with it), or None."""
+    with store._read("read the live sweep") as conn:
+        row = conn.execute("SELECT id FROM sweeps WHERE state IN ('queued', 'running', 'paused') ORDER BY id DESC LIMIT 1").fetchone()
+    return None if row is None else int(row[0])
+
+
 def run_tables(store: Store, sweep_id: int) -> dict[tuple[int, str], np.ndarray]:
     """{(point index, valves): the INT command table that was sent} for the runs that stored one."""
     op = f"read the command tables of sweep {sweep_id}"
@@ -150,4 +157,4 @@ def run_tables(store: Store, sweep_id: int) -> dict[tuple[int, str], np.ndarray]
 
 
 __all__ = ["BASELINE_ID", "ModelVersion", "NotFoundError", "activate", "active_id", "create_version", "get_version",
-           "list_versions", "run_tables", "stamp", "sweep_models"]
+           "list_versions", "live_sweep", "run_tables", "stamp", "sweep_models"]

@@ -11,6 +11,11 @@ on an equal footing), and the errors are those of the diagnosis (rig.diagnose.er
 amplitude and phase of harmonic 1 per run, peak bias gain per point), so ``gain`` has the form
 of the diagnosis' ``gain``. It is computed once the sweep has ended (a running sweep's CPU
 belongs to the heartbeat and the live simulation) and says ``"state": "pending"`` until then.
+
+Neither is computed while any sweep runs: the model kernels hold the interpreter lock for a
+whole batch, and in the service's process that would starve the PLC heartbeat (its watchdog
+trips after 500 ms). A point's re-simulation then gets 409 (``ResimulationBusy``) and a
+confirmation stays ``pending``; both are there as soon as the sweep has ended.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from collections import OrderedDict
 import numpy as np
 
 from rig.errors import RigError
+from rig.sweep.runner import SweepConflict
 from rig.model.params import RigParams
 from rig.model.simulate import Mode, RunSpec, simulate_batch
 from rig.model.table import command_table
@@ -30,6 +36,10 @@ from rig.sweep.models import ModelInvalid, resolve
 from rig.sweep.paths import NotFound
 
 LIVE_STATES = ("queued", "running", "paused")
+
+
+class ResimulationBusy(SweepConflict):
+    """No model run in the API while a sweep runs (409)."""
 METRICS = ("amplitude_pct", "phase_deg", "peak_bias_gain")
 PER_POINT = ("amplitude_pct_single", "amplitude_pct_dual", "phase_deg_single", "phase_deg_dual", "peak_bias_gain_diff")
 
@@ -53,6 +63,9 @@ def confirmation(store, sweep_id: int, model_id: int, baseline: RigParams, sweep
 
     if sweep_state in LIVE_STATES:
         return _not_yet(model_id, "pending", "computed once the sweep has ended")
+    busy = stored.live_sweep(store)
+    if busy is not None:
+        return _not_yet(model_id, "pending", f"computed when sweep {busy} has ended (no model runs beside a sweep)")
     try:
         params = resolve(baseline, stored.get_version(store, model_id).parameters, f"model version {model_id}")
     except ModelInvalid as err:
@@ -137,6 +150,7 @@ def resimulated_point(service, sweep_id: int, index: int, model_id: int) -> dict
     except NotFoundError as err:
         raise NotFound(err.detail) from None
     params = resolve(service.params, version.parameters, f"model version {model_id}")
+    busy = stored.live_sweep(store)
     detail = point_detail(sweep_id, point).model_dump(mode="json")
     runs = point["runs"]
     with_table = next((r for r in runs if r["has_table"]), None)
@@ -145,6 +159,9 @@ def resimulated_point(service, sweep_id: int, index: int, model_id: int) -> dict
     with _CACHE_LOCK:
         hit = _CACHE.get(key)
     if hit is None:
+        if busy is not None:
+            raise ResimulationBusy(f"sweep {busy} is running; points are re-simulated against other versions when it "
+                                   "has ended (a model run here would take the CPU the PLC heartbeat needs)")
         f, c = point["frequency_hz"], point["command_pct"]
         table = command_table(f, c, params.plc_period)
         counts = store.get_run_table(with_table["id"]) if with_table else table.counts

@@ -157,7 +157,7 @@ class RigService:
         would see the same versions. ``unrecorded`` (an end the store refused to keep) is
         part of the key: it is the one thing the store cannot tell."""
         overlay = self.runner.unrecorded.get(sweep_id)
-        key = (self._version(sweep_id), overlay)
+        key = (self._version(sweep_id), overlay, self.runner.active_id)  # active: a confirmation waits for it
         with self._view_lock:
             hit = self._views.get(sweep_id)
         if hit is not None and hit[0] == key:

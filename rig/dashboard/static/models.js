@@ -70,8 +70,12 @@ async function confirmModel(id) {
   if (r) { message(`sweep ${r.id} started: it confirms model version ${id}`, true); openSweep(r.id); }
 }
 
+const LIVE = ["queued", "running", "paused"];
+
 // The re-simulated point (its curves and figures) against version ``id``, cached per point and stored state.
+// Not asked for while the sweep runs: the service runs no model beside a sweep (409).
 function resimulated(p, id) {
+  if (!state.sweep || LIVE.includes(state.sweep.state)) return null;
   const key = `${state.sweepId}/${p.index}/${id}/${p.runs.length}`;
   if (models.resim.has(key)) return models.resim.get(key);
   if (!models.loading.has(key)) {
@@ -112,7 +116,7 @@ function addPointTraces(p, traces) {
 // Across the sweep: the peak bias gain of the baseline and the active version (finished sweeps only:
 // a live sweep's CPU is the heartbeat's and the live simulation's).
 function addSweepTraces(s, traces) {
-  if (!s || ["queued", "running", "paused"].includes(s.state) || s.points.length > 60) return;
+  if (!s || LIVE.includes(s.state) || s.points.length > 60) return;
   const done = s.points.filter((p) => p.measured && p.simulated);
   for (const [id, name, color] of extraVersions(s)) {
     const byC = new Map();
