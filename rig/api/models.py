@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -88,9 +88,10 @@ def model_router(auth) -> APIRouter:
         versions = versions_of(request.app.state.service)
         if body.from_diagnosis is not None:
             return versions.create_from_diagnosis(body.from_diagnosis, _who(request), body.label)
-        bad = [k for k, v in (body.parameters or {}).items() if isinstance(v, (bool, str)) or v is None]
+        given = body.parameters or {}
+        bad = [k for k, v in given.items() if isinstance(v, (bool, str)) or v is None]
         if bad:
-            raise ModelInvalid(f"parameters: {bad[0]} = {body.parameters[bad[0]]!r} is not a number")
+            raise ModelInvalid(f"parameters: {bad[0]} = {given[bad[0]]!r} is not a number")
         return versions.create_manual(body.parameters or {}, body.label, _who(request))
 
     @router.post("/api/models/{model_id}/activate", dependencies=[auth])

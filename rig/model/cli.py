@@ -43,7 +43,7 @@ def cmd_simulate(args) -> int:
         raise ConfigError(f"--periods {args.periods} must be {SETTLING_PERIODS + 1}..{MAX_PERIODS} "
                           f"({SETTLING_PERIODS} of them settle)")
     params = load_params(args.config)
-    model = {}
+    model: dict[str, float] = {}
     if args.model:  # a model overlay (rig diagnose --save-model); --set still goes on top
         from rig.model.overlay import load_overlay
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 from rig.errors import ConfigError
 from rig.model.params import RigParams, make_params
@@ -71,7 +71,7 @@ def load_overlay(params: RigParams, path: str | Path) -> tuple[RigParams, dict[s
     return apply_overlay(params, overlay, f"model overlay {path}"), overlay
 
 
-def overlay_text(values: Mapping[str, float], comments: list[str] = ()) -> str:
+def overlay_text(values: Mapping[str, float], comments: Sequence[str] = ()) -> str:
     """The TOML of an overlay: ``values`` in their tables, each with full precision (repr)."""
     lines = ["# " + " ".join(str(c).split()) for c in comments]
     for table in TABLES:
@@ -81,7 +81,7 @@ def overlay_text(values: Mapping[str, float], comments: list[str] = ()) -> str:
     return "\n".join(lines).lstrip("\n") + "\n"
 
 
-def write_overlay(path: str | Path, values: Mapping[str, float], comments: list[str] = ()) -> Path:
+def write_overlay(path: str | Path, values: Mapping[str, float], comments: Sequence[str] = ()) -> Path:
     path = Path(path)
     for k, v in values.items():
         if k not in RigParams.model_fields or k in FIXED or not math.isfinite(float(v)):

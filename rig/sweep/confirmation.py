@@ -82,7 +82,7 @@ def confirmation(store, sweep_id: int, model_id: int, baseline: RigParams, sweep
     tables = stored.run_tables(store, sweep_id)
     b_err = model_error(mruns, _simulate(mruns, tables, index_of, baseline))
     m_err = model_error(mruns, _simulate(mruns, tables, index_of, params))
-    gain = {}
+    gain: dict = {}
     for k in METRICS:
         gain[k] = {"before_rms": b_err[f"{k}_rms"], "after_rms": m_err[f"{k}_rms"],
                    "reduction_pct": _pct(reduction(b_err[f"{k}_rms"], m_err[f"{k}_rms"])),
