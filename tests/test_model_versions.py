@@ -173,3 +173,23 @@ def test_no_model_runs_beside_a_sweep(tmp_path):
         assert len(shared) == 4
         assert {k: model["summary"][k] for k in shared} == pytest.approx({k: stored_sim[k] for k in shared}, rel=1e-9)
         assert model["curves"]["bias_gain"] == pytest.approx(stored_sim["bias_gain"], rel=1e-9, abs=1e-12)
+
+
+def test_a_version_from_a_diagnosis_takes_its_fitted_parameters_and_only_from_one_that_names_causes(tmp_path):
+    store, versions = _versions(tmp_path)
+    sid = store.create_sweep("s", {"frequencies_hz": [5, 20], "commands_pct": [20], "periods": 8}, {}, "test", {})
+    agrees = store.log_event(sid, "diagnosis", {"verdict": "agrees", "causes": [], "parameters": {}})
+    with pytest.raises(ModelInvalid, match="verdict 'agrees' and names no cause: there is nothing to adopt"):
+        versions.create_from_diagnosis(agrees, "me")
+    fitted = {"verdict": "explained", "causes": [{"cause": "valve_mismatch"}, {"cause": "friction"}],
+              "parameters": {"valve2_gain_ratio": 0.81, "coulomb_friction": 160.0}}
+    did = store.log_event(sid, "diagnosis", fitted)
+    v = versions.create_from_diagnosis(did, "token 12345678")
+    assert v["parameters"] == fitted["parameters"] and v["source"] == "diagnosis"
+    assert v["label"] == f"valve_mismatch + friction (diagnosis {did} of sweep {sid})"
+    assert v["provenance"] == {"sweep_id": sid, "diagnosis_event_id": did, "created_at": v["provenance"]["created_at"],
+                               "created_by": "token 12345678", "software_version": "test"}
+    assert versions.default_grid(v["id"]) == {"frequencies_hz": [5, 20], "commands_pct": [20], "periods": 8}
+    other = store.log_event(sid, "sweep_state", {"state": "done"})
+    with pytest.raises(Exception, match=f"there is no diagnosis {other}"):
+        versions.create_from_diagnosis(other, "me")
