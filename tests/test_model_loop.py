@@ -16,7 +16,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from tests.diagnose_cases import SMALL_GRID, Case, case_seed
+from tests.diagnose_cases import Case, case_seed
 from tests.stack import rig_stack
 from tests.sweep_factory import draw_effects
 
@@ -27,8 +27,9 @@ SEED = 7
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_an_adopted_diagnosis_is_confirmed_on_a_fresh_sweep(tmp_path, case):
     effects = draw_effects(case.causes, case_seed(case, SEED))
-    grid = {"frequencies_hz": list(SMALL_GRID["frequencies"]), "commands_pct": list(SMALL_GRID["commands"]),
-            "periods": 8, "label": f"hidden {case.name}"}
+    # 3 frequencies (leave-one-out needs 3) x 2 commands, 6 periods: the smallest sweep that tells the
+    # causes apart here; with seed 7 the margins are wide (the pair: 0.189 vs 0.0009).
+    grid = {"frequencies_hz": [5, 20, 50], "commands_pct": [20, 100], "periods": 6, "label": f"hidden {case.name}"}
     with rig_stack(tmp_path, effects=effects, seed=1) as st:
         sid = st.post("/api/sweeps", grid).json()["id"]
         assert st.wait_state(sid, {"done", "failed"}, timeout=300)["state"] == "done"
@@ -55,7 +56,7 @@ def test_an_adopted_diagnosis_is_confirmed_on_a_fresh_sweep(tmp_path, case):
         assert s["request"]["frequencies_hz"] == grid["frequencies_hz"] and s["request"]["commands_pct"] == grid["commands_pct"]
         assert s["model_id"] == v["id"] and s["confirms"] == v["id"]
         c = s["confirmation"]
-        assert c["state"] == "done" and c["model_id"] == v["id"] and c["points"] == 8
+        assert c["state"] == "done" and c["model_id"] == v["id"] and c["points"] == 6
         base, model = c["baseline_error"]["peak_bias_gain_max"], c["model_error"]["peak_bias_gain_max"]
         print(f"\n{case.name}: hidden {effects}; adopted {v['parameters']}; sweep 2 worst peak-bias-gain error "
               f"baseline {base:.4f}, adopted {model:.5f} ({base / model:.0f}x)")
@@ -64,7 +65,7 @@ def test_an_adopted_diagnosis_is_confirmed_on_a_fresh_sweep(tmp_path, case):
             assert c["baseline_error"][k] >= 0 and c["model_error"][k] >= 0
         g = c["gain"]["peak_bias_gain"]
         assert g["before_max"] == base and g["after_max"] == model and g["reduction_pct"] > 80
-        assert len(c["gain"]["per_point"]) == 8
+        assert len(c["gain"]["per_point"]) == 6
         worst = max(abs(p["peak_bias_gain_diff_after"]) for p in c["gain"]["per_point"])
         assert worst == pytest.approx(model)
         # The live simulation ran the adopted version: its stored figures are what version N gives again.

@@ -32,6 +32,7 @@ from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_
 from rig.sweep.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
+from rig.store.models import live_sweep
 from rig.sweep.confirmation import with_model_versions
 from rig.sweep.views import PointDetail, SweepView, list_item, point_detail, sweep_view
 
@@ -157,7 +158,7 @@ class RigService:
         would see the same versions. ``unrecorded`` (an end the store refused to keep) is
         part of the key: it is the one thing the store cannot tell."""
         overlay = self.runner.unrecorded.get(sweep_id)
-        key = (self._version(sweep_id), overlay, self.runner.active_id)  # active: a confirmation waits for it
+        key = (self._version(sweep_id), overlay, live_sweep(self.store))  # a confirmation waits for a live sweep
         with self._view_lock:
             hit = self._views.get(sweep_id)
         if hit is not None and hit[0] == key:
