@@ -132,6 +132,14 @@ def sweep_models(store: Store, sweep_id: int) -> tuple[int | None, int | None]:
     return row[0], row[1]
 
 
+def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict] | None:
+    """(sweep id, diagnosis) of the diagnosis stored as event ``event_id``, or None."""
+    with store._read(f"read diagnosis {event_id}") as conn:
+        row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = 'diagnosis'",
+                           (int(event_id),)).fetchone()
+    return None if row is None else (int(row[0]), json.loads(row[1]))
+
+
 def live_sweep(store: Store) -> int | None:
     """The sweep the store shows queued, running or paused (the rig's CPU is busy with it), or None."""
     with store._read("read the live sweep") as conn:
@@ -156,5 +164,5 @@ def run_tables(store: Store, sweep_id: int) -> dict[tuple[int, str], np.ndarray]
     return out
 
 
-__all__ = ["BASELINE_ID", "ModelVersion", "NotFoundError", "activate", "active_id", "create_version", "get_version",
+__all__ = ["BASELINE_ID", "ModelVersion", "NotFoundError", "activate", "active_id", "create_version", "diagnosis_event", "get_version",
            "list_versions", "live_sweep", "run_tables", "stamp", "sweep_models"]

@@ -167,14 +167,10 @@ class ModelVersions:
         return self.one(vid)
 
     def _diagnosis(self, event_id: int) -> tuple[int, dict]:
-        with self.store._read(f"read diagnosis {event_id}") as conn:
-            row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = 'diagnosis'",
-                               (int(event_id),)).fetchone()
-        if row is None:
+        found = stored.diagnosis_event(self.store, event_id)
+        if found is None:
             raise NotFound(f"there is no diagnosis {event_id} (a diagnosis' id is in GET /api/sweeps/{{id}}/diagnosis)")
-        import json
-
-        return int(row[0]), json.loads(row[1])
+        return found
 
     def activate(self, model_id: int, by: str) -> dict:
         """Make a version active; an unknown or invalid one changes nothing and says why."""
