@@ -47,8 +47,9 @@ def test_adopt_a_diagnosis_from_the_page_and_confirm_it(tmp_path, page):  # noqa
         # Confirm it on a fresh sweep from the page; the before/after table is the API's confirmation.
         page.click(f"#models-table tr[data-id='{vid}'] .model-confirm")
         page.wait_for_function("() => /confirms model version 1/.test(document.getElementById('message').textContent)", timeout=20000)
+        page.wait_for_function(f"() => document.getElementById('sweep-id').textContent !== '{sid}'", timeout=20000)
         sid2 = int(page.text_content("#sweep-id"))
-        assert sid2 != sid
+        assert f"sweep {sid2} started: it confirms model version {vid}" in page.text_content("#message")
         page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'done'", timeout=180000)
         page.wait_for_selector("#confirmation-table", timeout=60000)
         c = st.sweep(sid2)["confirmation"]

@@ -145,7 +145,15 @@ function addAdoptButton(d, el) {
 
 function f3(x, d = 4) { return x === null || x === undefined ? "–" : Number(x).toFixed(d); }
 
+function renderSweepModel(s) {
+  const ran = s && s.model_id !== null && s.model_id !== undefined ? s.model_id : null;
+  const v = (models.list || []).find((x) => x.id === ran);
+  $("sweep-model").textContent = ran === null ? "(simulated: the config at the time; before model versions)"
+    : `(simulated: model version ${ran}${v ? ` “${v.label}”` : ""}; dotted: ${extraVersions(s).map((e) => e[1]).join(", ") || "no other version"})`;
+}
+
 function renderConfirmation(s) {
+  if (s) renderSweepModel(s);
   const el = $("confirmation-body");
   const c = s && s.confirmation;
   if (!c) { el.textContent = "This sweep confirms no model version."; el.className = "muted"; return; }
