@@ -65,6 +65,7 @@ class SweepSettings(BaseModel):
     run_timeout_margin_s: float = Field(20.0, ge=0, le=3600)
     on_point_failure: Literal["continue", "stop"] = "continue"
     recover_timeout_s: float = Field(30.0, ge=0, le=3600, description="after a failed point, wait this long for the PLC link and RUN mode")
+    lease_s: float = Field(1.5, gt=0, le=60, description="the PLC heartbeat stops when the sweep's loop has not shown life for this long (rig.sweep.lease)")
 
 
 class Settings(BaseModel):

@@ -1,8 +1,15 @@
 """A whole rig stack for tests: emulated PLC + rig + VIBXPERT, the service on real SQLite,
-uvicorn on a free loopback port, and an HTTP client. Everything over real TCP."""
+uvicorn on a free loopback port, and an HTTP client. Everything over real TCP.
+
+The service has the layout of ``rig serve``: a rig core (PLC client, heartbeat, runner, the
+writable store; ``st.rig``) behind its two unix sockets, and the API side (``st.service``: a
+read-only store, the event log's tail, the channel's client). By default the rig core runs in
+this process, so a test can reach into it (``st.rig.store``, ``st.rig.runner``);
+``rig_process=True`` starts it as its own process, as ``rig serve`` does (``st.rig`` is None)."""
 
 from __future__ import annotations
 
+import shutil
 import socket
 import threading
 import time
@@ -14,10 +21,13 @@ import uvicorn
 
 from rig.api.app import create_app
 from rig.api.auth import TokenGuard
-from rig.api.cli import build_service
+from rig.api.cli import build_service, close_service
 from rig.model.params import load_params
 from rig.settings import Settings, PlcSettings, ServiceSettings, SweepSettings
+from rig.sweep.channel import RigChannel, socket_dir
 from rig.sweep.plc_driver import PlcDriver
+from rig.sweep.rig_process import RigEndpoints, build_rig
+from rig.sweep.service import RigService
 from rig.sim.emulator import EmulatedPlc
 
 TOKEN = "test-token-0123456789"
@@ -106,7 +116,7 @@ class LinkProxy:
 
 class Stack:
     def __init__(self, tmp: Path, effects=None, time_scale=0.0, sweep_settings=None, seed=0, service_settings=None,
-                 token_lifetime_s=None, link_proxy=False, emulator=None, token_clock=None):
+                 token_lifetime_s=None, link_proxy=False, emulator=None, token_clock=None, rig_process=False):
         self.tmp = tmp
         self.exports = tmp / "exports"
         # emulator: an already running PLC (anything with .port and .stop()) writing into tmp/exports
@@ -121,7 +131,15 @@ class Stack:
                                        **(service_settings or {})}),
             sweep=sweep_settings or SweepSettings(export_timeout_s=20.0),
         )
-        self.service = build_service(self.settings, load_params(), PlcDriver(self.settings.plc))
+        params = load_params()
+        self.rig = self.endpoints = None
+        if rig_process:
+            self.service = build_service(self.settings, params)
+        else:
+            self.channel_dir = socket_dir()
+            self.rig = build_rig(self.settings, params, PlcDriver(self.settings.plc))
+            self.endpoints = RigEndpoints(self.rig, self.channel_dir)
+            self.service = RigService(self.settings, params, RigChannel(self.channel_dir))
         self.guard = TokenGuard(TOKEN, token_lifetime_s, **({"clock": token_clock} if token_clock else {}))
         self.app = create_app(self.service, self.guard)
         self.url = f"http://127.0.0.1:{self.settings.service.port}"
@@ -166,7 +184,12 @@ class Stack:
         self.http.close()
         self.server.should_exit = True
         self.thread.join(10)
-        self.service.close()
+        close_service(self.service)
+        if self.rig is not None:
+            self.endpoints.close()
+            self.rig.close()
+            self.rig.driver.close()
+            shutil.rmtree(self.channel_dir, ignore_errors=True)
         self.emulator.stop()
         if self.proxy is not None:
             self.proxy.close()

@@ -261,7 +261,7 @@ def _runs_per_point(db, sid):
 
 def test_full_disk_stops_the_sweep_with_a_clear_error_and_no_half_rows(tmp_path):
     with rig_stack(tmp_path, time_scale=0.0) as st:
-        store = st.service.store
+        store = st.rig.store
         sid = st.post("/api/sweeps", {"frequencies_hz": [50, 40, 30, 20], "commands_pct": [60], "periods": 8}).json()["id"]
         st.wait_points_done(sid, 1)
         with store._lock:  # a few pages left: state changes fit, a run's samples (~80 kB) do not
@@ -298,12 +298,12 @@ def test_full_disk_stops_the_sweep_with_a_clear_error_and_no_half_rows(tmp_path)
 
 def test_read_only_database_stops_the_sweep_with_a_clear_error(tmp_path):
     with rig_stack(tmp_path, time_scale=0.0) as st:
-        store = st.service.store
+        store = st.rig.store
         sid = st.post("/api/sweeps", {"frequencies_hz": [50, 40, 30, 20], "commands_pct": [60], "periods": 8}).json()["id"]
         st.wait_points_done(sid, 1)
         with store._lock:
             store._conn.execute("PRAGMA query_only = ON")  # SQLite answers SQLITE_READONLY to every write
-        wait_until(lambda: st.service.runner.active_id is None, 30, "the runner stops")
+        wait_until(lambda: st.rig.runner.active_id is None, 30, "the runner stops")
         s = st.sweep(sid)
         # the store could not record the end either: the API says so instead of "running"
         assert s["state"] == "failed", s
@@ -418,7 +418,7 @@ def test_simulator_process_dies_mid_sweep(tmp_path):
     is ``failed``, and the points before it are kept."""
     with rig_stack(tmp_path, time_scale=1.0) as st:
         sid, p0 = start_and_reach_point1_running(st)
-        for proc in list(st.service.simulator._pool._processes.values()):
+        for proc in list(st.rig.simulator._pool._processes.values()):
             os.kill(proc.pid, signal.SIGKILL)
         s = st.wait_state(sid, {"done", "failed", "aborted"}, timeout=60)
         assert s["state"] == "failed" and s["reason"].startswith("unexpected error: BrokenProcessPool"), s["reason"]

@@ -79,7 +79,7 @@ def clear_estop(stack):
 def test_non_finite_numbers_get_422_naming_the_field(stack, body, field):
     r = raw_post(stack, SWEEP, body)
     assert_4xx_with_message(r, 422, field)
-    assert stack.service.runner.active_id is None
+    assert stack.rig.runner.active_id is None
 
 
 @pytest.mark.parametrize("path,body,field", [

@@ -88,7 +88,7 @@ def test_schemathesis_no_5xx_and_every_4xx_has_a_message(stack):
                 assert mode == GenerationMode.NEGATIVE, op.label
                 no_negative.append(op.label)
     # the rig must still be in a usable state: clear any e-stop the fuzzing pressed, abort what it started
-    active = stack.service.runner.active_id
+    active = stack.rig.runner.active_id
     if active is not None:
         stack.post(f"/api/sweeps/{active}/abort")
         stack.wait_state(active, {"aborted", "failed", "done"})
@@ -116,7 +116,7 @@ def test_no_token_wrong_token_and_wrong_scheme_are_refused(stack):
             r = stack.http.post(path, json=body if path == "/api/sweeps" else {"folder": "x"}, headers=headers)
             assert r.status_code == 401, (path, headers, r.text)
             assert needle in r.json()["detail"] and r.headers["www-authenticate"].startswith("Bearer")
-    assert stack.service.runner.active_id is None
+    assert stack.rig.runner.active_id is None
 
 
 def test_rotated_token_is_refused_and_the_new_one_works(stack, caplog):
@@ -314,7 +314,7 @@ def test_chunked_oversized_body_is_refused(stack):
         assert r.status_code == 413 and f"exceeds {limit} bytes" in r.json()["detail"]
     except httpx.HTTPError:
         pass  # the server may close the connection while the client still sends: refused all the same
-    assert stack.service.runner.active_id is None
+    assert stack.rig.runner.active_id is None
 
 
 def test_body_just_under_the_limit_is_read(stack):

@@ -30,7 +30,7 @@ def finished(stack):
 def big(stack, finished):
     """A 50-point sweep in the service's store, made of the real runs and metrics of ``finished``
     (so its figures and curves have the sizes the rig makes)."""
-    store = stack.service.store
+    store = stack.rig.store
     src = store.get_sweep(finished["id"])
     records = [(r["valves"], store.get_run_record(r["id"])) for p in src["points"] for r in p["runs"]]
     metrics = [p["metrics"] for p in src["points"]]
@@ -54,7 +54,7 @@ def test_a_50_point_sweep_resource_is_under_20_kb_and_has_figures_not_curves(sta
     # with a diagnosis of the shape the fit makes: its per-point table stays out of the resource
     per_point = [{"frequency_hz": 5.0 + k, "command_pct": 20.0, **{f"amplitude_pct_single_{w}": 0.123456789 for w in ("before", "after")},
                   **{f"phase_deg_dual_{w}": 0.123456789 for w in ("before", "after")}} for k in range(50)]
-    stack.service.store.log_event(big, "diagnosis", {
+    stack.rig.store.log_event(big, "diagnosis", {
         "cause": "valve_mismatch", "parameters": {"valve2_gain_ratio": 0.8}, "interval": {"valve2_gain_ratio": [0.79, 0.81]},
         "gain": {"error_reduction_pct": 90.0, "per_point": per_point}, "summary": "valve 2 gives 80 % of valve 1's flow",
         "parameter_info": {"valve2_gain_ratio": {"cause": "valve_mismatch", "symbol": "g2/g1", "unit": "-", "confidence": 0.95,
@@ -109,7 +109,7 @@ def test_a_repeated_get_is_304_and_a_stored_change_gives_a_new_etag(stack, finis
     assert stack.http.get(url, headers={"If-None-Match": '"something-else"'}).status_code == 200
     if "points" in url:
         return  # a finished point does not change
-    store = stack.service.store
+    store = stack.rig.store
     if url == "/api/sweeps":
         sid = store.create_sweep("etag probe", {}, {}, "test", {})
         store.set_sweep_state(sid, "aborted", "made by the test")
@@ -159,13 +159,13 @@ def test_a_start_while_the_aborted_sweep_is_still_ending_says_so(tmp_path):
     with rig_stack(tmp_path, time_scale=1.0) as st:
         sid = st.post("/api/sweeps", {"frequencies_hz": [5], "commands_pct": [60], "periods": 8}).json()["id"]
         st.wait_state(sid, {"running"})
-        with st.service.store._lock:
-            st.service.runner.abort(sid)
+        with st.rig.store._lock:
+            st.rig.runner.abort(sid)
             r = st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6})
         assert r.status_code == 409
         detail = r.json()["detail"]
         assert f"sweep {sid} is ending" in detail and "retry in 1 s" in detail
-        assert st.service.runner.wait_ended(20)
+        assert st.rig.runner.wait_ended(20)
         assert st.sweep(sid)["state"] == "aborted"
         assert st.post("/api/sweeps", {"frequencies_hz": [50], "commands_pct": [20], "periods": 6}).status_code == 202
 

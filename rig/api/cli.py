@@ -14,40 +14,36 @@ from rig.errors import ConfigError
 log = logging.getLogger("rig.api")
 
 
-# The PLC heartbeat thread shares the interpreter lock with the API's threads. Python's default
-# 5 ms switch interval let a saturating API load delay a heartbeat by up to 650 ms, past the
-# PLC's 500 ms watchdog (bench/bench_load.py, "stress"); at 1 ms the largest gap measured was
-# ~200 ms. Process-wide, for the service's process.
-SWITCH_INTERVAL_S = 0.001
-
-
-def build_service(settings, params, driver, connect_timeout_s: float = 5.0):
+def build_service(settings, params, driver=None):
+    """The service as ``rig serve`` runs it: the rig process (PLC client, heartbeat, e-stop, runner,
+    writable store) started and supervised beside this API process, which reads the store and
+    sends commands over the local channel. ``driver`` is not used here (the rig process makes its
+    own from ``settings.plc``); it is accepted for the callers of the one-process layout."""
+    from rig.sweep.channel import RigChannel
     from rig.sweep.service import RigService
+    from rig.sweep.supervisor import RigSupervisor
 
-    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
-
+    supervisor = RigSupervisor(settings, params).start()
     try:
-        driver.connect()
-    except Exception as err:  # the service still starts; health shows why and the client keeps trying
-        log.error("PLC at %s not reachable at start-up: %s", driver.address, err)
-        _retry_connect_in_background(driver)
-    return RigService(settings, params, driver)
+        return RigService(settings, params, RigChannel(supervisor.channel_dir), supervisor=supervisor)
+    except BaseException:
+        supervisor.stop()
+        raise
+
+
+def close_service(service) -> None:
+    """Close the API side, then stop the rig process (outputs to 0 V, store closed)."""
+    try:
+        service.close()
+    finally:
+        if service.supervisor is not None:
+            service.supervisor.stop()
 
 
 def _retry_connect_in_background(driver) -> None:
-    def loop():
-        delay = 0.5
-        while not driver.client.connected:
-            time.sleep(delay)
-            try:
-                driver.connect()
-                log.info("PLC at %s connected", driver.address)
-                return
-            except Exception as err:
-                driver.last_error = str(err)
-                delay = min(delay * 2, 10.0)
+    from rig.sweep.rig_process import retry_connect_in_background
 
-    threading.Thread(target=loop, name="plc-connect", daemon=True).start()
+    retry_connect_in_background(driver)
 
 
 def _serve(app, host: str, port: int, on_started=None) -> None:
@@ -106,14 +102,15 @@ def cmd_serve(args) -> int:
     params = load_params(args.config)
     for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
         d.mkdir(parents=True, exist_ok=True)
-    service = build_service(settings, params, PlcDriver(settings.plc))
+    service = build_service(settings, params)
     app = create_app(service, guard)
     s = settings.service
-    print(f"rig service on http://{s.host}:{s.port}/  (PLC {service.driver.address}, database {s.database})", flush=True)
+    print(f"rig service on http://{s.host}:{s.port}/  (PLC {PlcDriver(settings.plc).address}, database {s.database}, "
+          f"rig process {service.supervisor.pid})", flush=True)
     try:
         _serve(app, s.host, s.port)
     finally:
-        service.close()
+        close_service(service)
     return 0
 
 

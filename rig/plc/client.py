@@ -32,6 +32,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import snap7
@@ -179,6 +180,11 @@ class PlcClient:
         self.last_safety_reason: str | None = None
         self._pdu = I.CPU_PDU_BYTES
         self._program_problem: str | None = None  # why the PLC is not (or no longer) taken for the rig's
+        # The runner's lease (rig.sweep.lease): no beat while it answers False, so a hung runner
+        # lets the watchdog zero the outputs. ``on_poll`` is called from every status-polling wait,
+        # so the waiting thread can show it is alive.
+        self.beat_gate: Callable[[], bool] | None = None
+        self.on_poll: Callable[[], None] | None = None
 
     # ------------------------------------------------------------------ connection
     def connect(self, host: str, port: int = I.DEFAULT_PORT, rack: int = I.RACK, slot: int = I.SLOT) -> "PlcClient":
@@ -247,6 +253,9 @@ class PlcClient:
                 raise PlcStateError("client is closed")
             if time.monotonic() > deadline:
                 raise PlcConnectionError(f"PLC at {self.host}:{self.port} not reachable within {timeout} s: {self._down_reason}")
+            hook = self.on_poll
+            if hook is not None:
+                hook()
             time.sleep(0.01)
 
     def _open_links(self) -> None:
@@ -343,7 +352,7 @@ class PlcClient:
                 now = time.monotonic()
                 if now >= next_beat:
                     next_beat = max(next_beat + self.heartbeat_period, now)
-                    if self._hb_enabled and not self._doubt:
+                    if self._hb_enabled and not self._doubt and self._gate_open():
                         self._beat()
                 self._wake.wait(max(0.0, next_beat - time.monotonic()))
                 self._wake.clear()
@@ -379,6 +388,16 @@ class PlcClient:
                 if self.outputs_zero(f"reconnected while {what}"):
                     self._run_in_flight = None
             next_beat = time.monotonic()
+
+    def _gate_open(self) -> bool:
+        gate = self.beat_gate
+        if gate is None:
+            return True
+        try:
+            return bool(gate())
+        except Exception:  # noqa: BLE001 - a broken lease means no proof of life: no beat
+            log.exception("the heartbeat's lease check failed; no beat")
+            return False
 
     def _beat(self) -> None:
         value = self._hb_value % 32767 + 1
@@ -471,6 +490,9 @@ class PlcClient:
                 if self.cpu_mode() != CpuMode.RUN:
                     raise PlcStopMode(f"{what}: the PLC CPU is in STOP mode; put it in RUN first")
                 raise PlcTimeout(f"{what}: no answer from the PLC program within {timeout:g} s")
+            hook = self.on_poll
+            if hook is not None:
+                hook()
             time.sleep(self.poll_interval)
 
     def _command(self, bits: Command, timeout: float | None = None) -> StatusBlock:

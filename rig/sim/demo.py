@@ -20,11 +20,10 @@ def cmd_demo(args) -> int:
     from rig.api.app import create_app
     from rig.api.auth import TokenGuard
     from rig.model.params import load_params
-    from rig.api.cli import _serve, build_service
+    from rig.api.cli import _serve, build_service, close_service
     from rig.sim.cli import check_port, check_seed, parse_effect
     from rig.sim.emulator import EmulatedPlc
     from rig.settings import load_settings, with_overrides
-    from rig.sweep.plc_driver import PlcDriver
     from rig.sweep.request import SweepRequest
 
     # Every argument is checked before anything starts, so a bad one is a one-line error
@@ -54,7 +53,7 @@ def cmd_demo(args) -> int:
     service = None
     try:
         settings = with_overrides(settings, "plc", {"host": "127.0.0.1", "port": emulator.port})
-        service = build_service(settings, params, PlcDriver(settings.plc))
+        service = build_service(settings, params)  # the rig process beside this one (rig.sweep.supervisor)
         app = create_app(service, guard)
         url = f"http://{args.host}:{args.port}/"
 
@@ -74,7 +73,7 @@ def cmd_demo(args) -> int:
         _serve(app, args.host, args.port, on_started=started)
     finally:
         if service is not None:
-            service.close()
+            close_service(service)
         emulator.stop()
     return 0
 

@@ -142,7 +142,20 @@ ALTER TABLE runs ADD COLUMN periods INTEGER NOT NULL DEFAULT 8 CHECK (periods > 
 CREATE INDEX events_by_sweep ON events (sweep_id, id);
 """
 
-MIGRATIONS: list[str] = [_V1, _V2]
+# v3: the live event log (issue 14): every event the rig process publishes, in order, with or
+# without a sweep (an e-stop while idle). The API processes tail it for their SSE listeners, so
+# no in-memory bus crosses the process boundary. ``events`` stays each sweep's own record.
+_V3 = """
+CREATE TABLE stream (
+    id           INTEGER PRIMARY KEY AUTOINCREMENT,  -- never reused: SSE ids, clients resume "after id"
+    ts           REAL NOT NULL,                      -- Unix time of the publication
+    kind         TEXT NOT NULL,
+    sweep_id     INTEGER,
+    payload_json TEXT NOT NULL
+);
+"""
+
+MIGRATIONS: list[str] = [_V1, _V2, _V3]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -20,6 +20,7 @@ import math
 import os
 import sqlite3
 import threading
+import time
 import zlib
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -667,6 +668,28 @@ class Store:
         if row is None:
             return None
         return {"id": row[0], "sweep_id": sweep_id, "ts": row[1], "kind": kind, "payload": json.loads(row[2])}
+
+    # ------------------------------------------------------------ the live event log
+
+    def append_stream(self, kind: str, sweep_id: int | None, payload: dict) -> tuple[int, float]:
+        """Append a published event to the live log; returns its id and time (ids only increase)."""
+        text = _dumps(payload, "event payload")
+        ts = time.time()
+        with self._write(f"log the live {kind} event") as conn:
+            cur = conn.execute("INSERT INTO stream (ts, kind, sweep_id, payload_json) VALUES (?, ?, ?, ?)",
+                               (ts, kind, sweep_id, text))
+            return int(cur.lastrowid), ts
+
+    def stream_after(self, after_id: int = 0, limit: int = 1000) -> list[tuple[int, float, str, dict]]:
+        """The live events with id > ``after_id``, oldest first: (id, ts, kind, payload)."""
+        with self._read("read the live event log") as conn:
+            rows = conn.execute("SELECT id, ts, kind, payload_json FROM stream WHERE id > ? ORDER BY id LIMIT ?",
+                                (int(after_id), int(limit))).fetchall()
+        return [(i, ts, k, json.loads(p)) for i, ts, k, p in rows]
+
+    def stream_last_id(self) -> int:
+        with self._read("read the live event log") as conn:
+            return int(conn.execute("SELECT ifnull(max(id), 0) FROM stream").fetchone()[0])
 
     # ------------------------------------------------------------ queries
 

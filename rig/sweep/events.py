@@ -229,6 +229,19 @@ class EventBus:
 
     published_since = since  # for a gap check
 
+    def feed(self, ev: Event) -> None:
+        """Fan out an event that was published elsewhere (the rig process) and read from the store's
+        live log, with its id from there (``StoreTail``)."""
+        with self._lock:
+            self._history.append(ev)
+            self.published += 1
+            listeners = list(self._listeners)
+        for listener in listeners:
+            try:
+                listener.loop.call_soon_threadsafe(listener.offer, ev)
+            except RuntimeError:  # the listener's loop has closed
+                self.unsubscribe(listener)
+
     def subscribe(self, after_id: int = 0) -> Listener:
         """Register a listener on the running loop, with the backlog after ``after_id`` (when given)."""
         loop = asyncio.get_running_loop()
@@ -264,3 +277,86 @@ class EventBus:
     def last_id(self) -> int:
         with self._lock:
             return self._history[-1].id if self._history else 0
+
+
+# ------------------------------------------------------------------ across the process boundary
+
+
+def checked_payload(kind: str, data: dict) -> tuple[EventKind, dict]:
+    k = EventKind(kind)
+    return k, PAYLOADS[k].model_validate(data).model_dump(mode="json")
+
+
+class StoreEventLog:
+    """The rig process's publisher: every event goes into the store's live log (``Store.append_stream``),
+    checked against its kind's model; the API processes tail that log (``StoreTail``).
+
+    If the store refuses the write (disk full, read-only), the event is logged and not published:
+    the runner goes on to make the outputs safe and to end the sweep (rig.sweep.unrecorded)."""
+
+    def __init__(self, store):
+        self.store = store
+        self.published = 0
+        self.refused = 0
+
+    def publish(self, kind: str, data: dict) -> Event | None:
+        k, payload = checked_payload(kind, data)
+        try:
+            ev_id, ts = self.store.append_stream(k.value, payload.get("sweep_id"), payload)
+        except Exception as err:  # noqa: BLE001 - publishing never stops the safety path
+            self.refused += 1
+            import logging
+
+            logging.getLogger(__name__).error("event %s not published, the store refused it: %s", k.value, err)
+            return None
+        self.published += 1
+        return Event(ev_id, k.value, payload, ts)
+
+
+class StoreTail:
+    """In an API process: follow the store's live log and feed each new event to the bus's listeners.
+
+    One thread per process, its own read-only connection, polling every ``period_s`` for ids after
+    the last one fed. At start it loads the last ``bus`` history's worth, so that a client that
+    reconnects after an API restart still gets what it missed."""
+
+    def __init__(self, store, bus: EventBus, period_s: float = 0.02, batch: int = 1000):
+        self.store = store
+        self.bus = bus
+        self.period_s = period_s
+        self.batch = batch
+        self.error: str | None = None
+        self._stop = threading.Event()
+        last = store.stream_last_id()
+        keep = bus._history.maxlen or 10_000
+        self.last_id = max(last - keep, 0)
+        self._pull()
+        self._thread = threading.Thread(target=self._run, name="event-tail", daemon=True)
+
+    def start(self) -> "StoreTail":
+        self._thread.start()
+        return self
+
+    def _pull(self) -> int:
+        n = 0
+        while True:
+            rows = self.store.stream_after(self.last_id, self.batch)
+            for ev_id, ts, kind, payload in rows:
+                self.bus.feed(Event(ev_id, kind, payload, ts))
+                self.last_id = ev_id
+            n += len(rows)
+            if len(rows) < self.batch:
+                return n
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                self._pull()
+                self.error = None
+            except Exception as err:  # noqa: BLE001 - the stream pauses; health shows why
+                self.error = str(err)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2)

@@ -12,6 +12,7 @@ import re
 import threading
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 
 from rig.errors import RigError
@@ -91,7 +92,8 @@ class ExportInbox:
                 self._rejected[int(nums[0])] = q
             self._cond.notify_all()
 
-    def wait_for(self, run_id: int, timeout_s: float, cancelled: threading.Event | None = None) -> Arrival:
+    def wait_for(self, run_id: int, timeout_s: float, cancelled: threading.Event | None = None,
+                 on_wait: Callable[[], None] | None = None) -> Arrival:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
@@ -110,6 +112,12 @@ class ExportInbox:
                     )
                 if cancelled is not None and cancelled.is_set():
                     raise ExportTimeout(f"waiting for the export of run {run_id} was cancelled")
+                if on_wait is not None:
+                    self._cond.release()
+                    try:
+                        on_wait()  # the waiting sweep shows that it is alive (rig.sweep.lease)
+                    finally:
+                        self._cond.acquire()
                 self._cond.wait(min(left, 0.05))
 
     def state(self) -> dict:

@@ -42,6 +42,11 @@ class PlcDriver:
             self.last_error = str(err)
             raise
 
+    def bind_lease(self, alive, on_poll) -> None:
+        """The heartbeat beats only while ``alive()``; ``on_poll()`` is called from the client's waits."""
+        self.client.beat_gate = alive
+        self.client.on_poll = on_poll
+
     def prepare(self, counts: np.ndarray) -> None:
         self.client.upload_tables(counts)
 
@@ -94,6 +99,8 @@ class PlcDriver:
                     self.client.wait_connected(max(deadline - time.monotonic(), 0.0))
                 if time.monotonic() > deadline:
                     raise PlcStopMode(f"the rig did not come back within {timeout_s:g} s: {why}")
+                if self.client.on_poll is not None:
+                    self.client.on_poll()  # the waiting sweep shows that it is alive (rig.sweep.lease)
                 time.sleep(0.05)
             self.client.reset()
         except PlcError as err:

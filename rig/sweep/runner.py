@@ -24,6 +24,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 
 from rig.errors import RigError
@@ -34,6 +37,8 @@ from rig.store.errors import StoreError
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
+from rig.sweep.lease import DEFAULT_BOUND_S as DEFAULT_LEASE_S
+from rig.sweep.lease import Lease
 from rig.sweep.request import SweepRequest
 from rig.sweep.simulator import LiveSimulator
 from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
@@ -94,6 +99,7 @@ class RunnerSettings:
     on_point_failure: str = "continue"  # or "stop"
     simulation_timeout_s: float = 120.0
     recover_timeout_s: float = 30.0  # after a failed point: wait this long for the link and RUN, then reset
+    lease_s: float = DEFAULT_LEASE_S  # the heartbeat stops when the sweep's loop has not shown life for this long
 
 
 class SweepRunner:
@@ -123,7 +129,15 @@ class SweepRunner:
         self._abort_reason = ""
         self._abort_at: float | None = None  # monotonic time of the abort or e-stop of the active sweep
         # sweeps whose end the store refused to record (read-only, full): state and reason, for the API
+        # (rig.sweep.unrecorded keeps them in a file beside the store, for the API processes)
         self.unrecorded: dict[int, tuple[str, str]] = {}
+        # The heartbeat's lease (rig.sweep.lease): the sweep thread holds it and stamps it from its loop
+        # and from inside every wait; the driver's heartbeat asks it before each beat.
+        self.lease = Lease(self.settings.lease_s)
+        self.on_tick: Callable[[], None] | None = None  # test hook: called in the sweep thread's waits
+        bind = getattr(driver, "bind_lease", None)
+        if bind is not None:
+            bind(self.lease.alive, self.tick)
 
     # ------------------------------------------------------------ control (any thread)
 
@@ -197,6 +211,12 @@ class SweepRunner:
 
     def estop(self) -> int | None:
         """Outputs to 0 V first, then end the active sweep (if any) as aborted."""
+        sid = self.estop_now()
+        self.estop_published(sid)
+        return sid
+
+    def estop_now(self) -> int | None:
+        """The e-stop's urgent half: the PLC's e-stop, then the active sweep told to end; no store write."""
         self.driver.estop()
         sid = self.active_id
         if sid is not None:
@@ -204,8 +224,11 @@ class SweepRunner:
             self._abort_at = time.monotonic()
             self._abort.set()
             self._resume.set()
-        self._publish("estop", {"sweep_id": sid})
         return sid
+
+    def estop_published(self, sid: int | None) -> None:
+        """The e-stop's event, once the caller has its answer."""
+        self._publish("estop", {"sweep_id": sid})
 
     def join(self, timeout: float | None = None) -> None:
         t = self._thread
@@ -252,15 +275,38 @@ class SweepRunner:
                 self.unrecorded[sweep_id] = (state, reason)
             self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason, "recorded": False})
 
+    def tick(self) -> None:
+        """Proof of life from the sweep thread (its loop and its waits call it); other threads' calls
+        do nothing."""
+        if self.lease.is_holder():
+            self.lease.stamp()
+            hook = self.on_tick
+            if hook is not None:
+                hook()
+
+    def _result(self, future: Future, timeout: float | None):
+        """``future.result(timeout)``, showing life every 100 ms meanwhile."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self.tick()
+            left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+            try:
+                return future.result(max(left, 0.0))
+            except FutureTimeout:
+                if deadline is not None and time.monotonic() >= deadline:
+                    raise
+
     def _checkpoint(self, sweep_id: int) -> None:
         """Point boundary: honour abort, block while paused."""
+        self.tick()
         if self._abort.is_set():
             raise _Abort(self._abort_reason)
         if not self._resume.is_set():
             with self._lock:
                 self._progress.paused = True
             self._set_sweep(sweep_id, "paused")
-            self._resume.wait()
+            while not self._resume.wait(0.1):
+                self.tick()
             with self._lock:
                 self._progress.paused = False
             if self._abort.is_set():
@@ -269,10 +315,11 @@ class SweepRunner:
 
     def _main(self, sweep_id, request: SweepRequest, points, point_ids) -> None:
         current = None  # the point being measured, for an unexpected error
+        self.lease.hold()
         try:
             # The rig waits for the model, not the other way round: once the simulator
             # process is up, each point's model runs finish while the rig measures it.
-            self.simulator.wait_ready(self.settings.simulation_timeout_s)
+            self._result(self.simulator.ready_future(), self.settings.simulation_timeout_s)
             self._set_sweep(sweep_id, "running")
             for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
                 self._checkpoint(sweep_id)
@@ -342,6 +389,7 @@ class SweepRunner:
                     log.exception("could not mark the point of sweep %s failed", sweep_id)
             self._end_sweep(sweep_id, "failed", f"unexpected error: {type(err).__name__}: {err}")
         finally:
+            self.lease.release()
             with self._lock:
                 if self._progress is not None:
                     self._progress.point_index = None
@@ -367,14 +415,14 @@ class SweepRunner:
             run_id = self.driver.run(valves, n, timeout, self._abort)
             if self._abort.is_set():
                 raise _Abort(self._abort_reason)
-            arrival = self.inbox.wait_for(run_id, self.settings.export_timeout_s, self._abort)
+            arrival = self.inbox.wait_for(run_id, self.settings.export_timeout_s, self._abort, on_wait=self.tick)
             self.store.add_run(pid, valves, arrival.record, arrival.path.name, table.counts, periods=periods)
             run = SweepRun(arrival.path.name, f, c, valves, periods, arrival.record)
             harmonics[valves] = run_harmonics(run, self.params.plc_period)
             self._publish("run_done", {"sweep_id": sweep_id, "index": idx, "valves": valves, "run_id": run_id, "file": arrival.path.name})
         measured_at = time.monotonic()  # the dual run's record is in
         measured = point_metrics(harmonics["single"], harmonics["dual"])
-        simulated = sim.result(timeout=self.settings.simulation_timeout_s)
+        simulated = self._result(sim, self.settings.simulation_timeout_s)
         # > 0: the model's result was there that long before the measurement ended.
         sim_lead_s = measured_at - (sim_done_at[0] if sim_done_at else time.monotonic())
         self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())

@@ -1,5 +1,7 @@
-"""The rig service: one object that owns the store, the rig driver, the export inbox,
-the live simulator and the sweep runner, and answers the API's questions.
+"""The API process's side of the service: it reads the store (read-only, SQLite in WAL mode) to
+answer every GET, follows the store's live event log for the SSE listeners, and sends each command
+to the rig process over the local channel (rig.sweep.channel, rig.sweep.wire). It holds no PLC
+client, no runner and no writable store, so several API processes may run side by side.
 """
 
 from __future__ import annotations
@@ -7,13 +9,11 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
-import multiprocessing
-import os
+import tempfile
 import threading
 import time
-import tempfile
 import zipfile
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import pydantic_core
@@ -24,13 +24,13 @@ from rig.model.params import RigParams
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
-from rig.sweep.driver import RigDriver
-from rig.sweep.events import EventBus
-from rig.sweep.inbox import ExportInbox
+from rig.sweep import wire
+from rig.sweep.channel import RigChannel, RigUnavailable
+from rig.sweep.core import ABORT_WAIT_S, DiagnosisFailed, DiagnosisInputError  # noqa: F401 (re-exported)
+from rig.sweep.events import EventBus, StoreTail
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
 from rig.sweep.request import SweepRequest
-from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
-from rig.sweep.simulator import LiveSimulator
+from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
 from rig.sweep.views import PointDetail, SweepView, list_item, point_detail, sweep_view
 
 log = logging.getLogger(__name__)
@@ -40,99 +40,68 @@ def etag_of(body: bytes) -> str:
     return '"' + hashlib.blake2b(body, digest_size=12).hexdigest() + '"'
 
 
-class DiagnosisInputError(RigError, ValueError):
-    """The stored sweep cannot be diagnosed (too few frequencies, no runs, ...)."""
-
-
-class DiagnosisFailed(RigError):
-    """The diagnosis worker failed or died."""
-
-
-def _diagnose_in_worker(database: str, sweep_id: int, params_json: dict) -> dict:
-    """In the diagnosis process: read the sweep through a read-only store, fit, return the result.
-
-    Errors come back as plain data (their class and text), so nothing depends on an exception
-    class surviving pickling."""
-    from rig.diagnose import diagnose
-
-    try:
-        store = Store(database, readonly=True)
-        try:
-            runs = store.sweep_runs(sweep_id)
-        finally:
-            store.close()
-        if not runs:
-            return {"__error__": "input", "message": f"sweep {sweep_id} has no measured runs to diagnose"}
-        return diagnose(runs, RigParams.model_validate(params_json)).to_dict()
-    except RigError as err:
-        return {"__error__": "input" if isinstance(err, ValueError) else "failed", "message": str(err)}
-
-
 class RigService:
-    def __init__(self, settings: Settings, params: RigParams, driver: RigDriver, store: Store | None = None):
+    """``supervisor`` (optional): the rig process's supervisor, for health (its pid and restarts)."""
+
+    def __init__(self, settings: Settings, params: RigParams, channel: RigChannel, store: Store | None = None,
+                 supervisor=None):
         self.settings = settings
         self.params = params
-        self.driver = driver
+        self.channel = channel
+        self.supervisor = supervisor
+        database = settings.service.database
+        self.store = store or Store(database, readonly=True)
         self.bus = EventBus()
-        self.store = store or Store(settings.service.database)
-        self.interrupted = self.store.mark_interrupted_on_startup()
-        for sid in self.interrupted:
-            log.warning("sweep %s was running when the service stopped; it is now 'interrupted'", sid)
-        self.inbox = ExportInbox(settings.service.export_dir).start()
-        self.simulator = LiveSimulator(params)
-        s = settings.sweep
-        self.runner = SweepRunner(
-            self.store,
-            driver,
-            self.inbox,
-            self.simulator,
-            self.bus,
-            params,
-            RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
-                           recover_timeout_s=s.recover_timeout_s),
-        )
+        self.tail = StoreTail(Store(database, readonly=True), self.bus).start()
+        self.unrecorded = UnrecordedEnds(unrecorded_path(self.store.path))
         self._view_lock = threading.Lock()
-        self._control_lock = threading.Lock()  # start, diagnose: which of them may run now
         # sweep id -> (store version + overlay, view, its JSON, its ETag); the store is the only source
         self._views: dict[int, tuple[tuple, SweepView, bytes, str]] = {}
         self._point_views: dict[tuple[int, int], tuple[str, bytes, str]] = {}  # (sweep, index) -> (version, JSON, ETag)
-        self._plc_status: tuple[float, dict] | None = None
-        self._diagnosis_pool: ProcessPoolExecutor | None = None
-        self._diagnosing: tuple[int, float] | None = None  # (sweep id, monotonic start) of the running diagnosis
+        self._rig_status: tuple[float, dict] | None = None
+        self._calls = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rig-diagnose")
 
     # ------------------------------------------------------------ queries
 
-    PLC_STATUS_TTL_S = 0.1
-    ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
+    RIG_STATUS_TTL_S = 0.1
+    ABORT_WAIT_S = ABORT_WAIT_S
     VIEW_CACHE = 16
     POINT_CACHE = 64
 
-    def plc_status(self) -> dict:
-        """The driver's status, at most 100 ms old: many pollers must not crowd the PLC's main link,
-        which the runner needs for its commands."""
+    def rig_status(self) -> dict:
+        """The rig process's own status (PLC, export folder, active sweep), at most 100 ms old: a
+        crowd of pollers costs the rig process at most ten status reads a second per API process."""
         with self._view_lock:
-            hit = self._plc_status
-            if hit is not None and time.monotonic() - hit[0] < self.PLC_STATUS_TTL_S:
+            hit = self._rig_status
+            if hit is not None and time.monotonic() - hit[0] < self.RIG_STATUS_TTL_S:
                 return hit[1]
         try:
-            plc = self.driver.status()
-        except Exception as err:  # health must answer even when the PLC does not
-            plc = {"connected": False, "error": str(err)}
+            status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
+        except (RigUnavailable, RigError) as err:  # health must answer even when the rig process does not
+            status = {"pid": None, "plc": {"connected": False, "error": str(err)}, "export_folder": None,
+                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": []}
         with self._view_lock:
-            self._plc_status = (time.monotonic(), plc)
-        return plc
+            self._rig_status = (time.monotonic(), status)
+        return status
+
+    def plc_status(self) -> dict:
+        return self.rig_status()["plc"]
 
     def health(self) -> dict:
-        plc = self.plc_status()
-        return {
+        rig = self.rig_status()
+        out = {
             "version": __version__,
-            "plc": plc,
-            "export_folder": self.inbox.state(),
-            "active_sweep": self.runner.active_id,
-            "diagnosing": self._diagnosing[0] if self._diagnosing else None,
-            "interrupted_on_startup": self.interrupted,
+            "plc": rig["plc"],
+            "export_folder": rig["export_folder"],
+            "active_sweep": rig["active_sweep"],
+            "diagnosing": rig["diagnosing"],
+            "interrupted_on_startup": rig["interrupted_on_startup"],
             "event_listeners": self.bus.listener_count,
+            "rig_process": {"pid": rig["pid"], "event_log_error": self.tail.error},
         }
+        if self.supervisor is not None:
+            out["rig_process"].update(self.supervisor.info())
+        return out
 
     def list_sweeps(self) -> list[dict]:
         return [list_item(s).model_dump(mode="json") for s in self.store.list_sweeps()]
@@ -151,9 +120,9 @@ class RigService:
 
         The key is the store's own version of the sweep (``Store.sweep_version``), so a
         crowd of pollers costs a few index lookups each, and a reader in another process
-        would see the same versions. ``unrecorded`` (an end the store refused to keep) is
-        part of the key: it is the one thing the store cannot tell."""
-        overlay = self.runner.unrecorded.get(sweep_id)
+        sees the same versions. An end the store refused to keep (rig.sweep.unrecorded, a file
+        beside the store) is part of the key: it is the one thing the store cannot tell."""
+        overlay = self.unrecorded.get(sweep_id)
         key = (self._version(sweep_id), overlay)
         with self._view_lock:
             hit = self._views.get(sweep_id)
@@ -207,99 +176,38 @@ class RigService:
         self._version(sweep_id)  # 404 for an unknown id
         return self.store.events(sweep_id)
 
-    # ------------------------------------------------------------ control
+    # ------------------------------------------------------------ control: over the channel to the rig process
 
     def start_sweep(self, request: SweepRequest) -> int:
-        snapshot = {"model": self.params.model_dump(mode="json"), "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
-        with self._control_lock:
-            if self._diagnosing is not None:
-                sid, t0 = self._diagnosing
-                raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
-                                    "start the sweep when it has ended (GET /api/health shows 'diagnosing')")
-            return self.runner.start(request, snapshot, __version__)
+        return wire.StartResult.model_validate(self.channel.call(wire.StartSweep(request=request), timeout=30.0)).id
 
     def pause(self, sweep_id: int) -> None:
-        self.runner.pause(sweep_id)
+        self.channel.call(wire.SweepCommand(op="pause", sweep_id=sweep_id))
 
     def resume(self, sweep_id: int) -> None:
-        self.runner.resume(sweep_id)
+        self.channel.call(wire.SweepCommand(op="resume", sweep_id=sweep_id))
 
     def abort(self, sweep_id: int) -> dict:
-        """Outputs to 0 V at once, then wait (up to ``ABORT_WAIT_S``) until the sweep has ended and
-        its end is stored, so that a start right after the answer finds no sweep running."""
-        self.runner.abort(sweep_id)
-        ended = self.runner.wait_ended(self.ABORT_WAIT_S)
-        return {"id": sweep_id, "requested": "abort", "ended": ended, "state": self._cached_view(sweep_id)[0].state}
+        """Outputs to 0 V at once, then wait (up to ``ABORT_WAIT_S``, in the rig process) until the
+        sweep has ended and its end is stored; the state comes from the store."""
+        r = wire.AbortResult.model_validate(
+            self.channel.call(wire.SweepCommand(op="abort", sweep_id=sweep_id), timeout=self.ABORT_WAIT_S + 10))
+        return {**r.model_dump(), "state": self._cached_view(sweep_id)[0].state}
 
     def estop(self) -> dict:
-        sid = self.runner.estop()
-        return {"estop": True, "aborted_sweep": sid}
+        """Over the e-stop's own socket to its own thread in the rig process (rig.sweep.channel)."""
+        return self.channel.estop().model_dump()
 
     def reset(self) -> None:
-        if self.runner.active_id is not None:
-            raise RigError("a sweep is active; abort it before resetting the PLC")
-        self.driver.reset()
+        self.channel.call(wire.ResetPlc())
 
     # ------------------------------------------------------------ diagnosis
 
     def begin_diagnosis(self, sweep_id: int) -> Future:
-        """Start diagnosing a stored sweep in the diagnosis process; one at a time, never beside a sweep.
-
-        The fit keeps a core busy for seconds: in a process of its own it holds no API thread and
-        no interpreter lock of the service. The result is kept in the sweep's event log (so it
-        survives a restart) before the future resolves."""
+        """Ask the rig process to diagnose a stored sweep (in its diagnosis process, one at a time,
+        never beside a sweep); the future resolves with the result, stored by then, or the refusal."""
         self._version(sweep_id)  # 404 for an unknown id
-        with self._control_lock:
-            active = self.runner.active_id
-            if active is not None:
-                # on the rig's machine the fit would take time from the heartbeat and the live simulation
-                raise SweepConflict(f"sweep {active} is running; diagnose when no sweep runs")
-            if self._diagnosing is not None:
-                sid, t0 = self._diagnosing
-                raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
-                                    "one runs at a time: retry when it has ended")
-            if self._diagnosis_pool is None:
-                from rig.sweep.simulator import _exit_with_parent
-
-                self._diagnosis_pool = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_exit_with_parent, initargs=(os.getpid(),))
-            self._diagnosing = (sweep_id, time.monotonic())
-            try:
-                inner = self._diagnosis_pool.submit(
-                    _diagnose_in_worker, str(self.store.path), sweep_id, self.params.model_dump(mode="json"))
-            except BaseException:
-                self._diagnosing = None
-                raise
-        outer: Future = Future()
-
-        def finished(f: Future) -> None:
-            result, error, broken = None, None, False
-            try:
-                result = f.result()
-                if "__error__" in result:
-                    cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
-                    raise cls(result["message"])
-                self.store.log_event(sweep_id, "diagnosis", result)
-            except BaseException as err:  # noqa: BLE001 - handed to the caller
-                error = err
-                if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like
-                    broken = True
-                    error = DiagnosisFailed(f"the diagnosis process failed: {type(err).__name__}: {err}")
-            with self._control_lock:  # free before the caller hears: it may start a sweep at once
-                self._diagnosing = None
-                if broken and self._diagnosis_pool is not None:
-                    self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
-                    self._diagnosis_pool = None  # replaced at the next call
-            if error is None:
-                self.bus.publish("diagnosis_done", {"sweep_id": sweep_id, "cause": result.get("cause")})
-                outer.set_result(result)
-            else:
-                self.bus.publish("diagnosis_done", {"sweep_id": sweep_id, "cause": None, "error": str(error)})
-                outer.set_exception(error)
-
-        inner.add_done_callback(finished)
-        return outer
+        return self._calls.submit(self.channel.call, wire.DiagnoseSweep(sweep_id=sweep_id), 3600.0)
 
     def diagnose(self, sweep_id: int) -> dict:
         """Diagnose and wait for the result (for callers without an event loop)."""
@@ -343,22 +251,11 @@ class RigService:
         check_folder_in_root(self.settings.service.export_root, folder)
 
     def import_folder(self, name: str) -> int:
-        from rig.vibxpert.sweep_folder import read_sweep
-
-        folder = self.resolve_in_root(name)
-        self._check_folder_in_root(folder)
-        sweep = read_sweep(folder)
-        return self.store.import_sweep(
-            f"import of {folder.name}", sweep.runs, request={"imported_from": str(folder)},
-            config={"model": self.params.model_dump(mode="json")}, software_version=__version__,
-        )
+        """The rig process stores the folder (it holds the only writable store)."""
+        return wire.StartResult.model_validate(self.channel.call(wire.ImportFolder(folder=name), timeout=120.0)).id
 
     def close(self) -> None:
-        try:
-            self.driver.safe_stop("service shutting down")
-        finally:
-            if self._diagnosis_pool is not None:
-                self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
-            self.inbox.stop()
-            self.simulator.close()
-            self.store.close()
+        self._calls.shutdown(wait=False, cancel_futures=True)
+        self.tail.close()
+        self.tail.store.close()
+        self.store.close()

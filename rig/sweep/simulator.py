@@ -72,6 +72,10 @@ class LiveSimulator:
     def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> Future:
         return self._pool.submit(simulate_point_from_counts, self.params, np.asarray(counts), n_samples, frequency_hz, periods)
 
+    def ready_future(self) -> Future:
+        """Resolves once the worker process is up and warm."""
+        return self._ready
+
     def wait_ready(self, timeout: float | None = None) -> bool:
         return self._ready.result(timeout)
 

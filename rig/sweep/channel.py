@@ -1,0 +1,310 @@
+"""The local channel between the API process and the rig process: JSON lines over unix sockets.
+
+Two sockets, in a directory only this user can enter:
+- ``commands.sock``: a ``wire.Call`` per connection, answered by a ``wire.Reply``; a thread per
+  connection in the rig process (a diagnosis may take seconds and must not hold the others);
+- ``estop.sock``: the e-stop only, served by one thread of its own that calls the PLC's e-stop as
+  soon as the line has arrived. Nothing else is ever queued there.
+
+``RigChannel`` is the API side. A refusal of the rig comes back as the matching exception
+(``raise_remote``), so the API's status mapping and its messages stay those of the rig.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import socketserver
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from rig.errors import RigError
+from rig.plc.errors import PlcConnectionError
+from rig.store.errors import StoreError
+from rig.sweep import wire
+
+log = logging.getLogger(__name__)
+
+COMMANDS = "commands.sock"
+ESTOP = "estop.sock"
+ESTOP_READ_S = 0.5  # a client of the e-stop socket must send its line within this
+
+
+# ------------------------------------------------------------------ errors on the API side
+
+
+class RigUnavailable(PlcConnectionError):
+    """The rig process does not answer (not started yet, restarting, or gone)."""
+
+
+class RemoteInvalid(RigError, ValueError):
+    """The rig process refused the call as invalid input."""
+
+
+class RemoteConflict(RigError):
+    """The call does not fit the rig's present state."""
+
+
+class RemoteStoreError(StoreError):
+    """The store refused the rig process's write (disk full, read-only, ...)."""
+
+    def __init__(self, message: str, sqlite_error: str | None):
+        RigError.__init__(self, message)
+        self.path, self.operation, self.detail, self.sqlite_error = "", "", message, sqlite_error
+
+
+class RemoteInternalError(RuntimeError):
+    """The rig process failed unexpectedly while handling the call."""
+
+
+def raise_remote(e: wire.WireError) -> None:
+    from rig.sweep.paths import NotFound, PathOutsideRoot
+
+    kind = e.kind
+    if kind == wire.ErrorKind.not_found:
+        raise NotFound(e.message)
+    if kind == wire.ErrorKind.outside_root:
+        raise PathOutsideRoot(e.message)
+    if kind == wire.ErrorKind.invalid:
+        raise RemoteInvalid(e.message)
+    if kind == wire.ErrorKind.store:
+        raise RemoteStoreError(e.message, e.sqlite_error)
+    if kind == wire.ErrorKind.unreachable:
+        raise PlcConnectionError(e.message)
+    if kind == wire.ErrorKind.conflict:
+        raise RemoteConflict(e.message)
+    raise RemoteInternalError(e.message)
+
+
+# ------------------------------------------------------------------ line I/O
+
+
+def _read_line(sock: socket.socket, limit: int = wire.MAX_LINE_BYTES) -> bytes:
+    buf = bytearray()
+    while True:
+        chunk = sock.recv(65536)
+        if not chunk:
+            raise ConnectionError("the other side closed the channel before the end of the line")
+        buf += chunk
+        if buf.endswith(b"\n"):
+            return bytes(buf[:-1])
+        if len(buf) > limit:
+            raise ConnectionError(f"a channel line longer than {limit} bytes")
+
+
+def _send_line(sock: socket.socket, data: bytes) -> None:
+    sock.sendall(data + b"\n")
+
+
+def _reply_bytes(reply: wire.Reply) -> bytes:
+    return reply.model_dump_json().encode()
+
+
+# ------------------------------------------------------------------ the rig side
+
+
+def socket_dir(base: str | os.PathLike | None = None) -> Path:
+    """A fresh private directory for the two sockets (0700)."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix="rig-channel-", dir=base))
+
+
+class CommandServer:
+    """Serves ``wire.Call`` lines with ``handle(command) -> result``, a thread per connection."""
+
+    def __init__(self, path: Path, handle: Callable[[Any], Any]):
+        self.path = Path(path)
+        outer = self
+
+        class Handler(socketserver.BaseRequestHandler):
+            def handle(self):
+                outer._serve_one(self.request)
+
+        self._handle = handle
+        if self.path.exists():
+            self.path.unlink()
+        self._server = socketserver.ThreadingUnixStreamServer(str(self.path), Handler)
+        self._server.daemon_threads = True
+        os.chmod(self.path, 0o600)
+        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2},
+                                        name="rig-commands", daemon=True)
+
+    def start(self) -> "CommandServer":
+        self._thread.start()
+        return self
+
+    def _serve_one(self, sock: socket.socket) -> None:
+        try:
+            line = _read_line(sock)
+        except (OSError, ConnectionError):
+            return
+        try:
+            call = wire.Call.model_validate_json(line)
+            if call.protocol != wire.PROTOCOL:
+                raise RemoteInvalid(f"the API speaks protocol {call.protocol}, this rig process {wire.PROTOCOL}")
+            result = self._handle(call.command)
+            if hasattr(result, "model_dump"):
+                result = result.model_dump(mode="json")
+            reply = wire.Reply(ok=True, result=result)
+        except ValidationError as err:
+            reply = wire.Reply(ok=False, error=wire.WireError(kind=wire.ErrorKind.invalid, type="ValidationError",
+                                                              message=f"a malformed call on the rig channel: {err}"))
+        except BaseException as err:  # noqa: BLE001 - every refusal goes back to the caller
+            if not isinstance(err, RigError):
+                log.exception("rig channel: the call failed")
+            reply = wire.Reply(ok=False, error=wire.wire_error(err))
+        try:
+            _send_line(sock, _reply_bytes(reply))
+        except OSError:
+            pass  # the caller went away (an API process killed mid-call): what was done stays done
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
+
+
+class EstopServer:
+    """The e-stop socket: one thread, sequential, nothing before the PLC write but reading the line.
+
+    ``act()`` zeroes the outputs (PLC e-stop) and returns an ``EstopResult``; ``after(result)``
+    runs once the answer is sent (ending the sweep, logging the event)."""
+
+    def __init__(self, path: Path, act: Callable[[], wire.EstopResult], after: Callable[[wire.EstopResult], None]):
+        self.path = Path(path)
+        if self.path.exists():
+            self.path.unlink()
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.bind(str(self.path))
+        os.chmod(self.path, 0o600)
+        self._sock.listen(64)
+        self._act, self._after = act, after
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, name="rig-estop", daemon=True)
+
+    def start(self) -> "EstopServer":
+        self._thread.start()
+        return self
+
+    def _loop(self) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -10)
+        except (OSError, AttributeError):
+            pass  # needs CAP_SYS_NICE; the thread still has no queue before it
+        while not self._closed:
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                if self._closed:
+                    return
+                continue
+            with conn:
+                conn.settimeout(ESTOP_READ_S)
+                try:
+                    wire.EstopCall.model_validate_json(_read_line(conn, 4096))
+                except (OSError, ConnectionError, ValidationError) as err:
+                    _safe_send(conn, wire.Reply(ok=False, error=wire.WireError(
+                        kind=wire.ErrorKind.invalid, type=type(err).__name__, message=f"not an e-stop call: {err}")))
+                    continue
+                try:
+                    result = self._act()
+                    reply = wire.Reply(ok=True, result=result.model_dump(mode="json"))
+                except BaseException as err:  # noqa: BLE001 - the caller must learn that it failed
+                    result = None
+                    reply = wire.Reply(ok=False, error=wire.wire_error(err))
+                _safe_send(conn, reply)
+            if result is not None:
+                try:
+                    self._after(result)
+                except Exception:  # noqa: BLE001 - the outputs are at 0 already
+                    log.exception("after the e-stop")
+
+    def close(self) -> None:
+        self._closed = True
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._sock.close()
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
+
+
+def _safe_send(conn: socket.socket, reply: wire.Reply) -> None:
+    try:
+        _send_line(conn, _reply_bytes(reply))
+    except OSError:
+        pass
+
+
+# ------------------------------------------------------------------ the API side
+
+
+class RigChannel:
+    """The API's end: ``call(command)`` over the command socket, ``estop()`` over its own."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory)
+
+    @property
+    def commands_path(self) -> Path:
+        return self.directory / COMMANDS
+
+    @property
+    def estop_path(self) -> Path:
+        return self.directory / ESTOP
+
+    def _connect(self, path: Path, timeout: float) -> socket.socket:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.settimeout(timeout)
+        try:
+            sock.connect(str(path))
+        except OSError as err:
+            sock.close()
+            raise RigUnavailable(f"the rig process does not answer ({err.strerror or err}); it is not running or "
+                                 "is restarting, and nothing was sent to the PLC") from None
+        return sock
+
+    def call(self, command, timeout: float = 15.0) -> Any:
+        sock = self._connect(self.commands_path, timeout)
+        try:
+            _send_line(sock, wire.Call(command=command).model_dump_json().encode())
+            line = _read_line(sock)
+        except (OSError, ConnectionError) as err:
+            raise RigUnavailable(f"the rig process did not answer {command.op!r} ({err}); whether it acted is "
+                                 "not known: GET /api/health and the sweep tell") from None
+        finally:
+            sock.close()
+        reply = wire.Reply.model_validate_json(line)
+        if not reply.ok:
+            assert reply.error is not None
+            raise_remote(reply.error)
+        return reply.result
+
+    def estop(self, timeout: float = 1.0) -> wire.EstopResult:
+        why = "the PLC watchdog zeroes the outputs within 500 ms of a silent rig process"
+        sock = self._connect(self.estop_path, timeout)
+        try:
+            _send_line(sock, wire.EstopCall().model_dump_json().encode())
+            line = _read_line(sock, 1 << 20)
+        except (OSError, ConnectionError) as err:
+            raise RigUnavailable(f"the e-stop got no answer from the rig process within {timeout:g} s ({err}); {why}") from None
+        finally:
+            sock.close()
+        reply = wire.Reply.model_validate_json(line)
+        if not reply.ok:
+            assert reply.error is not None
+            raise_remote(reply.error)
+        return wire.EstopResult.model_validate(reply.result)
+

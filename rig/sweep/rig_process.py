@@ -1,0 +1,133 @@
+"""The rig process: the safety path on its own (issue 14).
+
+It owns the PLC client (heartbeat thread, e-stop), the sweep runner and the writable store, and
+serves no HTTP: the API process(es) read the store and send commands over the local channel
+(rig.sweep.channel), the e-stop over a socket and a thread of its own.
+
+``python -m rig.sweep.rig_process`` is started by the API process (rig.sweep.supervisor): its
+first stdin line is the configuration (``{"settings", "params", "channel_dir"}``), and it
+answers ``ready`` on stdout once the store is open (interrupted sweeps marked) and both
+sockets listen. Its stdin stays open for as long as the API process lives: at end of file (the
+API process is gone, even by SIGKILL) the rig process exits at once without a word to the PLC,
+so its heartbeat stops and the PLC's watchdog zeroes the outputs within 500 ms. SIGTERM and
+SIGINT stop it cleanly: outputs to 0 V (STOP, or the e-stop path), store closed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from rig.model.params import RigParams
+from rig.settings import Settings
+from rig.sweep.channel import COMMANDS, ESTOP, CommandServer, EstopServer
+from rig.sweep.core import RigCore
+
+log = logging.getLogger("rig.rig_process")
+
+# The heartbeat thread shares the interpreter lock with the runner and the channel's threads
+# (no HTTP any more); a short switch interval lets it in sooner.
+SWITCH_INTERVAL_S = 0.001
+EXIT_API_GONE = 70
+
+
+def connect_or_retry(driver) -> None:
+    """Connect the driver; when the PLC is not reachable, keep trying in the background (reading only)."""
+    try:
+        driver.connect()
+    except Exception as err:  # the rig process still starts; health shows why and the client keeps trying
+        log.error("PLC at %s not reachable at start-up: %s", driver.address, err)
+        retry_connect_in_background(driver)
+
+
+def retry_connect_in_background(driver) -> None:
+    def loop():
+        delay = 0.5
+        while not driver.client.connected:
+            time.sleep(delay)
+            try:
+                driver.connect()
+                log.info("PLC at %s connected", driver.address)
+                return
+            except Exception as err:
+                driver.last_error = str(err)
+                delay = min(delay * 2, 10.0)
+
+    threading.Thread(target=loop, name="plc-connect", daemon=True).start()
+
+
+def build_rig(settings: Settings, params: RigParams, driver) -> RigCore:
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+    connect_or_retry(driver)
+    return RigCore(settings, params, driver)
+
+
+class RigEndpoints:
+    """The two sockets of a rig core: commands (a thread per call) and the e-stop (a thread of its own)."""
+
+    def __init__(self, core: RigCore, channel_dir: str | os.PathLike):
+        d = Path(channel_dir)
+        self.estop = EstopServer(d / ESTOP, core.estop_now, core.estop_after).start()
+        self.commands = CommandServer(d / COMMANDS, core.handle).start()
+
+    def close(self) -> None:
+        self.commands.close()
+        self.estop.close()
+
+
+def _exit_when_stdin_closes(stopping: threading.Event) -> None:
+    """The API process holds our stdin: end of file means it is gone. Exit at once, without a
+    word to the PLC: the heartbeat stops with us and the watchdog zeroes the outputs."""
+    try:
+        while sys.stdin.buffer.read(4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    if not stopping.is_set():
+        log.error("the API process is gone; the rig process exits, the PLC watchdog zeroes the outputs")
+        os._exit(EXIT_API_GONE)
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    line = sys.stdin.buffer.readline()
+    if not line:
+        log.error("no configuration on stdin; the rig process is started by `rig serve`")
+        return 2
+    cfg = json.loads(line)
+    settings = Settings.model_validate(cfg["settings"])
+    params = RigParams.model_validate(cfg["params"])
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    threading.Thread(target=_exit_when_stdin_closes, args=(stopping,), name="api-watch", daemon=True).start()
+
+    from rig.sweep.plc_driver import PlcDriver
+
+    core = build_rig(settings, params, PlcDriver(settings.plc))
+    endpoints = None
+    try:
+        endpoints = RigEndpoints(core, cfg["channel_dir"])
+        sys.stdout.write(json.dumps({"ready": True, "pid": os.getpid()}) + "\n")
+        sys.stdout.flush()
+        log.info("rig process %s: PLC %s, database %s", os.getpid(), core.driver.address, settings.service.database)
+        while not stopping.wait(0.5):
+            pass
+        log.info("rig process stopping")
+    finally:
+        stopping.set()
+        if endpoints is not None:
+            endpoints.close()
+        core.close()
+        core.driver.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

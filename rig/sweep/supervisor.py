@@ -1,0 +1,146 @@
+"""The API process starts the rig process and keeps it running (rig.sweep.rig_process).
+
+``RigSupervisor.start()`` spawns ``python -m rig.sweep.rig_process``, hands it the configuration
+on its stdin (which then stays open: the rig process exits when it closes, so it never outlives
+the API process) and waits for its ``ready`` line. A watcher thread restarts it when it dies
+(SIGKILL, OOM, a crash): the PLC's watchdog has zeroed the outputs by then, and the new rig
+process marks the sweep that was running ``interrupted``. ``stop()`` ends it cleanly (SIGTERM:
+outputs to 0 V, store closed).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+from rig.errors import RigError
+from rig.model.params import RigParams
+from rig.settings import Settings
+from rig.sweep.channel import socket_dir
+
+log = logging.getLogger("rig.supervisor")
+
+READY_TIMEOUT_S = 120.0  # numba-free start-up, but the store's integrity and a busy machine
+RESTART_DELAY_S = 0.5
+STOP_TIMEOUT_S = 20.0
+
+
+class RigProcessFailed(RigError):
+    """The rig process did not come up."""
+
+
+class RigSupervisor:
+    def __init__(self, settings: Settings, params: RigParams, ready_timeout_s: float = READY_TIMEOUT_S):
+        self.settings = settings
+        self.params = params
+        self.ready_timeout_s = ready_timeout_s
+        self.channel_dir = socket_dir()
+        self.proc: subprocess.Popen | None = None
+        self.pid: int | None = None
+        self.restarts = 0
+        self.last_exit: int | None = None
+        self._stopping = threading.Event()
+        self._lock = threading.Lock()
+        self._watcher: threading.Thread | None = None
+
+    def _config_line(self) -> bytes:
+        cfg = {
+            "settings": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}}),
+            "params": self.params.model_dump(mode="json"),
+            "channel_dir": str(self.channel_dir),
+        }
+        return (json.dumps(cfg) + "\n").encode()
+
+    def _spawn(self) -> None:
+        proc = subprocess.Popen([sys.executable, "-m", "rig.sweep.rig_process"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, close_fds=True)
+        assert proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write(self._config_line())
+        proc.stdin.flush()  # stdin stays open: its end tells the rig process that we are gone
+        got: list[bytes] = []
+        reader = threading.Thread(target=lambda: got.append(proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+        reader.start()
+        reader.join(self.ready_timeout_s)
+        line = got[0] if got else b""
+        try:
+            ready = json.loads(line).get("ready") if line else False
+        except ValueError:
+            ready = False
+        if not ready:
+            proc.kill()
+            proc.wait(10)
+            raise RigProcessFailed(f"the rig process did not come up within {self.ready_timeout_s:g} s "
+                                   f"(exit code {proc.returncode}); its log above says why")
+        with self._lock:
+            self.proc, self.pid = proc, proc.pid
+        log.info("rig process %s is up", proc.pid)
+
+    def start(self) -> "RigSupervisor":
+        self._spawn()
+        self._watcher = threading.Thread(target=self._watch, name="rig-supervisor", daemon=True)
+        self._watcher.start()
+        return self
+
+    def _watch(self) -> None:
+        while not self._stopping.is_set():
+            proc = self.proc
+            assert proc is not None
+            code = proc.wait()
+            if self._stopping.is_set():
+                return
+            self.last_exit = code
+            log.error("the rig process %s exited with code %s; the PLC watchdog has zeroed the outputs. "
+                      "Restarting it in %g s", proc.pid, code, RESTART_DELAY_S)
+            self._close_pipes(proc)
+            while not self._stopping.wait(RESTART_DELAY_S):
+                try:
+                    self._spawn()
+                    self.restarts += 1
+                    break
+                except (RigProcessFailed, OSError) as err:
+                    log.error("restarting the rig process failed: %s; trying again", err)
+
+    @staticmethod
+    def _close_pipes(proc: subprocess.Popen) -> None:
+        for f in (proc.stdin, proc.stdout):
+            try:
+                if f is not None:
+                    f.close()
+            except OSError:
+                pass
+
+    def info(self) -> dict:
+        proc = self.proc
+        up = proc is not None and proc.poll() is None
+        return {"pid": self.pid if up else None, "up": up, "restarts": self.restarts, "last_exit": self.last_exit}
+
+    def stop(self) -> None:
+        """SIGTERM: the rig process zeroes the outputs and closes the store; SIGKILL after ``STOP_TIMEOUT_S``."""
+        self._stopping.set()
+        proc = self.proc
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                log.error("the rig process did not stop within %g s; killed", STOP_TIMEOUT_S)
+                proc.kill()
+                proc.wait(10)
+        if proc is not None:
+            self._close_pipes(proc)
+        shutil.rmtree(self.channel_dir, ignore_errors=True)
+
+    def wait_restarted(self, previous_pid: int, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            info = self.info()
+            if info["up"] and info["pid"] != previous_pid:
+                return True
+            time.sleep(0.05)
+        return False
+

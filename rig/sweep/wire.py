@@ -1,0 +1,158 @@
+"""The wire protocol between the API process(es) and the rig process: typed records, one JSON
+line each way per call.
+
+The rig process owns the PLC client, its heartbeat, the e-stop, the runner and the only
+writable store; an API process reads the store and sends these commands. A call is one
+``Call`` line (its ``command`` is one of the records below, told apart by ``op``), answered by
+one ``Reply`` line. A refusal travels as a ``WireError``: its ``kind`` says what the HTTP status
+is, its ``type`` and ``message`` what the rig said, so the engineer reads the rig's own words.
+
+The e-stop has a socket and a thread of its own in the rig process (``EstopCall``); no queue of
+commands or reads stands before it.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from rig.errors import RigError
+from rig.sweep.request import SweepRequest
+
+PROTOCOL = 1
+MAX_LINE_BYTES = 64 * 1024 * 1024  # a diagnosis result is the largest answer (a few hundred KB)
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ------------------------------------------------------------------ commands
+
+
+class StartSweep(_Record):
+    op: Literal["start"] = "start"
+    request: SweepRequest
+
+
+class SweepCommand(_Record):
+    op: Literal["pause", "resume", "abort"]
+    sweep_id: int
+
+
+class ResetPlc(_Record):
+    op: Literal["reset"] = "reset"
+
+
+class DiagnoseSweep(_Record):
+    op: Literal["diagnose"] = "diagnose"
+    sweep_id: int
+
+
+class ImportFolder(_Record):
+    op: Literal["import"] = "import"
+    folder: str
+
+
+class StatusQuery(_Record):
+    op: Literal["status"] = "status"
+
+
+Command = Annotated[Union[StartSweep, SweepCommand, ResetPlc, DiagnoseSweep, ImportFolder, StatusQuery],
+                    Field(discriminator="op")]
+
+
+class Call(_Record):
+    protocol: int = PROTOCOL
+    command: Command
+
+
+class EstopCall(_Record):
+    """The one message of the e-stop channel."""
+
+    op: Literal["estop"] = "estop"
+    protocol: int = PROTOCOL
+
+
+# ------------------------------------------------------------------ answers
+
+
+class ErrorKind(StrEnum):
+    not_found = "not_found"          # 404
+    outside_root = "outside_root"    # 403
+    invalid = "invalid"              # 422
+    conflict = "conflict"            # 409: the call does not fit the rig's state
+    store = "store"                  # 503 / 507 (sqlite_error SQLITE_FULL)
+    unreachable = "unreachable"      # 503: the PLC (or the rig process) cannot be reached
+    internal = "internal"            # 500
+
+
+class WireError(_Record):
+    kind: ErrorKind
+    type: str
+    message: str
+    sqlite_error: str | None = None
+
+
+class Reply(_Record):
+    ok: bool
+    result: Any = None
+    error: WireError | None = None
+
+
+class StartResult(_Record):
+    id: int
+
+
+class AbortResult(_Record):
+    id: int
+    requested: str
+    ended: bool
+
+
+class EstopResult(_Record):
+    estop: bool
+    aborted_sweep: int | None
+
+
+class RigStatus(_Record):
+    """What the rig process tells of itself, for ``GET /api/health``."""
+
+    pid: int
+    plc: dict
+    export_folder: dict
+    active_sweep: int | None
+    diagnosing: int | None
+    interrupted_on_startup: list[int]
+
+
+# ------------------------------------------------------------------ errors both ways
+
+
+def error_kind(err: BaseException) -> ErrorKind:
+    """On the rig side: which kind of refusal an exception is (the API maps it to a status)."""
+    from rig.plc.errors import PlcConnectionError, PlcTimeout
+    from rig.store.errors import NotFoundError, StoreError
+    from rig.sweep.paths import NotFound, PathOutsideRoot
+
+    if isinstance(err, (NotFound, NotFoundError)):
+        return ErrorKind.not_found
+    if isinstance(err, PathOutsideRoot):
+        return ErrorKind.outside_root
+    if isinstance(err, StoreError):
+        return ErrorKind.store
+    if isinstance(err, (PlcConnectionError, PlcTimeout)):
+        return ErrorKind.unreachable
+    if isinstance(err, ValueError) and isinstance(err, RigError):
+        return ErrorKind.invalid
+    if isinstance(err, RigError):
+        return ErrorKind.conflict
+    return ErrorKind.internal
+
+
+def wire_error(err: BaseException) -> WireError:
+    kind = error_kind(err)
+    message = str(err) if kind != ErrorKind.internal else f"the rig process failed: {type(err).__name__}: {err}"
+    return WireError(kind=kind, type=type(err).__name__, message=message, sqlite_error=getattr(err, "sqlite_error", None))
