@@ -1,18 +1,21 @@
 """Load on the service while a sweep runs at real time: API latency, SSE events dropped, and
-whether the heartbeat and the PLC cycle kept time (issue 8).
+whether the heartbeat and the PLC cycle kept time (issues 8 and 14).
 
-Three processes, loopback only, bounded in count and time:
+Four processes, loopback only, bounded in count and time:
 - the emulated PLC (rig/sim) at time scale 1, in a process of its own: on the rig it is
-  separate hardware, so its cycle thread must not share the service's interpreter lock;
-- the service (store, PLC client with its heartbeat, runner, uvicorn) in this process;
+  separate hardware, so its cycle thread must not share anyone's interpreter lock. It records
+  when each heartbeat write arrived, which is what its watchdog sees;
+- the rig process (PLC client with its heartbeat, e-stop channel, runner, writable store), as
+  ``rig serve`` starts it;
+- the API process (read-only store, the event log's tail, uvicorn): this process;
 - the load: ``READERS`` tasks polling the API (the sweep, health, the list) with a
   ``READER_PAUSE_S`` pause, and ``LISTENERS`` SSE clients following ``/api/events``, in one
   asyncio process. The listeners connect first, then the load process starts the sweep; it
   ends when every listener has seen the sweep end, or after ``MAX_S``.
 
-Figures: p50/p99 latency per call and overall, requests and 5xx, events published and each
-listener's missing ids (compared with the bus's own history), the largest gap between two
-heartbeats the client delivered, the PLC's watchdog flag and fault, and its late cycles.
+Figures: p50/p99 latency per call and overall, requests and 5xx, events published (the store's
+live log) and each listener's missing ids, the largest gap between two heartbeats as they
+arrived at the PLC, the PLC's watchdog flag and fault, and its late cycles.
 ``python -m bench load`` prints them; tests/test_load.py asserts on the same run.
 """
 
@@ -54,7 +57,25 @@ def _emulator_main(conn, export_dir: str) -> None:
 
     _nice(-10)  # the PLC is hardware of its own: the load on the host's cores must not starve it
 
+    from rig.plc import interface as I
+
     emu = EmulatedPlc(export_dir=export_dir, time_scale=1.0).start()
+    beats: list[float] = []  # when each heartbeat write arrived at the PLC (time.monotonic: one clock for all processes)
+    beats_lock = threading.Lock()
+    running = threading.Event()
+    running.set()
+
+    def collect_heartbeats():  # the PLC's side: what its watchdog sees, whichever process beats
+        last = 0.0
+        while running.is_set():
+            new = [w.wall for w in emu.control_writes() if w.start == I.CTL_HEARTBEAT and w.wall > last]
+            if new:
+                last = new[-1]
+                with beats_lock:
+                    beats.extend(new)
+            time.sleep(0.02)
+
+    threading.Thread(target=collect_heartbeats, daemon=True).start()
     conn.send(emu.port)
     try:
         while True:
@@ -62,10 +83,15 @@ def _emulator_main(conn, export_dir: str) -> None:
             if cmd == "stop":
                 break
             st = emu.status()
+            with beats_lock:
+                new_beats = beats[:]
+                beats.clear()
             conn.send({"late_cycles": emu.late_cycles, "cycle_count": emu.cycle_count, "flags": int(st.flags),
                        "fault": int(st.fault), "state": int(st.state), "outputs": list(emu.outputs),
-                       "heartbeat_seen": st.heartbeat_seen, "error": repr(emu.error) if emu.error else None})
+                       "heartbeat_seen": st.heartbeat_seen, "error": repr(emu.error) if emu.error else None,
+                       "heartbeats": new_beats})
     finally:
+        running.clear()
         emu.stop()
         conn.send("stopped")
 
@@ -236,33 +262,32 @@ def _load_main(conn, *args) -> None:
 # ------------------------------------------------------------------ one run
 
 
+class _Published:
+    def __init__(self, id_: int, kind: str, data: dict):
+        self.id, self.kind, self.data = id_, kind, data
+
+
 def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, pause_s: float = READER_PAUSE_S,
              max_s: float = MAX_S, sweep: dict = SWEEP, presses: int = ESTOP_PRESSES) -> dict:
+    from rig.store import Store
     from tests.stack import TOKEN, rig_stack
 
     emu = RemoteEmulator(tmp / "exports")
-    with rig_stack(tmp, emulator=emu) as st:
-        client = st.service.driver.client
+    # the layout of `rig serve`: the rig process (PLC client, heartbeat, runner) apart from this API process
+    with rig_stack(tmp, emulator=emu, rig_process=True) as st:
         plc_before = emu.status()
-        samples: list[tuple[float, int]] = []
+        beats: list[float] = list(plc_before["heartbeats"])  # heartbeat arrivals at the PLC
         plc_samples: list[dict] = []
         done = threading.Event()
 
-        def watch_heartbeat():  # host side: when did heartbeats_sent grow
-            last = client.heartbeats_sent
+        def watch_plc():  # PLC side: the watchdog flag and fault, and the heartbeats' arrivals, 5 times a second
             while not done.is_set():
-                n = client.heartbeats_sent
-                if n != last:
-                    samples.append((time.monotonic(), n))
-                    last = n
-                time.sleep(0.005)
-
-        def watch_plc():  # PLC side: the watchdog flag and fault, 5 times a second
-            while not done.is_set():
-                plc_samples.append(emu.status())
+                s = emu.status()
+                beats.extend(s["heartbeats"])
+                plc_samples.append(s)
                 time.sleep(0.2)
 
-        threads = [threading.Thread(target=watch_heartbeat, daemon=True), threading.Thread(target=watch_plc, daemon=True)]
+        threads = [threading.Thread(target=watch_plc, daemon=True)]
         for t in threads:
             t.start()
         ctx = multiprocessing.get_context("spawn")
@@ -283,9 +308,14 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         for t in threads:
             t.join(5)
         plc_after = emu.status()
+        beats.extend(plc_after["heartbeats"])
         sweep = st.sweep(load["sid"])
-        # the bus's own record of what it published after each listener connected
-        published = st.service.bus.published_since(0)
+        # the store's live event log: what the rig process published (independent of the API's tail)
+        log_store = Store(st.settings.service.database, readonly=True)
+        try:
+            published = [_Published(i, k, d) for i, _ts, k, d in log_store.stream_after(0, 10**6)]
+        finally:
+            log_store.close()
     for s in load["streams"]:
         after = s["first_after"] or 0
         end = s["ids"][-1] if s["ids"] else after
@@ -297,7 +327,7 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         del s["ids"], s["kinds"]
     final_ids = [e.id for e in published if e.kind == "sweep_state" and e.data.get("sweep_id") == load["sid"]
                  and e.data.get("state") in FINAL]
-    times = [t for t, _ in samples if t0 <= t <= t1]
+    times = sorted(t for t in beats if t0 <= t <= t1)
     gaps = [b - a for a, b in zip(times, times[1:])]
     return {
         **load,
@@ -310,7 +340,7 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         "points_total": len(sweep["points"]),
         "published": len(published),
         "final_event_id": final_ids[-1] if final_ids else None,
-        "heartbeats": {"sent": (samples[-1][1] - samples[0][1]) if samples else 0, "window_s": t1 - t0,
+        "heartbeats": {"sent": len(times), "window_s": t1 - t0,
                        "rate_hz": (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0,
                        "max_gap_ms": max(gaps, default=float("inf")) * 1e3,
                        "p99_gap_ms": _pct(gaps, 99) * 1e3},

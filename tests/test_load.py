@@ -3,9 +3,10 @@
 time (bench_load.MAX_S). The same run as ``python -m bench load`` (its "stress" profile).
 
 Asserted: no 5xx and no transport error, the sweep finished, zero events dropped per
-listener (each listener's ids against the bus's own history: complete, in order, no
+listener (each listener's ids against the store's live event log: complete, in order, no
 duplicate), the watchdog never tripped and the PLC saw the heartbeat in every sample, the
-heartbeat was delivered throughout (~10/s, never a gap near the 500 ms watchdog).
+heartbeat arrived at the PLC throughout (~10/s, never a gap near the 500 ms watchdog). The rig
+process runs apart from the API process, as `rig serve` runs it.
 Printed (docs/reliability.md): p50/p99 latency, heartbeat gaps, the emulator's late cycles.
 """
 
