@@ -389,6 +389,73 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
         emu.stop()
 
 
+def test_sigkill_of_the_rig_process_mid_run(tmp_path):
+    """The rig process (PLC client, heartbeat, runner) dies under `rig serve`: the watchdog zeroes
+    the outputs, the API process stays up and restarts it, the sweep is ``interrupted`` with the
+    running point ``incomplete``, and the finished point is intact. A new sweep then runs."""
+    from rig.sim.emulator import EmulatedPlc
+
+    emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=1.0).start()
+    port, db = free_port(), tmp_path / "rig.db"
+    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--db", str(db),
+           "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"]
+    env = {**os.environ, "RIG_API_TOKEN": TOKEN}
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    url = f"http://127.0.0.1:{port}"
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_until(lambda: _get(f"{url}/api/health") is not None, 60, "rig serve up")
+        rig_pid = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
+        assert rig_pid in _children(proc.pid)  # the rig process is the API process's child
+        sid = httpx.post(f"{url}/api/sweeps", json={**SWEEP, "periods": 20}, headers=auth, timeout=10).json()["id"]
+        wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 4000, 60, "point 1 running")
+        before = {p["index"]: p for p in httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()["points"] if p["state"] == "done"}
+        assert list(before) == [0]
+        c0 = emu.cycle_count
+        os.kill(rig_pid, signal.SIGKILL)
+        wait_until(lambda: emu.status().state == State.FAULT, 5.0, "watchdog trip")
+        st_ = emu.status()
+        assert st_.fault == Fault.WATCHDOG and st_.flags & StatusFlags.WATCHDOG_TRIPPED and emu.outputs == (0, 0)
+        cyc, u1, _ = emu.output_trace(c0)
+        live = cyc[u1 != 0]
+        assert live.size > 0, "the run was playing when the rig process was killed"
+        assert (int(live.max()) - c0) * 1e-3 < 1.0, int(live.max()) - c0  # emulated cycles, not this test's clock
+        assert proc.poll() is None  # the API process lives on
+        # the API process restarts the rig process, which marks the sweep interrupted
+        def restarted():
+            r = _get(f"{url}/api/health")
+            return r is not None and r.json()["rig_process"]["pid"] not in (None, rig_pid)
+
+        wait_until(restarted, 60, "the rig process restarted")
+        h = httpx.get(f"{url}/api/health", timeout=5).json()
+        assert h["rig_process"]["restarts"] == 1 and h["rig_process"]["last_exit"] == -signal.SIGKILL
+        assert h["interrupted_on_startup"] == [sid]
+        s = httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()
+        assert s["state"] == "interrupted" and s["reason"], s
+        p1 = next(p for p in s["points"] if p["index"] == 1)
+        assert p1["state"] == "incomplete" and p1["reason"]
+        assert s["points"][0]["measured"] == before[0]["measured"] and s["points"][0]["simulated"] == before[0]["simulated"]
+        store = Store(db)
+        try:
+            assert store.integrity_problems(samples=True) == []
+        finally:
+            store.close()
+        # the rig works again: reset the watchdog fault, run a point
+        assert httpx.post(f"{url}/api/reset", headers=auth, timeout=10).status_code == 200
+        sid2 = httpx.post(f"{url}/api/sweeps", json={"frequencies_hz": [50], "commands_pct": [20], "periods": 6},
+                          headers=auth, timeout=10).json()["id"]
+        wait_until(lambda: httpx.get(f"{url}/api/sweeps/{sid2}", timeout=5).json()["state"] in ("done", "failed"), 60,
+                   "the next sweep ended")
+        assert httpx.get(f"{url}/api/sweeps/{sid2}", timeout=5).json()["state"] == "done"
+    finally:
+        proc.terminate()
+        try:
+            assert proc.wait(30) == 0  # a clean stop: the rig process zeroed the outputs and closed the store
+        finally:
+            proc.kill()
+            emu.stop()
+
+
 def _get(url):
     try:
         r = httpx.get(url, timeout=1)

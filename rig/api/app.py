@@ -67,8 +67,7 @@ class RotateRequest(BaseModel):
 
 class ApiGZip:
     """gzip for the API's JSON answers of 1 KB and more, not for the static files: compressing
-    plotly.js (4.8 MB) took 2.6 s of a core on the shared machine, in the process that also
-    beats the PLC heartbeat. (Starlette's GZipMiddleware never compresses the event stream.)"""
+    plotly.js (4.8 MB) took 2.6 s of a core on the shared machine. (Starlette's GZipMiddleware never compresses the event stream.)"""
 
     def __init__(self, app, minimum_size: int):
         self.plain = app
@@ -83,9 +82,9 @@ class ApiGZip:
 def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        # Fewer worker threads than anyio's 40: under a crowd of pollers the threads queue for
-        # the interpreter lock with the PLC heartbeat thread; 8 serve the API as fast (measured
-        # in bench/bench_load.py) and leave the heartbeat fewer rivals.
+        # Fewer worker threads than anyio's 40: 8 serve the API as fast (measured in
+        # bench/bench_load.py) with less contention for the interpreter lock. (The PLC heartbeat
+        # is no longer here: it lives in the rig process, rig.sweep.rig_process.)
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
         yield
 
@@ -159,7 +158,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         # Documents the call; rig.api.guards.EstopFirst answers POST /api/estop before it gets here.
         # No token: an e-stop must always work. On the event loop itself, not in the worker
         # threads: a crowd of slow GETs holding every worker must not queue an e-stop. The call
-        # is one 2-byte write with a 5 ms lock wait and a 40 ms socket budget.
+        # is one line over the e-stop socket to its own thread in the rig process, which writes
+        # the PLC's e-stop word at once (rig.sweep.channel.EstopServer); 1 s budget.
         return service.estop()
 
     @app.post("/api/reset", dependencies=[auth])

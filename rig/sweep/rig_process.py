@@ -110,13 +110,14 @@ def main() -> int:
 
     from rig.sweep.plc_driver import PlcDriver
 
-    core = build_rig(settings, params, PlcDriver(settings.plc))
+    driver = PlcDriver(settings.plc)
+    core = build_rig(settings, params, driver)
     endpoints = None
     try:
         endpoints = RigEndpoints(core, cfg["channel_dir"])
         sys.stdout.write(json.dumps({"ready": True, "pid": os.getpid()}) + "\n")
         sys.stdout.flush()
-        log.info("rig process %s: PLC %s, database %s", os.getpid(), core.driver.address, settings.service.database)
+        log.info("rig process %s: PLC %s, database %s", os.getpid(), driver.address, settings.service.database)
         while not stopping.wait(0.5):
             pass
         log.info("rig process stopping")
@@ -125,7 +126,7 @@ def main() -> int:
         if endpoints is not None:
             endpoints.close()
         core.close()
-        core.driver.close()
+        driver.close()
     return 0
 
 
