@@ -407,11 +407,13 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
         wait_until(lambda: _get(f"{url}/api/health") is not None, 60, "rig serve up")
         rig_pid = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
         assert rig_pid in _children(proc.pid)  # the rig process is the API process's child
-        sid = httpx.post(f"{url}/api/sweeps", json={**SWEEP, "periods": 20}, headers=auth, timeout=10).json()["id"]
-        wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 4000, 60, "point 1 running")
+        # 40 periods: point 1 (5 Hz) plays 8 s, so on a busy machine it still plays when the kill comes
+        sid = httpx.post(f"{url}/api/sweeps", json={**SWEEP, "periods": 40}, headers=auth, timeout=10).json()["id"]
+        wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 8000, 60, "point 1 running")
         before = {p["index"]: p for p in httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()["points"] if p["state"] == "done"}
         assert list(before) == [0]
         c0 = emu.cycle_count
+        assert emu.status().state == State.RUNNING  # still playing: only the watchdog can zero it now
         os.kill(rig_pid, signal.SIGKILL)
         wait_until(lambda: emu.status().state == State.FAULT, 5.0, "watchdog trip")
         st_ = emu.status()

@@ -17,6 +17,7 @@ import os
 import socket
 import socketserver
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ log = logging.getLogger(__name__)
 COMMANDS = "commands.sock"
 ESTOP = "estop.sock"
 ESTOP_READ_S = 0.5  # a client of the e-stop socket must send its line within this
+BACKLOG = 256  # connections waiting to be accepted, per socket
 
 
 # ------------------------------------------------------------------ errors on the API side
@@ -126,10 +128,13 @@ class CommandServer:
             def handle(self):
                 outer._serve_one(self.request)
 
+        class Server(socketserver.ThreadingUnixStreamServer):
+            request_queue_size = BACKLOG  # socketserver's 5 refused a burst of API threads with EAGAIN
+
         self._handle = handle
         if self.path.exists():
             self.path.unlink()
-        self._server = socketserver.ThreadingUnixStreamServer(str(self.path), Handler)
+        self._server = Server(str(self.path), Handler)
         self._server.daemon_threads = True
         os.chmod(self.path, 0o600)
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2},
@@ -186,7 +191,7 @@ class EstopServer:
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.bind(str(self.path))
         os.chmod(self.path, 0o600)
-        self._sock.listen(64)
+        self._sock.listen(BACKLOG)
         self._act, self._after = act, after
         self._closed = False
         self._thread = threading.Thread(target=self._loop, name="rig-estop", daemon=True)
@@ -266,15 +271,24 @@ class RigChannel:
         return self.directory / ESTOP
 
     def _connect(self, path: Path, timeout: float) -> socket.socket:
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        sock.settimeout(timeout)
-        try:
-            sock.connect(str(path))
-        except OSError as err:
-            sock.close()
-            raise RigUnavailable(f"the rig process does not answer ({err.strerror or err}); it is not running or "
+        deadline = time.monotonic() + timeout
+        while True:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            sock.settimeout(timeout)
+            try:
+                sock.connect(str(path))
+                return sock
+            except BlockingIOError:  # the backlog is full for a moment: a burst of callers
+                sock.close()
+                if time.monotonic() < deadline:
+                    time.sleep(0.002)
+                    continue
+                err_text = "its socket's backlog stayed full"
+            except OSError as err:
+                sock.close()
+                err_text = err.strerror or str(err)
+            raise RigUnavailable(f"the rig process does not answer ({err_text}); it is not running or "
                                  "is restarting, and nothing was sent to the PLC") from None
-        return sock
 
     def call(self, command, timeout: float = 15.0) -> Any:
         sock = self._connect(self.commands_path, timeout)
@@ -294,7 +308,10 @@ class RigChannel:
 
     def estop(self, timeout: float = 1.0) -> wire.EstopResult:
         why = "the PLC watchdog zeroes the outputs within 500 ms of a silent rig process"
-        sock = self._connect(self.estop_path, timeout)
+        try:
+            sock = self._connect(self.estop_path, timeout)
+        except RigUnavailable as err:
+            raise RigUnavailable(f"e-stop: {err}; {why}") from None
         try:
             _send_line(sock, wire.EstopCall().model_dump_json().encode())
             line = _read_line(sock, 1 << 20)
