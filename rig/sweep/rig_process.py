@@ -84,10 +84,10 @@ class RigEndpoints:
 def _exit_when_stdin_closes(stopping: threading.Event) -> None:
     """The API process holds our stdin: end of file means it is gone. Exit at once, without a
     word to the PLC: the heartbeat stops with us and the watchdog zeroes the outputs."""
-    try:
-        while sys.stdin.buffer.read(4096):
+    try:  # the raw descriptor, not sys.stdin: a daemon thread inside the buffered reader's lock aborts the interpreter's exit
+        while os.read(0, 4096):
             pass
-    except (OSError, ValueError):
+    except OSError:
         pass
     if not stopping.is_set():
         log.error("the API process is gone; the rig process exits, the PLC watchdog zeroes the outputs")
@@ -123,12 +123,21 @@ def main() -> int:
         log.info("rig process stopping")
     finally:
         stopping.set()
+        t0 = time.monotonic()
         if endpoints is not None:
             endpoints.close()
+        log.info("rig process: channels closed after %.2f s", time.monotonic() - t0)
         core.close()
+        log.info("rig process: core closed after %.2f s", time.monotonic() - t0)
         driver.close()
+        log.info("rig process stopped: outputs at 0 V, store closed (%.2f s)", time.monotonic() - t0)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Everything that matters is done (outputs at 0 V, store closed); skip the interpreter's
+    # teardown, which waited seconds for the pools' threads. The workers exit with their parent.
+    logging.shutdown()
+    sys.stdout.flush()
+    os._exit(code)
