@@ -200,7 +200,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
         async def stream():
             try:
-                yield f"retry: 2000\n: connected, last id {service.bus.last_id}\n\n"
+                yield f"retry: 2000\n: connected, last id {listener.connected_at_id}\n\n"
                 if listener.resync is not None:
                     yield sse_control("resync", listener.resync)
                 for ev in listener.backlog:

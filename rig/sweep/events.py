@@ -169,6 +169,7 @@ class Listener:
         self.dropped = False
         self.last_id = backlog[-1].id if backlog else 0
         self.dropped_before: int | None = None
+        self.connected_at_id = 0
 
     def offer(self, ev: Event) -> None:
         """On the listener's loop: queue the event, or drop the listener if it is too far behind."""
@@ -258,6 +259,8 @@ class EventBus:
                     resync["lost"] = [after_id + 1, oldest - 1]
                     resync["note"] = "events in 'lost' are no longer kept: refetch the sweeps"
             listener = Listener(self, loop, backlog, resync)
+            # the last id at registration: every later event reaches this listener's queue
+            listener.connected_at_id = self._history[-1].id if self._history else 0
             self._listeners.add(listener)
         return listener
 
