@@ -27,6 +27,7 @@ log = logging.getLogger("rig.supervisor")
 
 READY_TIMEOUT_S = 120.0  # numba-free start-up, but the store's integrity and a busy machine
 RESTART_DELAY_S = 0.5
+RESTART_MAX_DELAY_S = 10.0  # a rig process that cannot start is retried at most this often
 STOP_TIMEOUT_S = 20.0
 
 
@@ -97,13 +98,15 @@ class RigSupervisor:
             log.error("the rig process %s exited with code %s; the PLC watchdog has zeroed the outputs. "
                       "Restarting it in %g s", proc.pid, code, RESTART_DELAY_S)
             self._close_pipes(proc)
-            while not self._stopping.wait(RESTART_DELAY_S):
+            delay = RESTART_DELAY_S
+            while not self._stopping.wait(delay):
                 try:
                     self._spawn()
                     self.restarts += 1
                     break
                 except (RigProcessFailed, OSError) as err:
-                    log.error("restarting the rig process failed: %s; trying again", err)
+                    delay = min(delay * 2, RESTART_MAX_DELAY_S)
+                    log.error("restarting the rig process failed: %s; trying again in %g s", err, delay)
 
     @staticmethod
     def _close_pipes(proc: subprocess.Popen) -> None:
