@@ -581,7 +581,7 @@ class PlcClient:
             raise PlcFault(f"cannot start a run: the PLC is in fault ({_fault_text(st)}); reset() first", st)
         if st.state not in (State.IDLE, State.DONE):
             raise PlcStateError(f"cannot start a run while the PLC is {st.state.name}")
-        if not self.heartbeat_running:
+        if not self.heartbeat_running and not self._heartbeat_resumes(time.monotonic() + self.start_heartbeat_wait_s):
             raise PlcStateError("cannot start a run: the heartbeat is not running")
         checksum, length = self._verified
         params = bytearray(struct.pack(">hhiI", mask, length, int(n_samples), checksum))
@@ -608,6 +608,22 @@ class PlcClient:
                 st = self.status()
         self._run_in_flight = st.run_id
         return st.run_id
+
+    def _heartbeat_resumes(self, deadline: float) -> bool:
+        """A beat that is only late (a busy host, or the runner's lease just renewed) is waited for
+        until ``deadline``; a heartbeat stopped on purpose, held back by the lease, or in doubt after
+        an undelivered e-stop is not."""
+        while time.monotonic() < deadline:
+            if not self.connected or not self._hb_enabled or self._doubt or not self._gate_open():
+                return False
+            if self.heartbeat_running:
+                return True
+            self._wake.set()  # let the supervisor look now
+            hook = self.on_poll
+            if hook is not None:
+                hook()
+            time.sleep(self.poll_interval)
+        return self.heartbeat_running
 
     # How long start_run waits for the PLC to see the host's heartbeat (after a CPU restart
     # it needs a beat that changes after its OB100; under load a beat may come late).
