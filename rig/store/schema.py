@@ -184,9 +184,22 @@ ALTER TABLE sweeps ADD COLUMN model_id INTEGER REFERENCES model_versions (id);
 ALTER TABLE sweeps ADD COLUMN confirms_model_id INTEGER REFERENCES model_versions (id);
 """
 
-# v4: the rig's commissioning records (`rig commission`, docs/commissioning.md): every report, pass or
-# fail, with the model version it compared the valves against (0 = the baseline config).
+# v4: the live event log (issue 14): every event the rig process publishes, in order, with or
+# without a sweep (an e-stop while idle). The API processes tail it for their SSE listeners, so
+# no in-memory bus crosses the process boundary. ``events`` stays each sweep's own record.
 _V4 = """
+CREATE TABLE stream (
+    id           INTEGER PRIMARY KEY AUTOINCREMENT,  -- never reused: SSE ids, clients resume "after id"
+    ts           REAL NOT NULL,                      -- Unix time of the publication
+    kind         TEXT NOT NULL,
+    sweep_id     INTEGER,
+    payload_json TEXT NOT NULL
+);
+"""
+
+# v5: the rig's commissioning records (`rig commission`, docs/commissioning.md): every report, pass or
+# fail, with the model version it compared the valves against (0 = the baseline config).
+_V5 = """
 CREATE TABLE commissioning (
     id               INTEGER PRIMARY KEY,
     plc              TEXT NOT NULL,
@@ -200,7 +213,7 @@ CREATE TABLE commissioning (
 );
 """
 
-MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4]
+MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4, _V5]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
