@@ -1,4 +1,4 @@
-"""``rig diagnose DIR [--json] [--report FILE.html] [--config PATH]``."""
+"""``rig diagnose DIR [--json] [--report FILE.html] [--config PATH] [--cause NAME ...] [--cluster ADDRESS]``."""
 
 from __future__ import annotations
 
@@ -27,6 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--config", metavar="PATH", default=None, help="rig config file (the baseline); default: the bundled one")
     p.add_argument("--cause", action="append", default=None, metavar="NAME",
                    help="restrict the candidates to this cause (repeatable); default: the whole catalogue")
+    p.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="run the candidate fits on this Dask scheduler (tcp://HOST:8786); default: "
+                        "$RIG_DASK_SCHEDULER if set, else the local cores")
     p.set_defaults(func=run)
 
 
@@ -73,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     log.info("reading %s", args.folder)
     runs = load_sweep(args.folder)
     log.info("diagnosing %d runs", len(runs))
-    d = diagnose(runs, params, causes=args.cause)
+    d = diagnose(runs, params, causes=args.cause, cluster=args.cluster)
     log.info("verdict: %s, causes: %s (%.1f s)", d.verdict, ", ".join(c["cause"] for c in d.causes) or "none", d.timing["total_s"])
     if args.report:
         from rig.diagnose.report import write_report

@@ -18,11 +18,13 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from rig.model.executor import DaskExecutor, Executor
 from rig.model.params import RigParams
 from rig.diagnose import rules
 from rig.diagnose.causes import catalogue
 from rig.diagnose.errors import model_error, worsened_metrics, within_accuracy
 from rig.diagnose.evaluate import Evaluator, Request, drive
+from rig.diagnose.executor import using
 from rig.diagnose.joint import JointFit, lm, lofo, profile
 from rig.diagnose.noise import weights
 from rig.diagnose.outliers import confirm, suspects
@@ -128,12 +130,23 @@ def _fold_of(runs: Sequence[MeasuredRun]) -> np.ndarray:
 
 
 def diagnose(runs: Iterable[Any], params: RigParams | None = None, causes: Sequence[str] | None = None,
-             max_causes: int = 3) -> Diagnosis:
+             max_causes: int = 3, executor: Executor | None = None, cluster: str | None = None) -> Diagnosis:
     """Diagnose a measured sweep against the model with ``params`` (the baseline).
 
     ``runs``: objects or dicts with frequency_hz, command_pct, valves, periods
-    and record or harmonics. ``causes`` restricts the catalogue.
+    and record or harmonics. ``causes`` restricts the catalogue. Every simulation
+    runs on ``executor`` (a rig.model.executor executor), else on the Dask
+    scheduler ``cluster`` (or $RIG_DASK_SCHEDULER), else on the local cores.
     """
+    with using(executor, cluster) as ex:
+        diag = _diagnose(runs, params, causes, max_causes)
+        diag.timing["executor"] = {"kind": "dask" if isinstance(ex, DaskExecutor) else "local",
+                                   "address": getattr(ex, "address", None), "cores": ex.cores}
+    return diag
+
+
+def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[str] | None,
+              max_causes: int) -> Diagnosis:
     t_start = time.perf_counter()
     if params is None:
         from rig.model.params import load_params

@@ -1,8 +1,14 @@
 """The one door from the diagnosis to the model's batch simulation.
 
-Everything the diagnosis simulates goes through ``run_batch``, so that moving
-to a batch executor of rig/model (issue 13, a cluster later) is a change here
-only.
+Everything the diagnosis simulates goes through ``run_batch``, which hands the
+runs to a batch executor of rig/model (``rig.model.executor``, issue 13): the
+``LocalExecutor`` (the numba batch on the local cores) by default, a
+``DaskExecutor`` when the diagnosis is given a cluster (``diagnose(...,
+executor=...)``, ``rig diagnose --cluster tcp://HOST:8786`` or
+``$RIG_DASK_SCHEDULER``), so that a multi-cause search fans out its candidate
+fits over the cluster's workers. Both executors cut the runs into the same
+blocks, so a diagnosis on a cluster gives the very numbers of the local one
+(tests/test_diagnose_executor.py).
 
 ``substeps_for`` takes rig/model's chooser (``rig.model.numerics.substeps_for``,
 which keeps every mode within 0.01 % / 0.01° of 4x the substeps) for every
@@ -19,14 +25,20 @@ rate x h at or below 2.5, which holds all of those.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
+from typing import Iterator, Sequence
 
+from rig.model.executor import Executor, LocalExecutor, make_executor
 from rig.model.numerics import substeps_for as _model_substeps
 from rig.model.params import RigParams
-from rig.model.simulate import RunSpec, simulate_batch
+from rig.model.simulate import RunSpec
 
 FRICTION_RATE_STEP = 2.5  # largest F_c / ((m + m_L) v_f) * h
 FRICTION_VELOCITY = 1e-3  # v_f of the model's tanh(v / v_f), m/s
+
+_current: ContextVar[Executor | None] = ContextVar("rig_diagnose_executor", default=None)
+_local: list[LocalExecutor] = []  # the process's default executor, made on first use
 
 
 def substeps_for(p: RigParams) -> int:
@@ -38,6 +50,36 @@ def substeps_for(p: RigParams) -> int:
     return max(n, math.ceil(rate * p.plc_period / FRICTION_RATE_STEP - 1e-9))
 
 
+def current_executor() -> Executor:
+    """The executor of the diagnosis running in this context; the local one by default."""
+    ex = _current.get()
+    if ex is not None:
+        return ex
+    if not _local:
+        _local.append(LocalExecutor())
+    return _local[0]
+
+
+@contextmanager
+def using(executor: Executor | None = None, cluster: str | None = None) -> Iterator[Executor]:
+    """Run the diagnosis' simulations on ``executor``; else on a cluster named by ``cluster``
+    (or $RIG_DASK_SCHEDULER), connected here and closed on exit; else on the local cores."""
+    own = None
+    if executor is None:
+        made = make_executor(cluster)
+        if isinstance(made, LocalExecutor):
+            executor = current_executor()  # keep the process's probed local executor
+        else:
+            executor = own = made
+    token = _current.set(executor)
+    try:
+        yield executor
+    finally:
+        _current.reset(token)
+        if own is not None:
+            own.close()
+
+
 def run_batch(specs: Sequence[RunSpec], substeps: int) -> list:
     """Simulate ``specs`` at ``substeps``; a failed run gives its SimulationError in its place."""
-    return simulate_batch(specs, substeps=substeps, raise_errors=False)
+    return current_executor().run(list(specs), substeps=substeps, raise_errors=False)
