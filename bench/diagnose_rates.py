@@ -1,6 +1,8 @@
 """Hit rates and interval coverage of the diagnosis over seeded hidden-effect sweeps.
 
-``python -m bench.diagnose_rates [--seeds 1 2 3] [--grid small|paper] [--chain-bias] [--cases NAME ...] [--out FILE]``
+``python -m bench.diagnose_rates [--seeds 1 2 3] [--grid small|paper] [--chain-bias] [--kinds pair triple ...]
+[--cases NAME ...] [--out FILE]``; ``python -m bench.diagnose_rates --summarize FILE`` prints the
+Markdown table of docs/diagnosis.md §8 from the JSON lines of earlier runs.
 
 Every case of tests/diagnose_cases.py (each single cause, the pairs, the
 triples, an effect outside the catalogue, a bad run, 3 % noise) is measured
@@ -10,7 +12,10 @@ hidden parameter, whether its 95 % interval holds the truth. With
 ``--chain-bias`` each sweep also carries a systematic chain error drawn up to
 3x the chain's constants (amplitude +-0.45 %, timing +-20 us ~ 0.15 deg at
 20 Hz), which the diagnosis is not told. The summary gives the hit rate and
-the coverage; results are appended as JSON lines to ``--out``.
+the coverage; results are appended as JSON lines to ``--out``. Cases run in
+the order pairs, triples, special cases, singles (``--kinds`` picks), each over
+all seeds before the next, so a run stopped early still has every seed of the
+multi-cause truths.
 """
 
 from __future__ import annotations
@@ -51,22 +56,67 @@ def _with_chain_bias(seed: int):
     return biased, {"gain": gain, "delay_s": delay}
 
 
+KINDS = ("pair", "triple", "special", "single")
+
+
+def kind(case) -> str:
+    if case.expect != "named":
+        return "special"
+    return {1: "single", 2: "pair", 3: "triple"}[len(case.causes)]
+
+
+def summarize(rows: list[dict]) -> str:
+    """The Markdown table: per kind of truth and chain bias, hit rate and interval coverage."""
+    lines = ["| truth | chain bias | seeds | right | confident and wrong | intervals holding the truth |",
+             "|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for r in rows:
+        k = (KINDS.index(r.get("kind", "single")), r.get("kind", "single"), r["chain_bias"] is not None)
+        groups.setdefault(k, []).append(r)
+    for (_, k, biased), rs in sorted(groups.items()):
+        seeds = sorted({r["seed"] for r in rs})
+        right = sum(r["ok"] for r in rs)
+        wrong = sum(1 for r in rs if not r["ok"] and r["verdict"] == "explained")
+        cov = [c for r in rs for c in r["covered"]]
+        lines.append(f"| {k} | {'up to 3x' if biased else 'none'} | {', '.join(map(str, seeds))} | {right} of {len(rs)} | "
+                     f"{wrong} | {sum(cov)} of {len(cov)}" + (f" ({100 * sum(cov) / len(cov):.0f} %)" if cov else "") + " |")
+    misses = [r for r in rows if not r["ok"]]
+    if misses:
+        lines.append("")
+        lines.append("Misses:")
+        for r in misses:
+            lines.append(f"- {r['case']}, seed {r['seed']}{' (chain bias)' if r['chain_bias'] else ''}: verdict "
+                         f"{r['verdict']}, named {'+'.join(r['causes']) or 'nothing'}"
+                         + (f", ambiguous {[ '+'.join(x) for x in r['ambiguous']]}" if r["ambiguous"] else "")
+                         + f"; {'; '.join(r['problems'])}")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.diagnose_rates")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--grid", choices=("small", "paper"), default="small")
     ap.add_argument("--chain-bias", action="store_true")
     ap.add_argument("--cases", nargs="*", default=None)
+    ap.add_argument("--kinds", nargs="*", choices=KINDS, default=None, help="kinds of truth to run (default: all)")
     ap.add_argument("--out", default="diagnose_rates.jsonl")
+    ap.add_argument("--summarize", metavar="FILE", default=None, help="only print the table of FILE's results")
     a = ap.parse_args(argv)
+    if a.summarize:
+        with open(a.summarize, encoding="utf-8") as fh:
+            print(summarize([json.loads(line) for line in fh if line.strip()]))
+        return 0
     params = load_params()
-    cases = [c for c in dc.all_cases() if not a.cases or c.name in a.cases]
+    kinds = a.kinds or list(KINDS)
+    cases = [c for c in dc.all_cases() if (not a.cases or c.name in a.cases) and kind(c) in kinds]
+    cases.sort(key=lambda c: kinds.index(kind(c)))
     points = sf.grid(**dc.SMALL_GRID) if a.grid == "small" else sf.grid()
     hits = total = covered = intervals = 0
     misses = []
+    rows = []
     with open(a.out, "a", encoding="utf-8") as out:
-        for seed in a.seeds:
-            for case in cases:
+        for case in cases:
+            for seed in a.seeds:
                 bias = None
                 if a.chain_bias:
                     dc.emulator_sweep, bias = _with_chain_bias(seed * 1000 + len(case.name))
@@ -89,11 +139,12 @@ def main(argv=None) -> int:
                 covered += sum(cov)
                 if problems:
                     misses.append(f"{case.name} seed {seed}: {problems}")
-                row = {"case": case.name, "seed": seed, "grid": a.grid, "chain_bias": bias, "effects": effects,
+                row = {"case": case.name, "kind": kind(case), "seed": seed, "grid": a.grid, "chain_bias": bias, "effects": effects,
                        "verdict": d["verdict"], "causes": [c["cause"] for c in d["causes"]],
                        "ambiguous": [[c["cause"] for c in x["causes"]] for x in d["ambiguous"]],
                        "outliers": [o["file"] for o in d["outliers"]], "ok": not problems, "problems": problems,
                        "covered": cov, "sweep_s": t1 - t0, "diagnose_s": t2 - t1}
+                rows.append(row)
                 out.write(json.dumps(row) + "\n")
                 out.flush()
                 print(f"{case.name:55s} seed {seed}: {'OK  ' if not problems else 'MISS'} {d['verdict']:16s} "
@@ -102,6 +153,8 @@ def main(argv=None) -> int:
           + (f" ({100 * covered / intervals:.0f} %)" if intervals else ""))
     for m in misses:
         print("  miss:", m)
+    print()
+    print(summarize(rows))
     return 0
 
 

@@ -53,10 +53,11 @@ def all_cases() -> list[Case]:
     return out
 
 
-# The cases ``make test`` runs (about 4 min on a loaded 2-core machine); RIG_DIAGNOSE_ALL=1 runs all.
+# The cases ``make test`` runs: 5 single causes, every pair and triple, the three special cases
+# (3-20 s of CPU each on a quiet machine); RIG_DIAGNOSE_ALL=1 runs all.
 CI_CASES = ["single_external_load", "single_measurement_delay", "single_tank_pressure", "single_supply_pressure",
-            "single_junction_loss", "pair_valve_mismatch+friction", "pair_measurement_delay+valve_mismatch",
-            "triple_junction_loss+valve_dynamics+sensor_gain",
+            "single_junction_loss",
+            *("pair_" + "+".join(p) for p in PAIRS), *("triple_" + "+".join(t) for t in TRIPLES),
             "outside_sensor_resonance", "bad_run", "agrees_at_3pct_noise"]
 
 
