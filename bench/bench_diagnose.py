@@ -11,6 +11,7 @@ time: on a shared machine the wall time is mostly waiting for a core.
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import tarfile
@@ -42,6 +43,7 @@ def _bench(name: str, folder: Path, params) -> None:
     med = statistics.median(times)
     _, cpu, d = min(results, key=lambda r: abs(r[0] - med))
     t = d.timing
+    print(f"  (load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, executor {t['executor']['kind']})")
     print(f"{name}: {len(d.runs)} runs; warm-up {t_warm:.1f} s; median {med:.1f} s of {REPEATS} "
           f"({', '.join(f'{x:.1f}' for x in times)}), CPU {cpu:.1f} s; target <= {TARGET_S:g} s: "
           f"{'OK' if med <= TARGET_S else 'TOO SLOW'}")
@@ -57,7 +59,8 @@ def run() -> None:
     from tests.sweep_factory import draw_effects, emulator_sweep
 
     params = load_params()
-    print(f"{numba.get_num_threads()} numba threads")
+    print(f"{numba.get_num_threads()} numba threads, {os.cpu_count()} cores; load average at start "
+          + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(ARCHIVE, "r:xz") as tf:
             tf.extractall(tmp, filter="data")
@@ -66,3 +69,4 @@ def run() -> None:
         folder = emulator_sweep(Path(tmp) / "triple", effects, 11)
         print("hidden: " + ", ".join(f"{k} = {v:.4g}" for k, v in effects.items()))
         _bench("three hidden causes", folder, params)
+    print("load average at end " + " ".join(f"{x:.2f}" for x in os.getloadavg()))

@@ -54,3 +54,26 @@ def test_verdicts():
     assert v(False, False, 2, 0.29, [], 5.0) == "unexplained"
     assert v(False, True, 1, 0.99, ["amplitude at 5 Hz"], 0.5) == "unexplained"  # a worse metric never counts
     assert v(False, False, 0, math.nan, [], 9.0) == "unexplained"
+
+
+def test_a_further_cause_that_only_does_what_a_chain_bias_would_is_not_named():
+    import numpy as np
+
+    f = np.array([8.0, 20.0, 35.0, 50.0] * 4)
+    gain = np.zeros((16, 6))
+    gain[:, 0] = 0.8  # +0.4 % everywhere, as a supply pressure 0.8 % high would do
+    assert rules.chain_bias_like(gain, f).ok
+    delay = np.zeros((16, 6))
+    delay[:, 1] = -f * 360 * 15e-6 / 0.5  # a 15 us trigger latency: -0.27 deg at 50 Hz
+    assert rules.chain_bias_like(delay, f).ok
+    big = gain.copy()
+    big[:, 0] = 1.2  # +0.6 %: beyond 3x the chain's gain constant
+    d = rules.chain_bias_like(big, f)
+    assert not d.ok and "+0.60 %" in d.reason
+    shaped = gain.copy()
+    shaped[f == 8.0, 0] += 1.5  # a low-frequency deficit (leakage-like) on top: not a chain bias
+    assert not rules.chain_bias_like(shaped, f).ok
+    h2 = gain.copy()
+    h2[:, 2] = 0.8  # harmonic 2 changes by 0.4 % of the fundamental: no chain bias does that
+    assert not rules.chain_bias_like(h2, f).ok
+    assert not rules.chain_bias_like(np.full((16, 6), np.nan), f).ok

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 ACCURACY_AMPLITUDE_PCT = 0.5
 ACCURACY_PHASE_DEG = 0.5
 ACCURACY_DISTORTION_PCT = 0.5  # harmonics 2-3, % of the fundamental
+TOL_AMPLITUDE_FRACTION = 0.005  # one tolerance unit of ln-amplitude (residuals.py)
 ACCURACY_PEAK_BIAS_GAIN = 0.01  # absolute; about 0.5 % of a peak bias gain of ~2
 # A metric is "made worse beyond accuracy" when the baseline was within the accuracy and
 # the extended model is beyond WORSE_FACTOR x accuracy and worse by WORSE_MARGIN x accuracy.
@@ -30,6 +31,14 @@ TIE_DELTA_BIC = 6.0  # ... and whose BIC differ by less than this are not told a
 # RMS 0.245 tolerance units over the 6 components) cannot be told apart by this chain.
 CHAIN_GAP = 0.245
 GAP_FACTOR = 10.0
+
+
+# A further cause whose whole effect a systematic error of the measurement chain would give is
+# not named: a gain within 3x the chain's amplitude constant (0.15 %) and a timing offset (a
+# phase c + b f) within the phase accuracy at every run, with less than SHAPE tolerance units left.
+CHAIN_BIAS_GAIN_PCT = 0.45
+CHAIN_BIAS_PHASE_DEG = 0.5
+CHAIN_BIAS_SHAPE = 0.5
 
 
 @dataclass(frozen=True)
@@ -74,6 +83,34 @@ def keep_member(val_without: float, val_with: float, bic_without: float, bic_wit
     if first:
         return accept_first(val_baseline, val_with, bic_baseline, bic_with)
     return accept_addition(val_without, val_with, bic_without, bic_with)
+
+
+def chain_bias_like(effect, frequencies_hz) -> Decision:
+    """Is a cause's effect (``effect``: its change of every run's residual, (n, 6) tolerance units:
+    ln-amplitude, phase, harmonics 2-3) what a bias of the chain would do? ``ok`` means yes: a
+    constant gain within CHAIN_BIAS_GAIN_PCT, a phase c + b f within CHAIN_BIAS_PHASE_DEG on every
+    run, and no component left beyond CHAIN_BIAS_SHAPE once those are taken out."""
+    import numpy as np
+
+    d = np.asarray(effect, dtype=float)
+    f = np.asarray(frequencies_hz, dtype=float)
+    if d.ndim != 2 or d.shape[0] == 0 or d.shape[0] != f.size or not np.all(np.isfinite(d)):
+        return Decision(False, "no finite effect to compare")
+    gain = float(np.mean(d[:, 0]))
+    A = np.column_stack([np.ones_like(f), f])
+    coef, *_ = np.linalg.lstsq(A, d[:, 1], rcond=None)
+    phase = A @ coef
+    rest = d.copy()
+    rest[:, 0] -= gain
+    rest[:, 1] -= phase
+    gain_pct = gain * 100 * TOL_AMPLITUDE_FRACTION
+    phase_deg = float(np.max(np.abs(phase))) * ACCURACY_PHASE_DEG
+    left = float(np.max(np.abs(rest)))
+    words = (f"its effect is a gain of {gain_pct:+.2f} % and a timing phase up to {phase_deg:.2f}° "
+             f"with {left:.2f} tolerance units left")
+    if abs(gain_pct) <= CHAIN_BIAS_GAIN_PCT and phase_deg <= CHAIN_BIAS_PHASE_DEG and left <= CHAIN_BIAS_SHAPE:
+        return Decision(True, words + ": a bias of the measurement chain would do the same")
+    return Decision(False, words + ": more than a bias of the chain")
 
 
 def indistinguishable(val_a: float, val_b: float, bic_a: float, bic_b: float, model_gap: float = math.inf) -> bool:

@@ -230,11 +230,33 @@ class Search:
         if not starts:
             return None
         fits = self.fit_sets(starts)
+        chain_like = []
+        if current.k:  # a further cause must do more than a bias of the chain would
+            kept = []
+            for f in fits:
+                cb = self._chain_like(f, current)
+                if cb.ok:
+                    chain_like.append(f"{f.names[-1]}: {cb.reason}")
+                else:
+                    kept.append(f)
+            fits = kept
+            if not fits:
+                self.steps.append({"step": "add", "from": list(current.names), "tried": [], "best": None,
+                                   "accepted": False, "reason": "; ".join(chain_like)})
+                return None
         best = min(fits, key=lambda f: f.validated_w())
         d = self._accept(current, best)
         self.steps.append({"step": "add", "from": list(current.names), "tried": [list(f.names) for f in fits],
-                           "best": list(best.names), "accepted": d.ok, "reason": d.reason})
+                           "best": list(best.names), "accepted": d.ok,
+                           "reason": d.reason + "".join(f"; not tried further: {w}" for w in chain_like)})
         return best if d.ok else None
+
+    def _chain_like(self, with_cause: JointFit, without: JointFit) -> rules.Decision:
+        """Whether the cause that ``with_cause`` adds to ``without`` changes the runs only as a chain bias would."""
+        a, b = with_cause.ev, without.ev
+        if a is None or b is None or not (a.valid and b.valid) or a.R.shape != b.R.shape:
+            return rules.Decision(False, "not comparable")
+        return rules.chain_bias_like(a.R - b.R, [self.ev.runs[i].frequency_hz for i in a.runs])
 
     def _accept(self, before: JointFit, after: JointFit) -> rules.Decision:
         if before.k == 0:
@@ -253,6 +275,10 @@ class Search:
             for m, red in zip(current.causes, reduced):
                 d = self._accept(red, current) if red.k else rules.accept_first(
                     self.base.validated_w(), current.validated_w(), self.bic(self.base), self.bic(current))
+                if d.ok and red.k:
+                    cb = self._chain_like(current, red)
+                    if cb.ok:
+                        d = rules.Decision(False, cb.reason)
                 if not d.ok:
                     drops.append((red.validated_w(), m, red, d))
             if not drops:
