@@ -203,8 +203,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
                 yield f"retry: 2000\n: connected, last id {service.bus.last_id}\n\n"
                 if listener.resync is not None:
                     yield sse_control("resync", listener.resync)
-                for ev in listener.backlog:
-                    yield _sse(ev)
+                for old in listener.backlog:
+                    yield _sse(old)
                 while True:
                     try:
                         ev = await asyncio.wait_for(listener.get(), SSE_PING_S)

@@ -39,11 +39,11 @@ def swagger_ui_dir() -> Path:
 
 def docs_page(app: FastAPI) -> tuple[bytes, str]:
     """The /docs HTML and the CSP that allows exactly its inline script."""
-    html = get_swagger_ui_html(
-        openapi_url=app.openapi_url, title=f"{app.title} – API",
+    html = bytes(get_swagger_ui_html(
+        openapi_url=app.openapi_url or "/openapi.json", title=f"{app.title} – API",
         swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js", swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
         swagger_favicon_url=f"{DOCS_STATIC}/favicon-32x32.png",
-    ).body
+    ).body)
     hashes = [base64.b64encode(hashlib.sha256(m.group(1)).digest()).decode()
               for m in re.finditer(rb"<script>(.*?)</script>", html, re.S)]
     csp = CSP.replace("script-src 'self'", "script-src 'self' " + " ".join(f"'sha256-{h}'" for h in hashes))

@@ -64,10 +64,10 @@ def json_safe(value, depth: int = 0):
         return out
     if isinstance(value, (list, tuple, set, frozenset)):
         items = list(value)
-        out = [json_safe(v, depth + 1) for v in items[:ECHO_ITEMS]]
+        listed = [json_safe(v, depth + 1) for v in items[:ECHO_ITEMS]]
         if len(items) > ECHO_ITEMS:
-            out.append(f"… {len(items) - ECHO_ITEMS} more")
-        return out
+            listed.append(f"… {len(items) - ECHO_ITEMS} more")
+        return listed
     try:
         return safe_text(str(value))
     except Exception:  # noqa: BLE001 - a value whose str() fails (e.g. a huge int inside an exception)

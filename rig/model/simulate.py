@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Sequence
+from typing import Literal, Sequence, overload
 
 import numba
 import numpy as np
@@ -198,7 +198,16 @@ def run_spec(p: RigParams, frequency_hz: float, command_pct: float, mode: Mode |
     return RunSpec(p, table.counts, table.run_samples(periods), table.frequency_hz, Mode(mode), periods)
 
 
-def simulate_batch(specs: Sequence[RunSpec], substeps: int | None = None, raise_errors: bool = True) -> list[Harmonics | SimulationError]:
+@overload
+def simulate_batch(specs: Sequence[RunSpec], substeps: int | None = None,
+                   raise_errors: Literal[True] = True) -> list[Harmonics]: ...
+@overload
+def simulate_batch(specs: Sequence[RunSpec], substeps: int | None = None, *,
+                   raise_errors: bool) -> list[Harmonics | SimulationError]: ...
+@overload
+def simulate_batch(specs: Sequence[RunSpec], substeps: int | None,
+                   raise_errors: bool) -> list[Harmonics | SimulationError]: ...
+def simulate_batch(specs: Sequence[RunSpec], substeps: int | None = None, raise_errors: bool = True) -> list[Harmonics | SimulationError] | list[Harmonics]:
     """Simulate many runs in one call on all cores; return each run's periodic displacement
     as the measurement chain reports it (``as_measured``).
 

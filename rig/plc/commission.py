@@ -232,6 +232,7 @@ class Commissioning:
         r.figures["db_sizes_expected"] = {f"DB{k}": v for k, v in I.DB_SIZES.items()}
         if problem is not None:
             raise StageFailed(f"{problem}. A CPU with an empty or a foreign program is never driven")
+        assert sig is not None  # read when there was no problem
         version = int.from_bytes(sig[:2], "big", signed=True)
         r.figures["program_version"], r.figures["magic"] = version, f"{int.from_bytes(sig[2:6], 'big'):#010x}"
 
@@ -350,6 +351,8 @@ class Commissioning:
                                   f"(tolerance +-{GAIN_TOLERANCE:.0%})")
 
     def _wait_export(self, run_id: int) -> Path:
+        if self.export_dir is None:
+            raise StageFailed("this stage measures through the VIBXPERT export: give --export-dir")
         path = self.export_dir / I.export_name(run_id)
         deadline = time.monotonic() + self.export_timeout_s
         while not path.exists():

@@ -136,7 +136,7 @@ only (default once); later cycles are untouched."""
             return orig(dataclasses.replace(ctrl, **changes), ahead, tables, *rest)
         return orig(ctrl, tick, tables, *rest)
 
-    prog.begin_cycle = cycle  # type: ignore[method-assign]
+    prog.begin_cycle = cycle  # type: ignore[method-assign,assignment]
     try:
         yield fired
     finally:
