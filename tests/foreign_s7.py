@@ -3,7 +3,7 @@
 Run as a subprocess with PYTHONPATH pointing at the 2.x install (``.venv/snap7v2``, made by
 ``make .venv/.installed``); it must not import ``rig`` or the 3.x library.
 
-    python foreign_s7.py server PORT LAYOUT   # LAYOUT: foreign | wrong-magic | wrong-version | no-db101
+    python foreign_s7.py server PORT LAYOUT   # LAYOUT: foreign | wrong-magic | wrong-version | no-db101 | right | mimic
     python foreign_s7.py client PORT          # read our DBs, print them as JSON
 
 The server prints ``ready`` once it listens. Each ``dump`` line on stdin prints one JSON line
@@ -36,7 +36,7 @@ def layout(kind: str) -> dict[int, bytearray]:
         struct.pack_into(">h", dbs[102], 50, 1)
     elif kind == "no-db101":
         del dbs[101]
-    elif kind != "right":
+    elif kind not in ("right", "mimic"):
         raise SystemExit(f"unknown layout {kind!r}")
     return dbs
 
@@ -46,6 +46,8 @@ def serve(port: int, kind: str) -> None:
     buffers = {n: (ctypes.c_uint8 * len(b)).from_buffer(b) for n, b in dbs.items()}
     events: list[str] = []
     srv = snap7.server.Server(log=False)
+    if kind == "mimic":  # a server that copies everything a read can check: layout, signature, a CPU 314's PDU
+        srv.set_param(snap7.type.Parameter.PDURequest, 240)
     for n, buf in buffers.items():
         srv.register_area(SrvArea.DB, n, buf)
     srv.set_events_callback(lambda ev: events.append(srv.event_text(ev)))

@@ -95,6 +95,30 @@ def test_a_foreign_s7_server_is_refused_without_a_write(tmp_path):
     assert dump["writes"] == []
 
 
+@pytest.mark.parametrize("layout,stage,words", [
+    ("foreign", "connection", "PDU of 480 bytes"),  # the server of issue 19, as python-snap7 2.x serves it
+    ("right", "connection", "PDU of 480 bytes"),  # our DB layout and signature, the native PDU
+    # everything a read can check copied, a CPU 314's PDU included: only the dead cycle counter tells
+    ("mimic", "program", "the cycle counter in DB102 (byte 8) stayed at 0"),
+])
+def test_rig_commission_refuses_a_native_snap7_server_and_writes_nothing(tmp_path, layout, stage, words):
+    from tests.test_plc_identify import foreign_server
+
+    rig = Path(sys.executable).with_name("rig")
+    with foreign_server(layout) as srv:
+        before = srv.dump()
+        out = subprocess.run([str(rig), "commission", "--plc", f"127.0.0.1:{srv.port}", "--json", "--yes",
+                              "--export-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
+        after = srv.dump()
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    data = json.loads(out.stdout)
+    failed = [s for s in data["stages"] if s["passed"] is False]
+    assert [s["name"] for s in failed] == [stage] and words in failed[0]["reason"], failed
+    assert all(s["passed"] is None for s in data["stages"][[s["name"] for s in data["stages"]].index(stage) + 1:])
+    assert after["writes"] == [] and after["events"] > before["events"]  # it read, and wrote nothing
+    assert after["dbs"] == before["dbs"]
+
+
 def test_rig_commission_command(tmp_path):
     rig = Path(sys.executable).with_name("rig")
     with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=FAULTS["other_version"]) as emu:

@@ -3,7 +3,8 @@
 Stages (docs/commissioning.md says what each proves):
 
 1. connection - rack/slot, negotiated PDU, CPU identity (SZL), RUN mode; reads only;
-2. program    - DB100/101/102 sizes and the program signature (``rig.plc.identify``); reads only;
+2. program    - DB100/101/102 sizes, the program signature and a cycle counter that advances
+                (``rig.plc.identify``); reads only;
 3. watchdog   - a zero table is started (homing centres the piston), the heartbeat is stopped:
                 the PLC must trip within its window with the outputs at 0;
 4. e-stop     - 20 presses from IDLE: request -> acknowledged write, and -> the status showing
@@ -222,6 +223,8 @@ class Commissioning:
             raw.connect(self.host, self.rack, self.slot, self.port)
             problem = identify.program_problem(raw)
             sig = identify.read_signature(raw) if problem is None else None
+            if problem is None:  # stage 1 proved RUN: OB35 must be counting its cycles
+                problem = identify.liveness_problem(raw)
         except identify.LINK_ERRORS as err:
             raise StageFailed(f"the link broke while reading the program's DBs: {err}") from err
         finally:

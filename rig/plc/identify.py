@@ -17,6 +17,7 @@ an answer: the DB is not what this program declares.
 from __future__ import annotations
 
 import struct
+import time
 
 from snap7.error import S7ConnectionError, S7Error, S7TimeoutError
 
@@ -72,6 +73,31 @@ def signature_problem_of(cli) -> str | None:
     except (S7Error, RuntimeError, ValueError) as err:
         return f"the program signature in DB{I.DB_STATUS} cannot be read: {err}"
     return signature_problem(raw)
+
+
+def liveness_problem(cli, timeout_s: float = 2.0, poll_s: float = 0.01) -> str | None:
+    """None once DB102's OB35 cycle counter has changed, else why the DBs are not a running program.
+
+    Sizes and a signature can be copied by any S7 server; a counter that OB35 advances every
+    1 ms cannot be faked by a DB that merely holds the right bytes. Call it with the CPU in RUN.
+    ``timeout_s`` is a bound on waiting for a condition, not a speed check.
+    """
+    def count() -> int:
+        return struct.unpack(">i", bytes(cli.db_read(I.DB_STATUS, I.ST_CYCLE_COUNT, 4)))[0]
+
+    try:
+        first = count()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            time.sleep(poll_s)
+            if count() != first:
+                return None
+    except LINK_ERRORS:
+        raise
+    except (S7Error, RuntimeError, ValueError) as err:
+        return f"the cycle counter in DB{I.DB_STATUS} cannot be read: {err}"
+    return (f"the cycle counter in DB{I.DB_STATUS} (byte {I.ST_CYCLE_COUNT}) stayed at {first} for {timeout_s:g} s "
+            "with the CPU in RUN: these DBs only look like the EHES rig program's; no program cycles in them")
 
 
 def program_problem(cli) -> str | None:
