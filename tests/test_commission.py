@@ -43,6 +43,10 @@ def test_a_healthy_rig_passes_every_stage_with_its_figures(tmp_path):
         assert fig["valves"]["gain_vs_model"][valve] == pytest.approx(1.0, abs=0.02)  # the emulator is the model
         assert abs(fig["valves"]["phase_vs_model_deg"][valve]) < 2.0
     assert any("channel mapping cannot be told" in n for n in report.stages[4].notes)  # said, not claimed
+    ends = fig["homing"]  # the emulator's limit switches sit at 45 mm; the model is the emulator's
+    assert ends["+ end stop at mm (model travel)"] == pytest.approx(45.0, abs=1.0)
+    assert ends["- end stop at mm (model travel)"] == pytest.approx(-45.0, abs=1.0)
+    assert ends["+ end stop after s"] > 1.0 and ends["- end stop after s"] > 1.0
     assert outputs == (0, 0) and st.state.name in ("IDLE", "DONE")
     data = json.loads(report.to_json())
     assert data["passed"] is True and [s["name"] for s in data["stages"]] == [s.name for s in report.stages]
@@ -76,6 +80,51 @@ def test_swapped_channels_are_found_when_the_model_tells_the_valves_apart(tmp_pa
     report, outputs, _ = commission(tmp_path, FAULTS["swapped_channels"], effects=effects)
     assert report.failure is not None and report.failure.name == "valves"
     assert "channels are swapped" in report.failure.reason and outputs == (0, 0)
+    healthy, _, _ = commission(tmp_path / "healthy", effects=effects)
+    assert healthy.passed, healthy.failure
+    assert healthy.stages[4].figures["channel_mapping"] == "as wired: channel 0 drives valve 1"
+
+
+def test_swapped_channels_with_identical_valves_are_not_claimed_either_way(tmp_path):
+    """With g2 = 1 every response is symmetric in the two valves: the report must say it cannot tell."""
+    report, outputs, _ = commission(tmp_path, FAULTS["swapped_channels"])
+    valves = next(s for s in report.stages if s.name == "valves")
+    assert valves.passed is True and valves.figures["channel_mapping"] == "not determined (identical valves in the model)"
+    assert any("Confirm by hand that channel 0 (PQW256) drives valve 1" in n for n in valves.notes)
+    assert outputs == (0, 0)
+
+
+def _homing_stage(tmp_path, **emulator):
+    from rig.plc.commission import TITLES, StageResult, StageFailed
+
+    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, **emulator) as emu:
+        com = Commissioning("127.0.0.1", emu.port, export_dir=tmp_path, confirm=lambda prompt: True,
+                            params=load_params(overrides=emulator.get("effects", {})))
+        result = StageResult("homing", TITLES["homing"], None)
+        try:
+            com._stage_homing(result)
+            result.passed = True
+        except StageFailed as err:
+            result.passed, result.reason = False, str(err)
+        finally:
+            com.client.close()
+        return result, emu.outputs, emu.stepper.state[0]
+
+
+def test_the_end_stop_stage_drives_into_both_switches_and_homes_from_each_on_the_transducer(tmp_path):
+    result, outputs, x = _homing_stage(tmp_path, homing_physics=True)
+    assert result.passed, result.reason
+    fig = result.figures
+    for end in ("+", "-"):  # homing really ran from the switch: far longer than its 100-cycle minimum
+        assert fig[f"homing from {end} end s"] > 1.0, fig
+        assert abs(fig[f"{end} end stop at mm (model travel)"]) == pytest.approx(45.0, abs=1.0)
+    assert abs(x) < 0.5e-3 and outputs == (0, 0)  # centred at the end, within 0.5 mm
+
+
+def test_a_limit_switch_inside_the_homing_escape_position_is_named(tmp_path):
+    result, outputs, _ = _homing_stage(tmp_path, limit_switch_m=0.030)
+    assert result.passed is False and "+ limit switch opened after" in result.reason
+    assert "about 30" in result.reason and "move the switch outward" in result.reason and outputs == (0, 0)
 
 
 def test_a_declined_moving_stage_stops_before_anything_moves(tmp_path):

@@ -80,6 +80,41 @@ def test_homing_drives_a_displaced_piston_back_with_the_p_controller():
         assert not np.any(u2[(cyc >= c0) & (cyc < first)])  # valve 2 stays at 0 while homing
 
 
+def test_homing_centres_through_a_spool_overlap_that_stalled_the_plain_p_controller():
+    """0.08 mm overlap = 0.8 V: the P law alone stopped the piston 552 counts (1 mm) off centre and
+    homing timed out; the deadband compensation outside half the tolerance drives it home."""
+    with rig_session(time_scale=0.0, homing_physics=True, effects={"spool_overlap": 8e-5}) as (emu, cli):
+        cli.upload_tables(command_table(50, 20).counts)
+        emu.stepper.state[0] = 0.004  # 4 mm off centre
+        rid = cli.start_run("single", 10)
+        st = cli.wait_done(60.0, rid)
+        assert st.state == State.DONE and st.fault == Fault.NONE
+        run = emu.runs[-1]
+        cyc, u1, _ = emu.output_trace(0)
+        homing = u1[cyc < run.first_cycle]
+        homing = homing[np.flatnonzero(homing)[0]:]  # from the START cycle on
+        assert homing[0] == -I.HOMING_CLAMP_COUNTS and np.all(homing <= 0)  # 1 V inwards, never past the centre
+        assert len(homing) > 2 * I.HOMING_MIN_CYCLES  # it did have to move the piston (2.4 mm/s through the overlap)
+
+
+def test_a_run_into_the_limit_switch_faults_and_homing_leaves_it_and_centres():
+    with rig_session(time_scale=0.0, homing_physics=True) as (emu, cli):
+        cli.upload_tables(np.full(10, 2765, np.int16))  # 1 V on valve 1: towards the + end
+        rid = cli.start_run("single", 20000)
+        with pytest.raises(PlcFault, match="end stop") as exc:
+            cli.wait_done(60.0, rid)
+        assert exc.value.status.fault == Fault.END_STOP and exc.value.status.outputs_zero
+        x = float(emu.stepper.state[0])
+        assert emu.limit_switch_m <= x < emu.params.stroke / 2  # it stopped on the switch, inside the stroke
+        assert emu.position_counts() >= I.HOMING_ESCAPE_COUNTS and not emu.inputs().end_stop_ok
+        cli.reset()
+        cli.upload_tables(np.zeros(10, np.int16))
+        rid = cli.start_run("single", 1)
+        st = cli.wait_done(60.0, rid)
+        assert st.state == State.DONE and abs(emu.stepper.state[0]) < x  # left the switch
+        assert emu.inputs().end_stop_ok
+
+
 @pytest.mark.parametrize("code", [I.AI_UNDERFLOW, I.AI_OVERFLOW])
 def test_a_transducer_wire_break_faults_homing_with_outputs_zero(code):
     with rig_session(time_scale=0.0) as (emu, cli):

@@ -124,7 +124,9 @@ def test_a_stale_heartbeat_stays_stale_until_it_changes():
 
 # ---------------------------------------------------------------- 6. homing: the P controller
 @pytest.mark.parametrize("position,expected", [
-    (0, 0), (100, -400), (-100, 400), (691, -2764), (692, -2765), (10000, -2765),
+    (0, 0), (100, -400), (-100, 400), (138, -552), (-138, 552),  # inside half the tolerance: the P law alone
+    (139, -2765), (-139, 2765),  # outside it: 4 * 139 + 2212 (deadband compensation) = 2768, clamped to 1 V
+    (691, -2765), (692, -2765), (10000, -2765),
     (-9000, 2765),  # -4 * -9000 = 36000: in INT arithmetic it wraps to -29536 and drives into the end stop
     (-32000, 2765), (32000, -2765),
 ])
@@ -188,6 +190,76 @@ def test_the_sensor_codes_do_not_fault_an_idle_program():
     b.inputs = Inputs(position=I.AI_UNDERFLOW, end_stop_ok=False)
     b.cycle(5)
     assert b.prog.state == State.IDLE and b.prog.fault == Fault.NONE
+
+
+def test_spool_overlap_cannot_stall_homing_outside_half_the_tolerance():
+    """The P law alone gave 4 * 552 = 2208 counts 1 mm off centre, inside a 0.08 mm (0.8 V) overlap:
+    the piston stalled there and homing timed out. Outside HOMING_TOL / 2 the output is now at
+    least 2212 + 4 * 139 counts, above any overlap below the 1 V clamp."""
+    for pos in range(I.HOMING_BAND_COUNTS + 1, 3 * I.HOMING_TOL_COUNTS, 7):
+        for sign in (1, -1):
+            b = Bench()
+            b.inputs = Inputs(position=sign * pos)
+            b.start()
+            assert b.prog.homing_output == -sign * min(I.HOMING_GAIN * pos + I.HOMING_DEADBAND_COUNTS,
+                                                       I.HOMING_CLAMP_COUNTS)
+            assert abs(b.prog.homing_output) >= I.HOMING_DEADBAND_COUNTS + I.HOMING_GAIN * (I.HOMING_BAND_COUNTS + 1) - 3
+    assert I.HOMING_BAND_COUNTS < I.HOMING_TOL_COUNTS  # it stops compensating inside the tolerance: centred there
+
+
+def test_homing_leaves_an_open_end_stop_it_started_on_beyond_the_escape_position():
+    b = Bench()
+    b.set(run_samples=5)
+    b.inputs = Inputs(position=25000, end_stop_ok=False)  # the piston sits on the + limit switch
+    b.start()
+    assert b.prog.homing_output == -I.HOMING_CLAMP_COUNTS  # towards the centre
+    b.cycle(20)
+    assert b.prog.state == State.HOMING and b.prog.fault == Fault.NONE
+    b.inputs = Inputs(position=25000 + I.HOMING_TOL_COUNTS, end_stop_ok=False)  # not further out than that
+    b.cycle(5)
+    assert b.prog.state == State.HOMING
+    b.inputs = Inputs(position=24000)  # off the switch
+    b.cycle(5)
+    b.inputs = Inputs(position=0)
+    b.until(lambda p: p.state == State.DONE, 2000)
+    assert b.prog.fault == Fault.NONE
+
+
+@pytest.mark.parametrize("start,later", [
+    (25000, 25000 + I.HOMING_TOL_COUNTS + 1),  # driven further out: valve 1 inverted
+    (-25000, -25000 - I.HOMING_TOL_COUNTS - 1),
+])
+def test_homing_that_drives_further_into_an_open_end_stop_faults(start, later):
+    b = Bench()
+    b.inputs = Inputs(position=start, end_stop_ok=False)
+    b.start()
+    b.cycle(3)
+    assert b.prog.state == State.HOMING
+    b.inputs = Inputs(position=later, end_stop_ok=False)
+    b.cycle()
+    assert b.prog.state == State.FAULT and b.prog.fault == Fault.END_STOP and b.outputs[-1][0] == 0
+
+
+@pytest.mark.parametrize("position", [0, 5000, I.HOMING_ESCAPE_COUNTS - 1, -(I.HOMING_ESCAPE_COUNTS - 1)])
+def test_an_open_end_stop_the_transducer_does_not_confirm_faults_homing_at_once(position):
+    """An NC limit switch that reads open with the piston inside the stroke is a broken wire."""
+    b = Bench()
+    b.inputs = Inputs(position=position, end_stop_ok=False)
+    b.start()
+    b.cycle()
+    assert b.prog.state == State.FAULT and b.prog.fault == Fault.END_STOP and b.outputs[-1][0] == 0
+
+
+def test_an_end_stop_that_opens_while_running_faults_even_far_out():
+    b = Bench()
+    b.set(run_samples=10**5)
+    b.inputs = Inputs(position=25000, end_stop_ok=False)
+    b.start()
+    b.inputs = Inputs(position=0)
+    b.until(lambda p: p.state == State.RUNNING, 2000)
+    b.inputs = Inputs(position=25000, end_stop_ok=False)
+    b.cycle()
+    assert b.prog.state == State.FAULT and b.prog.fault == Fault.END_STOP
 
 
 def test_end_stop_while_homing_faults():
@@ -290,7 +362,8 @@ def test_warm_restart_while_homing_faults_cpu_restart_and_needs_a_new_heartbeat(
     assert st.magic == I.PROGRAM_MAGIC and st.program_version == I.PROGRAM_VERSION
 
 
-@pytest.mark.parametrize("positions", [[0] * 400, [400] * 60 + [100] * 400, [3000] * 10500])
+@pytest.mark.parametrize("positions", [[0] * 400, [400] * 60 + [100] * 400,
+                                       [3000] * (I.HOMING_MAX_CYCLES + 500)])  # the last one times out
 def test_chunked_homing_with_a_constant_position_plays_the_same_cycles(positions):
     """The emulator's fast path (cycles_available(n, inputs_constant=True)) against cycle by cycle."""
     def run(chunked: bool):

@@ -11,7 +11,9 @@ Stages (docs/commissioning.md says what each proves):
                 the e-stop active (the cycle that zeroes the outputs);
 5. valves     - a 5 % sine on valve 1 alone, then on valve 2 alone, measured through the
                 VIBXPERT export: polarity, channel mapping, flow gain and the sensor against the model;
-6. homing     - a zero-table START reaches RUNNING: homing centred the piston on the transducer.
+6. homing     - valve 1 at 1 V into each end stop: the limit switch must open (fault 'end stop',
+                outputs 0) where the model's travel says the piston is beyond the homing escape
+                position; then homing from that end stop must leave the switch and centre the piston.
 
 It stops at the first failure with a reason and the outputs at 0 (e-stop). A stage that can move
 the piston asks ``confirm`` first. The figures go into a ``CommissionReport`` (JSON and HTML).
@@ -36,7 +38,8 @@ from rig.model.simulate import simulate_counts, trajectory_harmonics
 from rig.plc import identify
 from rig.plc import interface as I
 from rig.plc.client import PlcClient
-from rig.plc.errors import PlcError
+from rig.errors import SimulationError
+from rig.plc.errors import PlcError, PlcFault
 from rig.plc.interface import CpuMode, Fault, State
 
 VALVE_TEST_HZ = 20.0
@@ -47,6 +50,9 @@ PHASE_LIMIT_DEG = 90.0  # beyond this a response is called inverted
 ESTOP_PRESSES = 20
 ESTOP_WRITE_LIMIT_S = 0.050
 ESTOP_SEEN_LIMIT_S = 0.100
+ENDSTOP_DRIVE_COUNTS = I.HOMING_CLAMP_COUNTS  # 1 V on valve 1 into each end stop, the most homing itself gives
+ENDSTOP_PROBE_S = 2.0  # the model's travel is extrapolated from this much of the drive
+ENDSTOP_TIME_FACTOR, ENDSTOP_MARGIN_S = 2.0, 5.0  # the drive lasts at most 2 x the model's time to the end + 5 s
 WATCHDOG_WINDOW_S = (I.WATCHDOG_TIMEOUT_S - I.HEARTBEAT_PERIOD_S - 0.1,  # the last beat is up to ~100 ms before the stop
                      I.WATCHDOG_TIMEOUT_S + I.HEARTBEAT_PERIOD_S + I.TICK_RESOLUTION_MS * 1e-3 + 0.2)
 
@@ -57,7 +63,7 @@ TITLES = {
     "watchdog": "Watchdog: heartbeat stopped, the PLC trips and zeroes the outputs",
     "estop": f"E-stop: latency over {ESTOP_PRESSES} presses",
     "valves": "Each valve alone: polarity, channel mapping, flow gain, sensor",
-    "homing": "Homing on the position transducer",
+    "homing": "End stops and homing on the position transducer",
 }
 STAGES = list(TITLES)
 
@@ -340,7 +346,11 @@ class Commissioning:
             if crossed < straight:
                 raise StageFailed("the output channels are swapped: channel 0 drives the valve the model calls "
                                   "valve 2 (its response fits valve 2); swap the SM332 wiring")
+            r.figures["channel_mapping"] = "as wired: channel 0 drives valve 1"
         else:
+            # Every response of this rig to (u1, u2) is symmetric under exchanging two identical
+            # valves: no run, single, dual or differential, can tell which one a channel drives.
+            r.figures["channel_mapping"] = "not determined (identical valves in the model)"
             r.notes.append("channel mapping cannot be told from the response: the model's valves are identical. "
                            "Confirm by hand that channel 0 (PQW256) drives valve 1.")
         off = {c: abs(gain[c] - 1.0) > GAIN_TOLERANCE for c in (0, 1)}
@@ -366,19 +376,75 @@ class Commissioning:
         time.sleep(0.1)  # let the writer finish the file
         return path
 
-    # ------------------------------------------------------------------ 6. homing
+    # ------------------------------------------------------------------ 6. end stops and homing
     def _stage_homing(self, r: StageResult) -> None:
+        """Drive valve 1 at 1 V into each end stop, then home from there: the limit switches must
+        open (the PLC faults 'end stop', outputs 0) and homing must leave the switch and centre."""
         cli = self._connected_client()
-        cli.upload_tables(np.zeros(10, np.int16))
-        t0 = time.monotonic()
-        rid = cli.start_run(I.ValveMask.VALVE1, 1)
-        st = cli.wait_done(I.HOMING_MAX_CYCLES * I.CYCLE_S + 5.0, rid)
-        r.figures["homing_and_run_s"] = round(time.monotonic() - t0, 3)
+        pct = 100.0 * ENDSTOP_DRIVE_COUNTS / I.FULL_SCALE_COUNTS
+        r.figures["drive_pct"] = round(pct, 2)
+        escape_mm = I.HOMING_ESCAPE_COUNTS / I.POSITION_FULL_SCALE_COUNTS * self.params.stroke / 2 * 1e3
+        r.figures["escape_beyond_mm"] = round(escape_mm, 1)
+        for sign, end in ((1, "+"), (-1, "-")):
+            drive = np.full(10, sign * ENDSTOP_DRIVE_COUNTS, np.int16)
+            to_end_s = self._model_time_to_stroke_end(drive)
+            if to_end_s is None:
+                raise StageFailed(f"the model predicts no motion at {pct:.0f} % command on valve 1 (its spool "
+                                  "overlap takes it all): the end stops cannot be driven; check them by hand")
+            n = int(min(ENDSTOP_TIME_FACTOR * to_end_s + ENDSTOP_MARGIN_S, 2**31 / 1e3 - 1) / I.CYCLE_S)
+            cli.upload_tables(drive)
+            rid = cli.start_run(I.ValveMask.VALVE1, n)
+            try:
+                st = cli.wait_done(n * I.CYCLE_S + I.HOMING_MAX_CYCLES * I.CYCLE_S + 20.0, rid)
+            except PlcFault as err:
+                st = err.status
+            if st.state != State.FAULT or st.fault != Fault.END_STOP:
+                raise StageFailed(f"driving valve 1 at {sign * pct:+.0f} % for {n * I.CYCLE_S:.1f} s did not open the "
+                                  f"{end} limit switch (state {st.state.name}, fault {_fault(st)}; the model reaches "
+                                  f"its end of stroke after {to_end_s:.1f} s): check the switch and its wiring to PIB0")
+            if not st.outputs_zero:
+                raise StageFailed(f"outputs {st.out1}, {st.out2} counts after the {end} end stop; they must be 0")
+            at_s = st.sample_index * I.CYCLE_S
+            at_mm = self._model_travel_mm(drive, st.sample_index)
+            r.figures[f"{end} end stop after s"] = round(at_s, 3)
+            r.figures[f"{end} end stop at mm (model travel)"] = None if at_mm is None else round(at_mm, 1)
+            if at_mm is not None and abs(at_mm) < escape_mm:
+                raise StageFailed(f"the {end} limit switch opened after {at_s:.2f} s, about {abs(at_mm):.1f} mm from the "
+                                  f"centre by the model's travel: homing can leave an open end stop only beyond "
+                                  f"{escape_mm:.1f} mm, so this one would trap the piston; move the switch outward")
+            cli.reset()
+            cli.upload_tables(np.zeros(10, np.int16))
+            c0 = cli.status().cycle_count
+            rid = cli.start_run(I.ValveMask.VALVE1, 1)
+            try:
+                st = cli.wait_done(I.HOMING_MAX_CYCLES * I.CYCLE_S + 20.0, rid)
+            except PlcFault as err:
+                raise StageFailed(f"homing from the {end} end stop failed: {_fault(err.status)}") from None
+            r.figures[f"homing from {end} end s"] = round(I.wrap_dint(st.cycle_count - c0) * I.CYCLE_S, 3)
         r.figures["tolerance_counts"] = I.HOMING_TOL_COUNTS
-        if st.state != State.DONE:
-            raise StageFailed(f"homing did not end in a run: state {st.state.name}, fault {_fault(st)}")
-        r.notes.append("the end stops are not driven: open each limit switch by hand while a zero-table run "
-                       "plays and check that the PLC faults with 'end stop' (docs/commissioning.md)")
+
+    def _model_time_to_stroke_end(self, drive: np.ndarray) -> float | None:
+        """When the model's piston, driven by ``drive`` on valve 1 from the centre, reaches the end of
+        its stroke (None: it does not move)."""
+        n = int(ENDSTOP_PROBE_S / I.CYCLE_S)
+        u = expand_table(drive, n)
+        try:
+            x = np.asarray(simulate_counts(self.params, u, np.zeros_like(u)).x)
+        except SimulationError:
+            return ENDSTOP_PROBE_S
+        half = len(x) // 2
+        v = (x[-1] - x[half]) / (ENDSTOP_PROBE_S / 2)
+        if abs(v) * ENDSTOP_PROBE_S < 1e-4:  # under 0.1 mm in the probe
+            return None
+        return ENDSTOP_PROBE_S + max(self.params.stroke / 2 - abs(x[-1]), 0.0) / abs(v)
+
+    def _model_travel_mm(self, drive: np.ndarray, samples: int) -> float | None:
+        """Where the model's piston is after ``samples`` of ``drive`` from the centre (None: beyond its stroke)."""
+        u = expand_table(drive, max(int(samples), 1))
+        try:
+            return float(np.asarray(simulate_counts(self.params, u, np.zeros_like(u)).x)[-1]) * 1e3
+        except SimulationError:
+            return None
 
     # ------------------------------------------------------------------ helpers
     def _wait(self, cli: PlcClient, pred, timeout: float, what: str, soft: bool = False, poll: float = 0.005):

@@ -37,11 +37,14 @@ WATCHDOG_MS = 500  # WATCHDOG_TIMEOUT_S as the SCL's integer constant
 CHECKSUM_WORDS_PER_PASS = 64  # per table and OB1 cycle: the checksum engine runs in OB1, not in OB35
 EMULATED_CHECKSUM_WORDS_PER_CYCLE = 32  # the twin's assumption for the OB1 engine's rate (per table and ms)
 HOMING_MIN_CYCLES = 100  # homing lasts at least this long (and until the checksums are done)
-HOMING_MAX_CYCLES = 10000  # then Fault.HOMING_TIMEOUT
+HOMING_MAX_CYCLES = 30000  # then Fault.HOMING_TIMEOUT (30 s: from an end stop at 1 V through a 0.8 V overlap takes ~19 s)
 HOMING_CENTRED_CYCLES = 50  # consecutive cycles within HOMING_TOL_COUNTS before the run may start
 HOMING_TOL_COUNTS = 277  # of the position transducer (about 0.5 mm)
 HOMING_GAIN = 4  # P controller on valve 1: out = -HOMING_GAIN * position, computed in DINT
 HOMING_CLAMP_COUNTS = 2765  # |out| <= 1 V while homing
+HOMING_BAND_COUNTS = HOMING_TOL_COUNTS // 2  # outside it the homing output gets the deadband compensation
+HOMING_DEADBAND_COUNTS = 2212  # 0.8 V more, so spool overlap below the 1 V clamp cannot stall homing
+HOMING_ESCAPE_COUNTS = 20736  # 75 % of full scale: homing may leave an open end stop it started beyond
 TRIGGER_CYCLES = 10  # the VIBXPERT trigger (Q4.0) is held high for the first 10 ms of a run
 AI_OVERFLOW = 0x7FFF  # SM331: value beyond the measuring range
 AI_UNDERFLOW = -0x8000  # SM331: below it, or wire break (8000H as an INT)

@@ -192,6 +192,7 @@ class EmulatedPlc:
         tick_offset_ms: int = 0,
         tick_resolution_ms: int = I.TICK_RESOLUTION_MS,
         homing_physics: bool = False,
+        limit_switch_m: float | None = None,
         wiring: Wiring = HEALTHY,
         substeps: int | None = None,  # None: RigStepper's 32, more where the effects are stiff
         max_chunk: int = 50,
@@ -228,6 +229,12 @@ class EmulatedPlc:
         # is held (it is reset when the run starts anyway). True: the SCL's P controller drives the
         # model's valve 1 on the model's position, cycle by cycle (slow; see docs/plc-interface.md).
         self.homing_physics = bool(homing_physics)
+        # The limit switches (I0.0/I0.1, NC): open while the piston is this far or further from the
+        # centre, where the transducer reads it (runs; homing with homing_physics). Default 90 % of
+        # half the stroke, inside the model's own end of stroke.
+        self.limit_switch_m = 0.45 * self.params.stroke if limit_switch_m is None else float(limit_switch_m)
+        if not 0 < self.limit_switch_m:
+            raise ConfigError(f"limit_switch_m = {limit_switch_m!r} must be a positive distance from the centre")
         self.wiring = wiring  # installation faults (rig/sim/wiring.py), apart from the model's physics
         # what OB35 reads from the modules, and test hooks to make them lie
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
@@ -372,8 +379,14 @@ class EmulatedPlc:
             self.end_stop_changed_cycle = self._next_ctrl_cycle
         self._ctrl_event.set()
 
+    def limit_switch_open(self) -> bool:
+        """A limit switch opened by the piston: only where the transducer reads the model's piston."""
+        if self.position_override is not None or (not self.homing_physics and self.program.state != State.RUNNING):
+            return False
+        return abs(float(self.stepper.state[0])) >= self.limit_switch_m
+
     def inputs(self) -> Inputs:
-        return Inputs(self.position_counts(), not self._end_stop_open, self.overruns)
+        return Inputs(self.position_counts(), not (self._end_stop_open or self.limit_switch_open()), self.overruns)
 
     def inject_overrun(self) -> None:
         """What OB80 does when OB35 overruns its 1 ms (the emulator itself never overruns)."""

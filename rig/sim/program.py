@@ -169,6 +169,7 @@ class PlcProgram:
         self._homing_left = 0
         self._homing_centred = 0
         self._homing_time = 0
+        self._homing_from = 0  # |position| when homing started
         self._homing_centred_now = False
         self._trigger_left = 0
         self._job = JOB_NONE
@@ -224,7 +225,7 @@ class PlcProgram:
         if moving and not self.heartbeat_ok:
             self.watchdog_tripped = True
             self._fault_now(Fault.WATCHDOG, events)
-        if moving and not inputs.end_stop_ok:
+        if moving and not inputs.end_stop_ok and not self._leaving_end_stop(inputs):
             self._fault_now(Fault.END_STOP, events)
         if moving and inputs.position in (I.AI_OVERFLOW, I.AI_UNDERFLOW):
             self._fault_now(Fault.SENSOR, events)
@@ -257,12 +258,17 @@ class PlcProgram:
         # 5. a new command
         if ctrl.command_seq != self._seq_seen:
             self._seq_seen = ctrl.command_seq
-            events += self._execute(ctrl)
+            events += self._execute(ctrl, inputs)
         if self._job == JOB_HOMING and self.state != State.HOMING:
             self._job = JOB_NONE  # homing ended: nobody waits for that checksum pass
-        # 6. while homing, this cycle's output: P controller on valve 1, in DINT, clamped to 1 V
+        # 6. while homing, this cycle's output: P controller on valve 1, in DINT, with the deadband
+        # compensation outside half the tolerance, clamped to 1 V
         if self.state == State.HOMING:
             u = -I.HOMING_GAIN * int(inputs.position)
+            if inputs.position > I.HOMING_BAND_COUNTS:
+                u -= I.HOMING_DEADBAND_COUNTS
+            elif inputs.position < -I.HOMING_BAND_COUNTS:
+                u += I.HOMING_DEADBAND_COUNTS
             self.homing_output = max(-I.HOMING_CLAMP_COUNTS, min(I.HOMING_CLAMP_COUNTS, u))
             self._homing_centred_now = abs(int(inputs.position)) <= I.HOMING_TOL_COUNTS
             self._homing_centred = self._homing_centred + 1 if self._homing_centred_now else 0
@@ -328,6 +334,11 @@ class PlcProgram:
         return events
 
     # ------------------------------------------------------------------ helpers
+    def _leaving_end_stop(self, inputs: Inputs) -> bool:
+        """Homing that started beyond HOMING_ESCAPE (on an open end stop) and never got further out."""
+        return (self.state == State.HOMING and self._homing_from >= I.HOMING_ESCAPE_COUNTS
+                and abs(int(inputs.position)) <= self._homing_from + I.HOMING_TOL_COUNTS)
+
     def _to_fault(self, fault: Fault) -> None:
         self.state = State.FAULT
         if self.fault == Fault.NONE:
@@ -347,14 +358,14 @@ class PlcProgram:
         self._job = job
         self.engine.request(self._cs_seq, length)
 
-    def _execute(self, ctrl: Control) -> list[str]:
+    def _execute(self, ctrl: Control, inputs: Inputs) -> list[str]:
         seq = ctrl.command_seq
         bits = Command(ctrl.command & I.SEQUENCED_COMMANDS)
         if bits not in (Command.START, Command.STOP, Command.RESET, Command.VERIFY):
             self._ack(seq, CommandResult.BAD_COMMAND)
             return []
         if bits == Command.START:
-            return self._start(ctrl, seq)
+            return self._start(ctrl, seq, inputs)
         if bits == Command.STOP:
             events = []
             if self.state in (State.HOMING, State.RUNNING):
@@ -383,7 +394,7 @@ class PlcProgram:
             self._new_job(JOB_VERIFY, ctrl.table_length)
         return []
 
-    def _start(self, ctrl: Control, seq: int) -> list[str]:
+    def _start(self, ctrl: Control, seq: int, inputs: Inputs) -> list[str]:
         if ctrl.estop_requested:
             result = CommandResult.ESTOP_ACTIVE
         elif self.state not in (State.IDLE, State.DONE) or self._job == JOB_VERIFY:
@@ -406,6 +417,7 @@ class PlcProgram:
             self._homing_left = self.homing_cycles
             self._homing_centred = 0
             self._homing_time = 0
+            self._homing_from = abs(int(inputs.position))
             self._new_job(JOB_HOMING, ctrl.table_length)
             self.state = State.HOMING
             self._ack(seq, CommandResult.OK)
