@@ -9,6 +9,8 @@ stay at 0 V.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import snap7
@@ -285,4 +287,75 @@ def test_start_without_a_running_heartbeat_is_refused_by_the_client(rig):
     finally:
         cli.resume_heartbeat()
     wait_until(lambda: cli.heartbeat_running, 2.0, what="heartbeat back")
+    _recovers(emu, cli)
+
+
+# --------------------------------------------------------------------- START and the heartbeat
+def test_one_late_heartbeat_refusal_is_asked_again_and_the_run_starts(rig):
+    """The PLC refuses the first START with NO_HEARTBEAT (a beat late on a busy host); the client
+    waits for a beat the PLC has seen and asks once more, within its bound."""
+    emu, cli = rig
+    cli.upload_tables(TABLE)
+    run_id = cli.status().run_id
+    with program_receives(emu, Command.START, clock_offset=10.0, times=1) as refused:
+        hooked, starts = emu.program.begin_cycle, []
+        seen = [emu.program.status_block().command_ack]
+
+        def counting(ctrl, tick, tables, *rest):  # every new START command the program executes
+            if ctrl.command_seq != seen[-1]:
+                seen.append(ctrl.command_seq)
+                if ctrl.command & Command.START:
+                    starts.append(ctrl.command_seq)
+            return hooked(ctrl, tick, tables, *rest)
+
+        emu.program.begin_cycle = counting
+        try:
+            rid = cli.start_run(3, 2 * N)
+        finally:
+            emu.program.begin_cycle = hooked
+    assert len(refused) == 1 and len(starts) == 2 and starts[0] == refused[0]  # refused once, then accepted
+    assert rid == run_id + 1 and cli._run_in_flight == rid
+    st = cli.wait_done(10.0, rid)
+    assert st.state == State.DONE and st.sample_index == 2 * N and st.command_result == CommandResult.OK
+
+
+def test_start_right_after_a_cpu_restart_waits_for_the_heartbeat_instead_of_being_refused(rig):
+    """After STOP -> RUN the program takes START only once it has seen the heartbeat change again;
+    the client waits for a later cycle that reports it, so the PLC never has to refuse."""
+    emu, cli = rig
+    cli.upload_tables(TABLE)
+    emu.set_cpu_mode("STOP")
+    wait_until(lambda: cli.cpu_mode() != I.CpuMode.RUN, 2.0, what="STOP seen")
+    with program_receives(emu, Command.START, times=1000) as starts:
+        emu.set_cpu_mode("RUN")
+        wait_until(lambda: cli.cpu_mode() == I.CpuMode.RUN, 2.0, what="RUN seen")
+        if cli.status().state == State.FAULT:
+            cli.reset()
+        rid = cli.start_run(3, 2 * N)
+        st = cli.wait_done(10.0, rid)
+    assert len(starts) == 1, "the PLC was sent a START it had to refuse"
+    assert st.state == State.DONE and st.command_result == CommandResult.OK
+
+
+def test_a_heartbeat_the_plc_never_sees_refuses_start_with_the_bound(rig):
+    emu, cli = rig
+    cli.upload_tables(TABLE)
+    run_id, cycle = cli.status().run_id, emu.cycle_count
+    with program_receives(emu, Command.START, times=1000) as starts:
+        emu.program.heartbeat_ok = False
+        orig = emu._control
+        emu._control = lambda: dataclasses.replace(orig(), heartbeat=emu.program.heartbeat_seen)  # beats lost
+        try:
+            wait_until(lambda: not cli.status().flags & I.StatusFlags.HEARTBEAT_OK, 3.0, what="heartbeat lost")
+            with pytest.raises(PlcStateError) as exc:
+                cli.start_run(3, 2 * N)
+        finally:
+            del emu._control
+    assert str(exc.value) == (f"cannot start a run: the PLC has not seen the host's heartbeat within "
+                              f"{cli.start_heartbeat_wait_s:g} s")
+    assert cli.start_heartbeat_wait_s == 2 * I.WATCHDOG_TIMEOUT_S and starts == []  # nothing was sent
+    assert cli.status().run_id == run_id and cli._run_in_flight is None
+    cyc, u1, u2 = emu.output_trace(cycle)
+    assert not np.any(u1) and not np.any(u2)
+    wait_until(lambda: cli.status().flags & I.StatusFlags.HEARTBEAT_OK, 3.0, what="heartbeat back")
     _recovers(emu, cli)
