@@ -61,14 +61,19 @@ class FakeStore:
 
     def create_sweep(self, label, request, config, version, identity):
         self._maybe_fail("create_sweep")
+        self.created = (label, request, config, version, identity)
         return 7
 
     def add_points(self, sweep_id, points):
+        self.points_of = (sweep_id, list(points))
         return [100 + i for i in range(len(points))]
 
     def set_point_state(self, pid, state, reason=None):
         self._maybe_fail("set_point_state", pid, state)
         self.point_states.setdefault(pid, []).append((state, reason))
+        hook = getattr(self, "on_point_state", None)
+        if hook is not None:
+            hook(pid, state)
 
     def set_sweep_state(self, sid, state, reason=None):
         self._maybe_fail("set_sweep_state", state)
@@ -411,8 +416,10 @@ def test_a_second_sweep_is_refused_while_one_runs_and_while_an_aborted_one_ends(
     with pytest.raises(SweepConflict, match="sweep 7 is still running; abort it or wait"):
         runner.start(REQUEST, {}, "test")
     runner.abort(sid, "x")
-    with pytest.raises(SweepConflict, match=r"sweep 7 is ending \(abort requested \d+\.\d s ago; its outputs are at 0 V\)"):
+    with pytest.raises(SweepConflict, match=r"sweep 7 is ending \(abort requested \d+\.\d s ago; its outputs are at 0 V\)") as exc:
         runner.start(REQUEST, {}, "test")
+    ago = float(str(exc.value).split("requested ")[1].split(" s ago")[0])
+    assert 0.0 <= ago < BOUND_S  # seconds since the abort, not since the clock's epoch
     gate.set()
     assert runner.wait_ended(BOUND_S)
     assert store.sweep_states[-1] == ("aborted", "x") and store.final(P0) == ("failed", "not finished: x")
@@ -420,3 +427,107 @@ def test_a_second_sweep_is_refused_while_one_runs_and_while_an_aborted_one_ends(
         runner.pause(sid)
     with pytest.raises(SweepConflict, match="not running"):
         runner.resume(sid)
+
+
+def test_start_records_the_request_the_config_and_the_rig_identity():
+    runner, store, driver, calls, bus = make()
+    request = SweepRequest(frequencies_hz=[50.0, 40.0], commands_pct=[60.0, 80.0], periods=8, label="first light")
+    sid = runner.start(request, {"model": "baseline"}, "1.2.3")
+    thread = runner._thread
+    assert thread is not None and thread.name == "sweep-7" and thread.daemon  # never outlives the service
+    assert runner.wait_ended(BOUND_S)
+    assert store.created == ("first light", request.model_dump(), {"model": "baseline"}, "1.2.3", {"module": "fake"})
+    assert store.points_of == (7, [(50.0, 60.0), (50.0, 80.0), (40.0, 60.0), (40.0, 80.0)])
+    assert runner.progress(sid)["total"] == 4 and runner.progress(sid)["done"] == 4
+    created = [e.data for e in bus.since(0) if e.kind == "sweep_created"]
+    assert created == [{"sweep_id": 7, "total": 4, "label": "first light"}]
+
+
+def test_an_abort_between_two_points_is_honoured_at_the_boundary_with_its_reason():
+    runner, store, driver, calls, bus = make()
+    sid_box = []
+
+    def abort_after_first_point(pid, state):
+        if pid == P0 and state == "done":
+            runner.abort(sid_box[0], "between points")
+
+    store.on_point_state = abort_after_first_point
+    sid_box.append(runner.start(REQUEST, {}, "test"))
+    assert runner.wait_ended(BOUND_S)
+    assert store.sweep_states[-1] == ("aborted", "between points")
+    assert store.final(P0) == ("done", None) and P1 not in store.point_states and ("driver.prepare", 1) not in calls
+
+
+def test_an_abort_without_a_reason_says_the_operator_did_it():
+    runner, store, driver, calls, _ = make({(0, "single"): "block"})
+    sid = runner.start(REQUEST, {}, "test")
+    assert driver.in_run.wait(BOUND_S)
+    runner.abort(sid)
+    assert runner.wait_ended(BOUND_S)
+    assert store.sweep_states[-1] == ("aborted", "aborted by the operator")
+    assert ("driver.safe_stop", "aborted by the operator") in calls
+
+
+def test_a_resumed_sweep_is_reported_running_again_not_paused():
+    gate = threading.Event()
+    runner, store, driver, calls, _ = make()
+    original = driver.run
+
+    def run(valves, n, timeout_s, cancelled):
+        rid = original(valves, n, timeout_s, cancelled)
+        if driver.point == 1 and valves == "single":
+            driver.in_run.set()
+            assert gate.wait(BOUND_S)
+        return rid
+
+    driver.run = run
+    sid = runner.start(REQUEST, {}, "test")
+    runner.pause(sid)  # before the first boundary
+    for _ in range(1000):
+        if ("paused", None) in store.sweep_states:
+            break
+        threading.Event().wait(0.01)
+    with pytest.raises(SweepConflict, match="still paused"):
+        runner.start(REQUEST, {}, "test")
+    runner.resume(sid)
+    assert driver.in_run.wait(BOUND_S)  # measuring point 1 after the resume
+    with pytest.raises(SweepConflict, match="still running"):
+        runner.start(REQUEST, {}, "test")
+    gate.set()
+    assert runner.wait_ended(BOUND_S) and store.sweep_states[-1] == ("done", None)
+
+
+def test_an_unexpected_error_before_any_point_marks_no_point():
+    runner, store, driver, calls, _ = make()
+
+    def broken(timeout=None):
+        raise OSError("the simulator process did not start")
+
+    runner.simulator.wait_ready = broken
+    run_to_end(runner)
+    assert store.point_states == {} and ("driver.safe_stop", "unexpected error") in calls
+    assert store.sweep_states == [("failed", "unexpected error: OSError: the simulator process did not start")]
+
+
+def test_every_failure_is_logged_with_the_sweep_the_point_and_the_reason(caplog):
+    caplog.set_level("WARNING", logger="rig.sweep.runner")
+    full = StoreError("/x/rig.db", "add run", "the disk is full", "SQLITE_FULL")
+    runner, store, *_ = make({(0, "single"): RigFailure("valve jammed")}, store_fail={
+        "add_run": full, "set_point_state": (lambda pid, s: pid == P1 and s == "failed", full),
+        "set_sweep_state": (lambda s: s == "failed", full)})
+    run_to_end(runner)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages[0] == "sweep 7 point 0 (50 Hz, 60 %) failed: RigFailure: valve jammed"
+    reason = f"the store failed, so the sweep stopped: {full}"
+    assert messages[1] == f"sweep 7 point 1: {reason}"
+    assert messages[2] == f"sweep 7: could not record the failure of point 1: {full}"
+    assert messages[3] == f"could not record that sweep 7 is failed (point 1 (40 Hz, 60 %): {reason}): {full}"
+    assert len(messages) == 4
+
+
+def test_an_unexpected_error_is_logged_with_its_traceback(caplog):
+    caplog.set_level("WARNING", logger="rig.sweep.runner")
+    runner, store, *_ = make({(0, "prepare"): ZeroDivisionError("bug")})
+    run_to_end(runner)
+    record = next(r for r in caplog.records if r.getMessage() == "sweep 7 failed unexpectedly")
+    assert record.exc_info is not None and record.exc_info[0] is ZeroDivisionError
