@@ -1,0 +1,120 @@
+"""The diagnosis' decision rules at their edges: each threshold on both sides, every reason in
+words, every non-finite input (rig/diagnose/rules.py; what `make mutate` found untested).
+
+Two kinds of mutant cannot be killed here, and docs/reliability.md says why: ``red < 0.30`` vs
+``<=`` (and 0.20), because no float ``1 - a/b`` equals the float 0.3 (or 0.2); and the
+``WORSE_MARGIN`` clause of ``worse_beyond_accuracy``, which the other two clauses imply.
+"""
+
+import math
+
+import pytest
+
+from rig.diagnose import rules
+
+NAN, INF = math.nan, math.inf
+
+
+@pytest.mark.parametrize("before,after,expected", [(10.0, 5.0, 0.5), (10.0, 10.0, 0.0), (4.0, 5.0, -0.25)])
+def test_reduction_is_the_fraction_below_before(before, after, expected):
+    assert rules.reduction(before, after) == expected
+
+
+@pytest.mark.parametrize("before,after", [(0.0, 1.0), (-2.0, 1.0), (NAN, 1.0), (1.0, NAN), (INF, 1.0), (1.0, INF)])
+def test_reduction_is_undefined_without_a_positive_finite_before(before, after):
+    assert math.isnan(rules.reduction(before, after))
+
+
+def test_accept_first_says_why_in_words():
+    assert rules.accept_first(10.0, 5.0, 100.0, 50.0) == rules.Decision(
+        True, "validated error falls by 50.0 % and BIC by 50.0")
+    assert rules.accept_first(10.0, 8.0, 100.0, 50.0) == rules.Decision(
+        False, "validated error falls by 20.0 %, less than 30 %")
+    assert rules.accept_first(10.0, 5.0, 100.0, 97.0) == rules.Decision(False, "BIC falls by 3.0, less than 6")
+    d = rules.accept_first(0.0, 5.0, 100.0, 50.0)
+    assert not d.ok and d.reason == "validated error falls by nan %, less than 30 %"
+
+
+def test_accept_first_takes_a_bic_drop_of_exactly_six():
+    assert rules.accept_first(10.0, 5.0, 100.0, 94.0).ok
+    assert not rules.accept_first(10.0, 5.0, 100.0, 94.001).ok
+    assert not rules.accept_first(10.0, 5.0, 100.0, 120.0).ok  # the BIC rose
+
+
+def test_accept_addition_needs_something_left_to_explain():
+    d = rules.accept_addition(2.0, 0.1, 100.0, 10.0)
+    assert d == rules.Decision(False, "the set already fits to the noise (validated RMS 2.00 <= 2 noise units)")
+    assert rules.accept_addition(2.001, 0.1, 100.0, 10.0).ok
+
+
+def test_accept_addition_says_why_in_words():
+    assert rules.accept_addition(10.0, 8.1, 100.0, 50.0) == rules.Decision(
+        False, "validated error falls by 19.0 %, less than 20 %")
+    assert rules.accept_addition(10.0, 5.0, 100.0, 96.0) == rules.Decision(False, "BIC falls by 4.0, less than 6")
+    assert rules.accept_addition(10.0, 5.0, 100.0, 94.0) == rules.Decision(
+        True, "validated error falls by 50.0 % and BIC by 6.0")
+    assert not rules.accept_addition(10.0, 5.0, 100.0, 94.001).ok
+    assert not rules.accept_addition(10.0, NAN, 100.0, 10.0).ok
+    assert rules.accept_addition(10.0, 7.9, 100.0, 50.0).ok  # 21 %: above the 20 % of a further cause
+
+
+def test_keep_member_judges_the_first_cause_against_the_baseline():
+    # as the first cause: 50 % against the baseline passes, whatever the set without it was
+    first = rules.keep_member(1.0, 5.0, 60.0, 50.0, first=True, val_baseline=10.0, bic_baseline=100.0)
+    assert first == rules.accept_first(10.0, 5.0, 100.0, 50.0) and first.ok
+    # as a further cause the same numbers meet a set that already fits to the noise
+    later = rules.keep_member(1.0, 5.0, 60.0, 50.0, first=False, val_baseline=10.0, bic_baseline=100.0)
+    assert later == rules.accept_addition(1.0, 5.0, 60.0, 50.0) and not later.ok
+    assert not rules.keep_member(10.0, 5.0, 100.0, 50.0, first=True).ok  # no baseline given: nan
+
+
+@pytest.mark.parametrize("args", [(NAN, 1.0, 50.0, 50.0), (1.0, NAN, 50.0, 50.0), (1.0, 1.0, INF, 50.0),
+                                  (1.0, 1.0, 50.0, NAN)])
+def test_no_tie_with_a_non_finite_figure(args):
+    assert rules.indistinguishable(*args, model_gap=0.0) is False
+
+
+def test_a_tie_needs_errors_within_15_percent_and_a_bic_gap_under_six_either_way_round():
+    assert rules.indistinguishable(1.0, 1.15, 50.0, 55.9)  # exactly 1.15 x
+    assert rules.indistinguishable(1.15, 1.0, 55.9, 50.0)
+    assert not rules.indistinguishable(1.0, 1.1501, 50.0, 50.0)
+    assert not rules.indistinguishable(1.0, 1.1, 50.0, 56.0)  # a BIC gap of exactly 6 tells them apart
+    assert not rules.indistinguishable(1.0, 1.1, 56.0, 50.0)
+    assert rules.indistinguishable(1.0, 1.1, 53.0, 50.0)
+
+
+def test_models_closer_than_the_chain_floor_tie_while_the_second_still_explains():
+    gap = rules.CHAIN_GAP
+    assert rules.indistinguishable(0.5, 5.0, 10.0, 90.0, model_gap=gap)  # exactly 10 x, exactly the floor
+    assert not rules.indistinguishable(0.5, 5.0, 10.0, 90.0, model_gap=gap + 1e-9)
+    assert not rules.indistinguishable(0.5, 5.01, 10.0, 90.0, model_gap=gap)
+    assert rules.indistinguishable(5.0, 0.5, 90.0, 10.0, model_gap=gap)
+    # both near the noise: the floor of 2 noise units, not 10 x a tiny error, bounds the second
+    assert rules.indistinguishable(0.1, 2.0, 10.0, 90.0, model_gap=0.0)
+    assert not rules.indistinguishable(0.1, 2.01, 10.0, 90.0, model_gap=0.0)
+    assert not rules.indistinguishable(1.0, 1.3, 50.0, 60.0)  # the default gap is infinite: no tie
+
+
+@pytest.mark.parametrize("before,after,worse", [
+    (0.5, 2.0, True),  # exactly at the accuracy before
+    (0.5001, 2.0, False),  # already beyond it before
+    (0.0, 0.625, False),  # exactly 1.25 x the accuracy after: not beyond
+    (0.0, 0.6251, True),
+    (-0.5, 2.0, True), (0.5, -2.0, True),  # magnitudes
+    (NAN, 2.0, False), (0.1, INF, False), (0.1, NAN, False),
+])
+def test_worse_beyond_accuracy_edges(before, after, worse):
+    assert rules.worse_beyond_accuracy(before, after, 0.5) is worse
+
+
+def test_verdict_edges():
+    v = rules.verdict
+    assert v(True, True, 3, 0.9, ["x"], 9.0) == "agrees"  # the baseline within accuracy decides first
+    assert v(False, True, 1, 0.9, [], 2.0) == "explained"  # exactly 2 x the chain floor
+    assert v(False, True, 1, 0.9, [], 2.001) == "partly_explained"
+    assert v(False, True, 0, 0.9, [], 0.5) == "unexplained"  # within accuracy, but no cause
+    assert v(False, True, 2, 0.9, ["phase at 40 Hz"], 0.5) == "unexplained"
+    assert v(False, False, 1, 0.3, [], 0.5) == "partly_explained"  # exactly 30 %
+    assert v(False, False, 1, 0.2999, [], 0.5) == "unexplained"
+    assert v(False, False, 1, NAN, [], 0.5) == "unexplained"
+    assert v(False, False, 1, INF, [], 0.5) == "unexplained"
