@@ -565,9 +565,8 @@ class EmulatedPlc:
             fault = None
         prog.end_cycles(k, u1[-1], u2[-1], self._read_tables)
         if fault is not None:
-            # the piston crossed the end of stroke inside this step: the limit switch. The model
-            # cannot go on from there, so the emulator puts it back at the centre (an operator's job
-            # on the real rig, where homing refuses to start on an open limit switch).
+            # the piston crossed the model's end of stroke inside this step, past the limit switches.
+            # The model cannot go on from there, so the emulator puts it back at the centre.
             self._handle_events(prog.raise_fault(fault))
             self.stepper.reset()
         self._trace_add(first, u1, u2)
