@@ -20,10 +20,10 @@ from collections import Counter, defaultdict
 
 MODULES = ["rig.plc.client", "rig.sim.program", "rig.sweep.runner", "rig.diagnose.rules"]
 # What `make mutate` runs: the client's upload and start path, the whole emulated PLC program, the
-# diagnosis' decision rule, and the sweep runner's control and failure paths (tested in
+# diagnosis' decision rules, and every SweepRunner method (its control and failure paths, tested in
 # milliseconds by tests/test_sweep_runner_safety.py). The rest of the client (reconnect, heartbeat
-# supervisor) and the runner's bookkeeping (Progress, events) need the slow stack tests; name them
-# to run them too, e.g. `python -m tests.mutation rig.sweep.runner` (docs/reliability.md).
+# supervisor) and the runner's Progress need the slow stack tests; name them to run them too,
+# e.g. `python -m tests.mutation rig.sweep.runner` (docs/reliability.md).
 FOCUS = [
     *(f"rig.plc.client.xǁPlcClientǁ{f}__mutmut_*" for f in
       ("upload_tables", "start_run", "_command", "_read_chunked", "_write_chunked", "upload_volts")),
@@ -31,9 +31,7 @@ FOCUS = [
     "rig.plc.client.x__valve_mask__mutmut_*",
     "rig.sim.program.*",
     "rig.diagnose.rules.*",
-    *(f"rig.sweep.runner.xǁSweepRunnerǁ{f}__mutmut_*" for f in
-      ("start", "pause", "resume", "abort", "estop", "_require_active", "_end_sweep", "_checkpoint", "_main",
-       "_run_point")),
+    "rig.sweep.runner.xǁSweepRunnerǁ*",
 ]
 _LINE = re.compile(r"^\s*(?P<name>\S+__mutmut_\d+): (?P<status>.+?)\s*$")
 TESTED = ("killed", "survived", "timeout", "suspicious", "segfault")
