@@ -15,7 +15,8 @@ from rig.diagnose import rules
 NAN, INF = math.nan, math.inf
 
 
-@pytest.mark.parametrize("before,after,expected", [(10.0, 5.0, 0.5), (10.0, 10.0, 0.0), (4.0, 5.0, -0.25)])
+@pytest.mark.parametrize("before,after,expected", [(10.0, 5.0, 0.5), (10.0, 10.0, 0.0), (4.0, 5.0, -0.25),
+                                                   (0.5, 0.25, 0.5), (1.0, 0.25, 0.75)])  # below 1 too
 def test_reduction_is_the_fraction_below_before(before, after, expected):
     assert rules.reduction(before, after) == expected
 
@@ -81,6 +82,8 @@ def test_a_tie_needs_errors_within_15_percent_and_a_bic_gap_under_six_either_way
     assert not rules.indistinguishable(1.0, 1.1, 50.0, 56.0)  # a BIC gap of exactly 6 tells them apart
     assert not rules.indistinguishable(1.0, 1.1, 56.0, 50.0)
     assert rules.indistinguishable(1.0, 1.1, 53.0, 50.0)
+    assert rules.indistinguishable(2.0, 2.3, 50.0, 50.0)  # 1.15 x of 2, not 1.15 / 2
+    assert not rules.indistinguishable(2.0, 2.31, 50.0, 50.0)
 
 
 def test_models_closer_than_the_chain_floor_tie_while_the_second_still_explains():

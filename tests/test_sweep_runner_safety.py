@@ -531,3 +531,26 @@ def test_an_unexpected_error_is_logged_with_its_traceback(caplog):
     run_to_end(runner)
     record = next(r for r in caplog.records if r.getMessage() == "sweep 7 failed unexpectedly")
     assert record.exc_info is not None and record.exc_info[0] is ZeroDivisionError
+
+
+def test_the_age_of_an_estop_is_counted_from_the_estop():
+    gate = threading.Event()
+    runner, store, driver, calls, _ = make()
+    original = driver.run
+
+    def run(valves, n, timeout_s, cancelled):  # a driver slow to notice the e-stop
+        driver.in_run.set()
+        assert gate.wait(BOUND_S)
+        return original(valves, n, timeout_s, cancelled)
+
+    driver.run = run
+    runner.start(REQUEST, {}, "test")
+    assert driver.in_run.wait(BOUND_S)
+    runner.estop()
+    threading.Event().wait(0.3)  # a lower bound on the age, whatever the machine's speed
+    with pytest.raises(SweepConflict, match="is ending") as exc:
+        runner.start(REQUEST, {}, "test")
+    ago = float(str(exc.value).split("requested ")[1].split(" s ago")[0])
+    assert 0.3 <= ago < BOUND_S + 0.3
+    gate.set()
+    assert runner.wait_ended(BOUND_S) and store.sweep_states[-1] == ("aborted", "e-stop")
