@@ -19,7 +19,7 @@ def parse_address(text: str) -> tuple[str, int]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("commission", help="check a real rig stage by stage: PLC, program, watchdog, e-stop, valves, homing")
+    p = sub.add_parser("commission", help="check a real rig stage by stage: PLC, program, watchdog, e-stop, valves, end stops and homing")
     p.add_argument("--plc", required=True, metavar="HOST[:PORT]", help="the CPU 314 (port 102 unless given)")
     p.add_argument("--rack", type=int, default=I.RACK)
     p.add_argument("--slot", type=int, default=I.SLOT)
