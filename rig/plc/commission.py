@@ -393,6 +393,7 @@ class Commissioning:
                                   "overlap takes it all): the end stops cannot be driven; check them by hand")
             n = int(min(ENDSTOP_TIME_FACTOR * to_end_s + ENDSTOP_MARGIN_S, 2**31 / 1e3 - 1) / I.CYCLE_S)
             cli.upload_tables(drive)
+            self._heartbeat_ready(cli)
             rid = cli.start_run(I.ValveMask.VALVE1, n)
             try:
                 st = cli.wait_done(n * I.CYCLE_S + I.HOMING_MAX_CYCLES * I.CYCLE_S + 20.0, rid)
@@ -415,6 +416,7 @@ class Commissioning:
             cli.reset()
             cli.upload_tables(np.zeros(10, np.int16))
             c0 = cli.status().cycle_count
+            self._heartbeat_ready(cli)
             rid = cli.start_run(I.ValveMask.VALVE1, 1)
             try:
                 st = cli.wait_done(I.HOMING_MAX_CYCLES * I.CYCLE_S + 20.0, rid)
@@ -422,6 +424,14 @@ class Commissioning:
                 raise StageFailed(f"homing from the {end} end stop failed: {_fault(err.status)}") from None
             r.figures[f"homing from {end} end s"] = round(I.wrap_dint(st.cycle_count - c0) * I.CYCLE_S, 3)
         r.figures["tolerance_counts"] = I.HOMING_TOL_COUNTS
+
+    @staticmethod
+    def _heartbeat_ready(cli: PlcClient, bound_s: float = 2.0) -> None:
+        """Wait (bounded) for the client's own heartbeat check: on a busy host a beat can be late,
+        and start_run refuses while the last one is older than three periods."""
+        deadline = time.monotonic() + bound_s
+        while not cli.heartbeat_running and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     def _model_time_to_stroke_end(self, drive: np.ndarray) -> float | None:
         """When the model's piston, driven by ``drive`` on valve 1 from the centre, reaches the end of
