@@ -77,6 +77,7 @@ class FakeStore:
 
     def set_sweep_state(self, sid, state, reason=None):
         self._maybe_fail("set_sweep_state", state)
+        assert sid == 7, sid
         self.sweep_states.append((state, reason))
 
     def add_run(self, pid, valves, record, name, counts, periods):
@@ -107,6 +108,7 @@ class FakeDriver:
         return {"module": "fake"}
 
     def prepare(self, counts):
+        self.prepared = getattr(self, "prepared", []) + [counts.copy()]
         self.point += 1
         self.calls.append(("driver.prepare", self.point))
         err = self.script.get((self.point, "prepare"))
@@ -296,6 +298,7 @@ def test_an_unexpected_exception_after_a_point_leaves_the_finished_points_alone(
     runner, store, driver, calls, _ = make(store_fail={"set_sweep_state": (lambda s: s == "done", KeyError("x"))})
     run_to_end(runner)
     assert all(store.final(p) == ("done", None) for p in (P0, P1, P2))  # no finished point is marked failed
+    assert set(store.point_states) == {P0, P1, P2}  # nor anything that is not a point
     assert ("driver.safe_stop", "unexpected error") in calls
     assert store.sweep_states[-1] == ("failed", "unexpected error: KeyError: 'x'") and runner.unrecorded == {}
 
@@ -554,3 +557,63 @@ def test_the_age_of_an_estop_is_counted_from_the_estop():
     assert 0.3 <= ago < BOUND_S + 0.3
     gate.set()
     assert runner.wait_ended(BOUND_S) and store.sweep_states[-1] == ("aborted", "e-stop")
+
+
+def test_each_point_is_marked_running_then_done_and_gets_its_own_table():
+    import numpy as np
+
+    from rig.model import command_table
+
+    runner, store, driver, calls, _ = make()
+    run_to_end(runner)
+    assert set(store.point_states) == {P0, P1, P2}
+    assert all(store.point_states[p] == [("running", None), ("done", None)] for p in (P0, P1, P2))
+    for counts, f in zip(driver.prepared, (50.0, 40.0, 30.0)):
+        assert np.array_equal(counts, command_table(f, 60.0, 1e-3).counts)
+    nominal = sum(2 * round(8 / (f * 1e-3)) * 1e-3 for f in (50.0, 40.0, 30.0))
+    assert runner._progress.run_seconds_total == pytest.approx(nominal)
+    assert runner._progress.run_seconds_done == pytest.approx(nominal)
+
+
+def test_two_failed_points_count_two_and_the_worker_stops_the_rig_with_the_abort_reason():
+    runner, store, driver, calls, _ = make({(0, "single"): RigFailure("a"), (2, "dual"): RigFailure("b")})
+    run_to_end(runner)
+    assert runner.progress(7)["failed"] == 2 and store.sweep_states[-1] == ("done", "2 point(s) failed")
+    runner2, store2, driver2, calls2, _ = make({(0, "single"): "block"})
+    sid = runner2.start(REQUEST, {}, "test")
+    assert driver2.in_run.wait(BOUND_S)
+    runner2.abort(sid, "why")
+    assert runner2.wait_ended(BOUND_S)
+    assert calls2.count(("driver.safe_stop", "why")) == 2  # abort() at once, then the worker at its end
+
+
+def test_a_missing_identity_is_recorded_with_why():
+    runner, store, driver, *_ = make()
+
+    def no_identity():
+        raise RigFailure("SZL 0x0011 not readable")
+
+    driver.identity = no_identity
+    run_to_end(runner)
+    assert store.created[4] == {"error": "SZL 0x0011 not readable"}
+
+
+def test_progress_and_wait_ended_of_an_idle_and_of_a_busy_runner():
+    runner, store, driver, calls, _ = make({(0, "single"): "block"})
+    assert runner.progress(7) is None and runner.active_id is None and runner.wait_ended(0.01)
+    sid = runner.start(REQUEST, {}, "test")
+    assert driver.in_run.wait(BOUND_S)
+    assert runner.progress(sid + 1) is None and runner.progress(sid)["total"] == 3
+    assert runner.wait_ended(0.05) is False  # still measuring
+    runner.abort(sid)
+    assert runner.wait_ended(BOUND_S) is True and runner.active_id is None
+
+
+def test_a_point_that_cannot_even_be_marked_failed_is_logged(caplog):
+    caplog.set_level("WARNING", logger="rig.sweep.runner")
+    runner, store, *_ = make({(0, "prepare"): ZeroDivisionError("bug")},
+                             store_fail={"set_point_state": (lambda pid, s: s == "failed", KeyError("gone"))})
+    run_to_end(runner)
+    record = next(r for r in caplog.records if r.getMessage() == "could not mark the point of sweep 7 failed")
+    assert record.exc_info is not None and record.exc_info[0] is KeyError
+    assert store.sweep_states[-1] == ("failed", "unexpected error: ZeroDivisionError: bug")
