@@ -315,6 +315,7 @@ class Commissioning:
             model[valve] = trajectory_harmonics(traj, VALVE_TEST_HZ, VALVE_TEST_PERIODS).coeffs[0]
         measured = {}
         for channel, mask in ((0, I.ValveMask.VALVE1), (1, I.ValveMask.VALVE2)):
+            self._heartbeat_ready(cli)
             rid = cli.start_run(mask, n)
             cli.wait_done(n * I.CYCLE_S + 20.0, rid)
             path = self._wait_export(rid)
