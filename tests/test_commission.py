@@ -167,7 +167,8 @@ def test_rig_commission_refuses_a_native_snap7_server_and_writes_nothing(tmp_pat
     with foreign_server(layout) as srv:
         before = srv.dump()
         out = subprocess.run([str(rig), "commission", "--plc", f"127.0.0.1:{srv.port}", "--json", "--yes",
-                              "--export-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
+                              "--export-dir", str(tmp_path), "--database", str(tmp_path / "rig.db")],
+                             capture_output=True, text=True, timeout=120)
         after = srv.dump()
     assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
     data = json.loads(out.stdout)
@@ -192,6 +193,13 @@ def test_rig_commission_command(tmp_path):
         (rec,) = list_commissioning(store)
         assert rec["passed"] is False and rec["failed_stage"] == "program" and rec["model_version"] == 0
         assert get_commissioning(store, rec["id"])["report"] == data
+    # a store that cannot keep the record: the report is still out, and exit code 3 says it was not stored
+    (tmp_path / "ro").mkdir()
+    with EmulatedPlc(export_dir=tmp_path, time_scale=0.0, wiring=FAULTS["other_version"]) as emu:
+        lost = subprocess.run([str(rig), "commission", "--plc", f"127.0.0.1:{emu.port}", "--json", "--yes",
+                               "--database", str(tmp_path / "ro")], capture_output=True, text=True, timeout=120)
+    assert lost.returncode == 3 and "NOT stored" in lost.stderr and "Traceback" not in lost.stderr, lost.stderr
+    assert json.loads(lost.stdout)["passed"] is False
     bad = subprocess.run([str(rig), "commission", "--plc", "host:notaport"], capture_output=True, text=True)
     assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
     for bad in ("h:99999", "h:8\u00b2", "h:\u0661\u0660\u0662", "h:" + "1" * 5000):  # unicode digits are not a port

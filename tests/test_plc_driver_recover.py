@@ -16,6 +16,7 @@ class FakeClient:
     def __init__(self, reset_failures):
         self.reset_failures = list(reset_failures)  # what reset() raises, in order, before it succeeds
         self.resets = self.waits = 0
+        self.on_poll = None  # the lease's hook (rig.sweep.lease), not bound here
 
     def wait_connected(self, timeout):
         self.waits += 1

@@ -12,6 +12,7 @@ import zipfile
 import httpx
 import pytest
 
+from rig.sim.testing import wait_until
 from rig.store import Store
 from rig.vibxpert.sweep_folder import point_reports, read_sweep
 from tests.stack import TOKEN, free_port, rig_stack
@@ -274,7 +275,13 @@ def test_simulation_is_ready_before_the_measurement_ends(tmp_path):
     with rig_stack(tmp_path, time_scale=1.0) as st:
         sid = st.post("/api/sweeps", {"frequencies_hz": [50, 20], "commands_pct": [100], "periods": 8}).json()["id"]
         st.wait_state(sid, {"done"})
-        done = [e.data for e in st.service.bus.since(0) if e.kind == "point_done" and e.data["sweep_id"] == sid]
+
+        def done_events():
+            return [e.data for e in st.service.bus.since(0) if e.kind == "point_done" and e.data["sweep_id"] == sid]
+
+        # the API side's bus follows the store's event log (rig.sweep.events.StoreTail): it may be a poll behind
+        wait_until(lambda: len(done_events()) >= 2, 10.0, what="both point_done events on the API side")
+        done = done_events()
         assert len(done) == 2
         for d in done:
             assert d["simulation_lead_s"] > 0, d

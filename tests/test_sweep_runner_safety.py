@@ -59,10 +59,13 @@ class FakeStore:
         if err is not None and (not isinstance(err, tuple) or err[0](*args)):
             raise err[1] if isinstance(err, tuple) else err
 
-    def create_sweep(self, label, request, config, version, identity):
+    def create_sweep(self, label, request, config, version, identity, model_id=None, confirms_model_id=None):
         self._maybe_fail("create_sweep")
         self.created = (label, request, config, version, identity)
         return 7
+
+    def latest_commissioning(self):
+        return {"id": None, "passed": None, "note": "no record in this fake store"}
 
     def add_points(self, sweep_id, points):
         self.points_of = (sweep_id, list(points))
@@ -145,7 +148,7 @@ class FakeInbox:
     def __init__(self, calls: Calls):
         self.calls = calls
 
-    def wait_for(self, run_id, timeout_s, cancelled=None):
+    def wait_for(self, run_id, timeout_s, cancelled=None, on_wait=None):
         self.calls.append(("inbox.wait_for", run_id, timeout_s))
         return Arrival(Path(f"run_{run_id:06d}.txt"), None)
 
@@ -154,11 +157,13 @@ class FakeSimulator:
     def __init__(self, calls: Calls):
         self.calls = calls
 
-    def wait_ready(self, timeout=None):
-        self.calls.append(("sim.wait_ready", timeout))
-        return True
+    def ready_future(self):
+        self.calls.append(("sim.ready_future",))
+        fut: Future = Future()
+        fut.set_result(True)
+        return fut
 
-    def submit(self, counts, n, f, periods):
+    def submit(self, counts, n, f, periods, params=None):
         fut: Future = Future()
         fut.set_result({"summary": {"gain_s": 1.0}, "curves": {}})
         return fut
@@ -209,7 +214,7 @@ def test_a_clean_sweep_measures_every_point_single_then_dual():
     assert store.runs == [(p, v) for p in (P0, P1, P2) for v in ("single", "dual")]
     assert all(store.final(p) == ("done", None) for p in (P0, P1, P2))
     assert "driver.safe_stop" not in calls.names() and "driver.recover" not in calls.names()
-    assert calls[:2] == [("store.create_sweep",), ("sim.wait_ready", 120.0)]
+    assert calls[:2] == [("store.create_sweep",), ("sim.ready_future",)]
     assert calls.index_of("driver.prepare", 0) < calls.index_of("driver.run", 0, "single") < calls.index_of(
         "driver.run", 0, "dual")
     assert ("inbox.wait_for", 1, 4.5) in calls  # the export timeout of the settings
@@ -439,7 +444,8 @@ def test_start_records_the_request_the_config_and_the_rig_identity():
     thread = runner._thread
     assert thread is not None and thread.name == "sweep-7" and thread.daemon  # never outlives the service
     assert runner.wait_ended(BOUND_S)
-    assert store.created == ("first light", request.model_dump(), {"model": "baseline"}, "1.2.3", {"module": "fake"})
+    assert store.created == ("first light", request.model_dump(), {"model": "baseline"}, "1.2.3",
+                             {"module": "fake", "commissioning": {"id": None, "passed": None, "note": "no record in this fake store"}})
     assert store.points_of == (7, [(50.0, 60.0), (50.0, 80.0), (40.0, 60.0), (40.0, 80.0)])
     assert runner.progress(sid)["total"] == 4 and runner.progress(sid)["done"] == 4
     created = [e.data for e in bus.since(0) if e.kind == "sweep_created"]
@@ -503,10 +509,10 @@ def test_a_resumed_sweep_is_reported_running_again_not_paused():
 def test_an_unexpected_error_before_any_point_marks_no_point():
     runner, store, driver, calls, _ = make()
 
-    def broken(timeout=None):
+    def broken():
         raise OSError("the simulator process did not start")
 
-    runner.simulator.wait_ready = broken
+    runner.simulator.ready_future = broken
     run_to_end(runner)
     assert store.point_states == {} and ("driver.safe_stop", "unexpected error") in calls
     assert store.sweep_states == [("failed", "unexpected error: OSError: the simulator process did not start")]
@@ -595,7 +601,7 @@ def test_a_missing_identity_is_recorded_with_why():
 
     driver.identity = no_identity
     run_to_end(runner)
-    assert store.created[4] == {"error": "SZL 0x0011 not readable"}
+    assert store.created[4] == {"error": "SZL 0x0011 not readable", "commissioning": {"id": None, "passed": None, "note": "no record in this fake store"}}
 
 
 def test_progress_and_wait_ended_of_an_idle_and_of_a_busy_runner():

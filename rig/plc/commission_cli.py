@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rig.errors import ConfigError
+from rig.errors import ConfigError, RigError
 from rig.plc import interface as I
 
 
@@ -52,7 +52,6 @@ def run(args) -> int:
     com = Commissioning(host, port, rack=args.rack, slot=args.slot, export_dir=args.export_dir, confirm=confirm,
                         params=load_params(args.config), log=progress)
     report = com.run()
-    record = None if args.no_record else _record(report, args)
     if args.report:
         out = Path(args.report)
         out.write_text(report.to_html(), encoding="utf-8")
@@ -66,8 +65,14 @@ def run(args) -> int:
             for note in s.notes:
                 print(f"      note: {note}")
         print("commissioning passed" if report.passed else "commissioning FAILED; the outputs are at 0")
-        if record is not None:
-            print(f"stored as commissioning record {record[0]} in {record[1]}")
+    if args.no_record:
+        return 0 if report.passed else 1
+    try:  # after the report is out: a store that refuses the record loses nothing already shown or written
+        record_id, database = _record(report, args)
+    except RigError as err:
+        print(f"rig commission: the report was NOT stored as the rig's commissioning record: {err}", file=sys.stderr)
+        return 3
+    print(f"stored as commissioning record {record_id} in {database}", file=sys.stderr)
     return 0 if report.passed else 1
 
 
@@ -81,5 +86,6 @@ def _record(report, args) -> tuple[int, str]:
     from rig.store.commissioning import record_commissioning
 
     database = args.database or load_settings(args.config).service.database
+    Path(database).parent.mkdir(parents=True, exist_ok=True)  # as rig serve does
     with Store(database) as store:
         return record_commissioning(store, json.loads(report.to_json()), __version__, model_version=0), str(database)

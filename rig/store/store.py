@@ -917,6 +917,12 @@ class Store:
                 problems.append(f"run {run_id}: {err.detail}")
         return problems
 
+    def latest_commissioning(self) -> dict:
+        """The rig's latest commissioning record in short (rig.store.commissioning), for a starting sweep."""
+        from rig.store.commissioning import latest_commissioning
+
+        return latest_commissioning(self)
+
     def integrity_check(self, samples: bool = False) -> bool:
         """True when ``integrity_problems(samples)`` finds nothing."""
         return not self.integrity_problems(samples)

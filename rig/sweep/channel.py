@@ -158,8 +158,11 @@ class CommandServer:
                 result = result.model_dump(mode="json")
             reply = wire.Reply(ok=True, result=result)
         except ValidationError as err:
+            first = err.errors(include_url=False)[0] if err.error_count() else {"loc": (), "msg": str(err)}
+            where = ".".join(str(x) for x in first.get("loc", ()))
+            text = f"a malformed call on the rig channel: {where}: {first.get('msg', '')}".replace("\n", " ").replace("\r", " ")
             reply = wire.Reply(ok=False, error=wire.WireError(kind=wire.ErrorKind.invalid, type="ValidationError",
-                                                              message=f"a malformed call on the rig channel: {err}"))
+                                                              message=text[:500]))
         except BaseException as err:  # noqa: BLE001 - every refusal goes back to the caller
             if not isinstance(err, RigError):
                 log.exception("rig channel: the call failed")

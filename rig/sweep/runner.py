@@ -33,7 +33,6 @@ from rig.errors import RigError
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.table import command_table
-from rig.store.commissioning import latest_commissioning
 from rig.store.errors import StoreError
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import EventBus
@@ -169,7 +168,7 @@ class SweepRunner:
                                         "its outputs are at 0 V); retry in 1 s")
                 raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
             model = model() if model is not None else None
-            identity = {**self._identity(), "commissioning": latest_commissioning(self.store)}  # the rig's last check
+            identity = {**self._identity(), "commissioning": self.store.latest_commissioning()}  # the rig's last check
             sweep_id = self.store.create_sweep(
                 request.label, request.model_dump(), config_snapshot, software_version, identity,
                 **({"model_id": model.id, "confirms_model_id": model.confirms} if model is not None else {}),

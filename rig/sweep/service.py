@@ -30,7 +30,7 @@ from rig.sweep.channel import RigChannel, RigUnavailable
 from rig.sweep.core import ABORT_WAIT_S, DiagnosisFailed, DiagnosisInputError  # noqa: F401 (re-exported)
 from rig.sweep.confirmation import with_model_versions
 from rig.sweep.events import EventBus, StoreTail
-from rig.sweep.models import ModelVersions
+from rig.sweep.models import ModelVersions, check_overlay
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
 from rig.sweep.request import SweepRequest
 from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
@@ -295,6 +295,9 @@ class RemoteModelVersions:
         return self.local.default_grid(confirms)
 
     def create_manual(self, parameters: dict, label: str, created_by: str) -> dict:
+        # the rig process checks again (against its baseline); checking here first gives the same one-line
+        # 422 for a value no JSON line can carry (NaN, an infinity) and spares the channel a hopeless call
+        parameters = check_overlay(parameters, self.baseline, "parameters")
         vid = self.channel.call(wire.CreateModel(parameters=parameters, label=label, created_by=created_by))["id"]
         return self.local.one(vid)
 
