@@ -44,6 +44,19 @@ def test_adopt_a_diagnosis_from_the_page_and_confirm_it(tmp_path, page):  # noqa
                 i = peak[f"active v{vid} 100 %"]["x"].index(p["frequency_hz"])
                 want = st.http.get(f"/api/sweeps/{sid}/points/{p['index']}?model={vid}").json()["model"]["summary"]["peak_bias_gain"]
                 assert peak[f"active v{vid} 100 %"]["y"][i] == pytest.approx(want, abs=1e-12)
+        # The other two sweep plots carry the version too: improvement per frequency, peak per command.
+        page.wait_for_function(f"() => (document.getElementById('plot-improvement').data || [])"
+                               f".some(t => t.name === 'active v{vid} 100 %')", timeout=60000)
+        gain = {t["name"]: t for t in _traces(page, "plot-improvement")}
+        by_c = {t["name"]: t for t in _traces(page, "plot-peak-command")}
+        for p in st.sweep(sid)["points"]:
+            want = st.http.get(f"/api/sweeps/{sid}/points/{p['index']}?model={vid}").json()["model"]["summary"]
+            if p["command_pct"] == 100:
+                i = gain[f"active v{vid} 100 %"]["x"].index(p["frequency_hz"])
+                assert gain[f"active v{vid} 100 %"]["y"][i] == pytest.approx(want["improvement"], abs=1e-12)
+            f_name = f"active v{vid} {p['frequency_hz']:g} Hz"
+            i = by_c[f_name]["x"].index(p["command_pct"])
+            assert by_c[f_name]["y"][i] == pytest.approx(want["peak_bias_gain"], abs=1e-12)
         # Confirm it on a fresh sweep from the page; the before/after table is the API's confirmation.
         page.click(f"#models-table tr[data-id='{vid}'] .model-confirm")
         page.wait_for_function("() => /confirms model version 1/.test(document.getElementById('message').textContent)", timeout=20000)

@@ -273,9 +273,13 @@ function renderSweepPlots(s) {
   if (window.rigModels) rigModels.addSweepTraces(s, peakF);  // models.js: the baseline and the active version
   Plotly.react("plot-peak-frequency", peakF,
     layoutBase("Peak bias gain vs frequency (Fig. 8)", "frequency [Hz]", "peak bias gain [–]"));
-  Plotly.react("plot-peak-command", seriesBy(s.points, "frequency_hz", "command_pct", "peak_bias_gain"),
+  const peakC = seriesBy(s.points, "frequency_hz", "command_pct", "peak_bias_gain");
+  if (window.rigModels) rigModels.addSweepTraces(s, peakC, "frequency_hz", "command_pct", "peak_bias_gain");
+  Plotly.react("plot-peak-command", peakC,
     layoutBase("Peak bias gain vs command (Fig. 10)", "command [%]", "peak bias gain [–]"));
-  Plotly.react("plot-improvement", seriesBy(s.points, "command_pct", "frequency_hz", "improvement"),
+  const gain = seriesBy(s.points, "command_pct", "frequency_hz", "improvement");
+  if (window.rigModels) rigModels.addSweepTraces(s, gain, "command_pct", "frequency_hz", "improvement");
+  Plotly.react("plot-improvement", gain,
     layoutBase("Improvement added by valve 2", "frequency [Hz]", "a_dual / a_single − 1"));
 }
 

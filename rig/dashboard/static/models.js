@@ -113,22 +113,24 @@ function addPointTraces(p, traces) {
   }
 }
 
-// Across the sweep: the peak bias gain of the baseline and the active version (finished sweeps only:
-// a live sweep's CPU is the heartbeat's and the live simulation's).
-function addSweepTraces(s, traces) {
+// Across the sweep: a summary metric (peak bias gain, improvement) of the baseline and the active
+// version, grouped as the measured traces are (finished sweeps only: a live sweep's CPU is the
+// heartbeat's and the live simulation's). groupKey/xKey: "command_pct" or "frequency_hz".
+function addSweepTraces(s, traces, groupKey = "command_pct", xKey = "frequency_hz", yKey = "peak_bias_gain") {
   if (!s || LIVE.includes(s.state) || s.points.length > 60) return;
   const done = s.points.filter((p) => p.measured && p.simulated);
+  const unit = groupKey === "command_pct" ? "%" : "Hz";
   for (const [id, name, color] of extraVersions(s)) {
-    const byC = new Map();
+    const byG = new Map();
     for (const p of done) {
       const m = resimulated(p, id);
-      if (!m) continue;
-      if (!byC.has(p.command_pct)) byC.set(p.command_pct, []);
-      byC.get(p.command_pct).push([p.frequency_hz, m.summary.peak_bias_gain]);
+      if (!m || m.summary[yKey] === undefined) continue;
+      if (!byG.has(p[groupKey])) byG.set(p[groupKey], []);
+      byG.get(p[groupKey]).push([p[xKey], m.summary[yKey]]);
     }
-    for (const [c, xy] of [...byC.entries()].sort((a, b) => a[0] - b[0])) {
+    for (const [g, xy] of [...byG.entries()].sort((a, b) => a[0] - b[0])) {
       xy.sort((a, b) => a[0] - b[0]);
-      traces.push({ x: xy.map((q) => q[0]), y: xy.map((q) => q[1]), name: `${name} ${c} %`, mode: "lines+markers",
+      traces.push({ x: xy.map((q) => q[0]), y: xy.map((q) => q[1]), name: `${name} ${g} ${unit}`, mode: "lines+markers",
         line: { color, dash: "dot" }, marker: { symbol: "x" } });
     }
   }
