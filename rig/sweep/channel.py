@@ -303,11 +303,7 @@ class RigChannel:
                                  "not known: GET /api/health and the sweep tell") from None
         finally:
             sock.close()
-        reply = wire.Reply.model_validate_json(line)
-        if not reply.ok:
-            assert reply.error is not None
-            raise_remote(reply.error)
-        return reply.result
+        return _result(line)
 
     def estop(self, timeout: float = 1.0) -> wire.EstopResult:
         why = "the PLC watchdog zeroes the outputs within 500 ms of a silent rig process"
@@ -322,9 +318,14 @@ class RigChannel:
             raise RigUnavailable(f"the e-stop got no answer from the rig process within {timeout:g} s ({err}); {why}") from None
         finally:
             sock.close()
-        reply = wire.Reply.model_validate_json(line)
-        if not reply.ok:
-            assert reply.error is not None
-            raise_remote(reply.error)
-        return wire.EstopResult.model_validate(reply.result)
+        return wire.EstopResult.model_validate(_result(line))
 
+
+
+def _result(line: bytes):
+    """A reply line's result, or the rig's refusal raised as the error it was."""
+    reply = wire.Reply.model_validate_json(line)
+    if not reply.ok:
+        assert reply.error is not None
+        raise_remote(reply.error)
+    return reply.result

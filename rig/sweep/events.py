@@ -211,16 +211,10 @@ class EventBus:
         """The one place events are emitted: the payload is checked against its kind's model."""
         k = EventKind(kind)
         payload = PAYLOADS[k].model_validate(data).model_dump(mode="json")
-        with self._lock:
+        with self._lock:  # the id and the history's order are taken together
             ev = Event(next(self._ids), k.value, payload)
-            self._history.append(ev)
-            self.published += 1
-            listeners = list(self._listeners)
-        for listener in listeners:
-            try:
-                listener.loop.call_soon_threadsafe(listener.offer, ev)
-            except RuntimeError:  # the listener's loop has closed
-                self.unsubscribe(listener)
+            listeners = self._keep(ev)
+        self._offer(ev, listeners)
         return ev
 
     def since(self, after_id: int = 0) -> list[Event]:
@@ -234,9 +228,16 @@ class EventBus:
         """Fan out an event that was published elsewhere (the rig process) and read from the store's
         live log, with its id from there (``StoreTail``)."""
         with self._lock:
-            self._history.append(ev)
-            self.published += 1
-            listeners = list(self._listeners)
+            listeners = self._keep(ev)
+        self._offer(ev, listeners)
+
+    def _keep(self, ev: Event) -> list[Listener]:
+        """Under the lock: keep the event in the history; the listeners to offer it to."""
+        self._history.append(ev)
+        self.published += 1
+        return list(self._listeners)
+
+    def _offer(self, ev: Event, listeners: list[Listener]) -> None:
         for listener in listeners:
             try:
                 listener.loop.call_soon_threadsafe(listener.offer, ev)
