@@ -7,6 +7,7 @@ the result through the DBs.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -25,8 +26,18 @@ def test_a_heartbeat_lost_just_before_the_time_tck_wrap_trips_the_watchdog_after
     with rig_session(time_scale=1.0, tick_offset_ms=2**31 - 1500) as (emu, cli):
         cli.upload_tables(command_table(20, 5).counts)
         cli.start_run("single", 20000)
-        wait_until(lambda: 2**31 - 450 <= emu.tick() <= 2**31 - 250, 3.0, interval=0.001, what="300 ms before the wrap")
-        cli.stop_heartbeat()
+        # The beats stop by themselves at the first beat due after 2**31 - 250 (the lease's gate),
+        # so the last one lands ~250-350 ms before the wrap; a test thread polling the tick to call
+        # stop_heartbeat() would add its own scheduling delay on a busy machine.
+        closed = threading.Event()  # latched: after the wrap the tick is small again
+
+        def gate() -> bool:
+            if emu.tick() >= 2**31 - 250:
+                closed.set()
+            return not closed.is_set()
+
+        cli.beat_gate = gate
+        wait_until(closed.is_set, 3.0, what="the beats stopped 250 ms before the wrap")
         with pytest.raises(PlcFault, match="watchdog") as exc:
             cli.wait_done(3.0)
         assert emu.tick() < 2000  # it tripped after the wrap (a tick of about 2**31 would mean before)

@@ -76,6 +76,8 @@ def foreign_server(layout: str):
     ("no-db101", r"DB101 \(waveform DB\) is missing or shorter than the 8000 bytes"),
     ("wrong-magic", r"DB102 carries no EHES rig program signature \(magic 0x12345678"),
     ("wrong-version", r"program version 1; this service speaks version 2"),
+    # right sizes, right signature, a CPU 314's PDU: only the cycle counter that does not move gives it away
+    ("mimic", r"cycle counter in DB102 \(byte 8\) stayed at 0 .* no program cycles in them"),
 ])
 def test_nothing_is_written_to_a_plc_that_does_not_run_this_program(layout, reason):
     with foreign_server(layout) as srv:
@@ -112,6 +114,28 @@ def test_a_foreign_server_is_not_reported_as_a_running_heartbeat_by_the_service_
     assert health["connected"] is False and health["heartbeat_running"] is False
     assert "DB100" in health["program_problem"] and "DB100" in health["last_error"]
     assert dump["writes"] == [] and dump["events"] >= 3 * 4  # several read-only attempts, no write
+
+
+def test_a_cpu_in_stop_is_not_written_to_until_it_runs_and_its_counter_moves():
+    """In STOP no cycle proves whose DBs these are: refuse at once, re-identify reading only, start on RUN."""
+    with rig_session(client=False, time_scale=0.0) as (emu, _):
+        emu.set_cpu_mode("STOP")
+        writes = len(emu.control_writes())
+        with pytest.raises(PlcProgramMismatch, match="CPU is in STOP") as exc:
+            PlcClient().connect("127.0.0.1", emu.port)
+        assert "nothing was written" in str(exc.value)
+        driver = PlcDriver(PlcSettings(host="127.0.0.1", port=emu.port))
+        with pytest.raises(PlcConnectionError):
+            driver.connect()
+        assert "STOP" in driver.status()["program_problem"]
+        assert len(emu.control_writes()) == writes  # not even a heartbeat
+        emu.set_cpu_mode("RUN")
+        cli = PlcClient().connect("127.0.0.1", emu.port)
+        try:
+            assert cli.program_problem is None
+            wait_until(lambda: len(emu.control_writes()) > writes, 2.0, what="heartbeats once the program cycles")
+        finally:
+            cli.close()
 
 
 def test_a_program_swapped_under_a_live_client_stops_the_writes_and_is_recovered_reading_only():

@@ -180,6 +180,7 @@ class PlcClient:
         self.last_safety_reason: str | None = None
         self._pdu = I.CPU_PDU_BYTES
         self._program_problem: str | None = None  # why the PLC is not (or no longer) taken for the rig's
+        self.liveness_timeout = 2.0  # s to wait for DB102's cycle counter to move at identification (a bound, not a speed)
         # The runner's lease (rig.sweep.lease): no beat while it answers False, so a hung runner
         # lets the watchdog zero the outputs. ``on_poll`` is called from every status-polling wait,
         # so the waiting thread can show it is alive.
@@ -277,10 +278,14 @@ class PlcClient:
         self._safety.close()
 
     def _identify(self) -> None:
-        """DB sizes and the program signature, read on the main link; PlcProgramMismatch if they differ."""
+        """DB sizes, the program signature and a running cycle counter, read on the main link.
+
+        PlcProgramMismatch if any differs: nothing is written to a PLC that has not passed all three."""
         with self._main.lock:
             try:
                 problem = identify.program_problem(self._main.cli)
+                if problem is None:  # sizes and signature can be copied; a cycling OB35 cannot
+                    problem = identify.running_problem(self._main.cli, self.liveness_timeout)
             except identify.LINK_ERRORS as err:
                 raise PlcConnectionError(f"cannot identify the program of the PLC at {self.host}:{self.port}: {err}") from err
         self._program_problem = problem

@@ -7,7 +7,10 @@ pass (docs/plc-interface.md, "Host side"):
 1. DB100, DB101 and DB102 exist with exactly the sizes of ``interface``: the
    last byte of each can be read and the byte after it cannot;
 2. DB102 carries the program signature, ``PROGRAM_MAGIC`` and
-   ``PROGRAM_VERSION`` (``signature_problem``).
+   ``PROGRAM_VERSION`` (``signature_problem``);
+3. the program runs: the CPU is not in STOP and DB102's OB35 cycle counter
+   moves (``running_problem``). Any S7 server can hold the right sizes and
+   bytes (a "mimic"); only a cycling program advances the counter.
 
 Every function here only reads. A link failure is raised as it is (the link
 is down, nothing is known about the program); any other refusal of a read is
@@ -98,6 +101,33 @@ def liveness_problem(cli, timeout_s: float = 2.0, poll_s: float = 0.01) -> str |
         return f"the cycle counter in DB{I.DB_STATUS} cannot be read: {err}"
     return (f"the cycle counter in DB{I.DB_STATUS} (byte {I.ST_CYCLE_COUNT}) stayed at {first} for {timeout_s:g} s "
             "with the CPU in RUN: these DBs only look like the EHES rig program's; no program cycles in them")
+
+
+def cpu_in_stop(cli) -> bool | None:
+    """True/False from SZL 0x0424 (operating mode), None if the server does not answer that SZL."""
+    try:
+        szl = cli.read_szl(0x0424, 0)
+        mode = int(szl.Data[7])
+    except LINK_ERRORS:
+        raise
+    except (S7Error, RuntimeError, ValueError, IndexError, AttributeError):
+        return None
+    if mode == int(I.CpuMode.RUN):
+        return False
+    if mode == int(I.CpuMode.UNKNOWN):
+        return None
+    return True
+
+
+def running_problem(cli, timeout_s: float = 2.0) -> str | None:
+    """None if the program cycles (the counter moves), else why it cannot be taken as running.
+
+    A CPU in STOP is refused at once: its counter cannot move, so nothing proves whose DBs these
+    are. The client re-identifies (reading only) until the CPU is in RUN."""
+    if cpu_in_stop(cli):
+        return (f"the CPU is in STOP: its program is not cycling, so DB{I.DB_STATUS}'s cycle counter cannot show "
+                "that these DBs are the EHES rig program's; put the CPU in RUN")
+    return liveness_problem(cli, timeout_s)
 
 
 def program_problem(cli) -> str | None:
