@@ -12,7 +12,7 @@ import pytest
 
 from rig.errors import RigError, SimulationError
 from rig.model import Mode, RigParams, run_spec, simulate_batch
-from rig.model.executor import DaskExecutor, LocalExecutor, make_executor, plan_blocks, plan_chunks
+from rig.model.executor import DaskExecutor, LocalExecutor, TaskCost, iter_chunks, make_executor, plan_blocks, plan_chunks
 
 BLOCK_STEPS = 8_000  # 5 runs of 50 Hz per simulate_batch call
 
@@ -42,6 +42,30 @@ def test_blocks_cover_the_runs_in_order_and_respect_the_budget():
     assert plan_chunks(specs, 10, 1.0, BLOCK_STEPS) == [[b] for b in blocks]
     two = plan_chunks(specs, 10, 2 * BLOCK_STEPS, BLOCK_STEPS)
     assert [b for c in two for b in c] == blocks and len(blocks) / 2 <= len(two) < len(blocks)
+
+
+def test_chunks_still_to_come_follow_a_changed_budget_and_keep_the_blocks():
+    """The cluster re-sizes chunks from measured task times: a budget asked afresh per chunk."""
+    specs = study_specs(12)
+    blocks = plan_blocks(specs, 10, BLOCK_STEPS)
+    budgets = iter([1.0, 1.0] + [1e12] * 10)  # two single-block chunks, then everything else in one
+    chunks = list(iter_chunks(specs, 10, lambda: next(budgets), BLOCK_STEPS))
+    assert chunks == [[blocks[0]], [blocks[1]], blocks[2:]]
+    assert [b for c in chunks for b in c] == blocks  # the same simulate_batch calls: the same results
+
+
+def test_task_cost_starts_at_the_probe_and_follows_the_median_of_finished_tasks():
+    cost = TaskCost(2e-6, window=3)
+    assert cost.seconds_per_step() == 2e-6
+    cost.add(0.0, 100)  # a task that measured nothing teaches nothing
+    cost.add(1.0, 0)
+    assert cost.seconds_per_step() == 2e-6
+    for seconds in (1.0, 1.2, 9.0):  # per 1e6 steps; one outlier does not move the median
+        cost.add(seconds, 1_000_000)
+    assert cost.seconds_per_step() == pytest.approx(1.2e-6)
+    for seconds in (0.5, 0.5):  # only the last `window` tasks count: the machine got faster
+        cost.add(seconds, 1_000_000)
+    assert cost.seconds_per_step() == pytest.approx(0.5e-6)
 
 
 def test_memory_bound_splits_blocks():

@@ -28,10 +28,12 @@ The whole API::
   runs only, so every executor makes the same calls and the results are bit-for-bit equal
   (tests/test_study_cluster.py checks local against a LocalCluster); BLAS rounds a least-squares fit
   of 5 runs differently from one of 64, so this is not automatic.
-- Blocks are grouped into chunks (``plan_chunks``) whose cost, estimated as PLC samples x
-  substeps x the measured seconds per RK4 step, is about ``target_task_s`` (default 1 s, within
+- Blocks are grouped into chunks (``iter_chunks``) whose cost, estimated as PLC samples x
+  substeps x the seconds per RK4 step, is about ``target_task_s`` (default 1 s, within
   the 0.5-2 s that keeps scheduler overhead small and Ctrl-C prompt). Locally a chunk runs on all
-  numba threads; on a cluster it is one Dask task on one worker thread. A block of long
+  numba threads, costed by the probe; on a cluster it is one Dask task on one worker, costed by
+  the probe until tasks finish and then by the median compute time per step of the last finished
+  tasks (``TaskCost``: the probe's short runs can misjudge a study's long ones by 2x). A block of long
   (low-frequency) runs holds few of them, so on a many-core machine the local executor keeps
   fewer threads busy than one big ``simulate_batch`` call would; on 2-8 cores it does not matter.
 
@@ -123,21 +125,31 @@ def plan_blocks(specs: Sequence[RunSpec], substeps: int, block_steps: float = BL
     return out
 
 
-def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
-                block_steps: float = BLOCK_STEPS, group: int = 1) -> list[list[tuple[int, int]]]:
-    """Whole consecutive blocks (``plan_blocks``) grouped into chunks of about ``steps_per_chunk``
-    RK4 steps; a chunk is one task (at least one block)."""
-    chunks: list[list[tuple[int, int]]] = []
-    steps = 0.0
+def iter_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: Callable[[], float],
+                block_steps: float = BLOCK_STEPS, group: int = 1) -> Iterator[list[tuple[int, int]]]:
+    """Whole consecutive blocks (``plan_blocks``) grouped into chunks of about ``steps_per_chunk()``
+    RK4 steps, asked afresh for every chunk (so a measured cost can re-size the chunks still to
+    come); a chunk is one task (at least one block). Chunks only group blocks: the results do not
+    depend on them."""
+    chunk: list[tuple[int, int]] = []
+    steps, budget = 0.0, 0.0
     for a, b in plan_blocks(specs, substeps, block_steps, group=group):
         cost = sum(run_steps(s, substeps) for s in specs[a:b])
-        if chunks and steps + cost <= steps_per_chunk:
-            chunks[-1].append((a, b))
+        if chunk and steps + cost <= budget:
+            chunk.append((a, b))
             steps += cost
-        else:
-            chunks.append([(a, b)])
-            steps = cost
-    return chunks
+            continue
+        if chunk:
+            yield chunk
+        chunk, steps, budget = [(a, b)], cost, steps_per_chunk()
+    if chunk:
+        yield chunk
+
+
+def plan_chunks(specs: Sequence[RunSpec], substeps: int, steps_per_chunk: float,
+                block_steps: float = BLOCK_STEPS, group: int = 1) -> list[list[tuple[int, int]]]:
+    """``iter_chunks`` with a fixed budget of ``steps_per_chunk`` RK4 steps per chunk."""
+    return list(iter_chunks(specs, substeps, lambda: steps_per_chunk, block_steps, group))
 
 
 def _simulate_blocks(specs: Sequence[RunSpec], blocks: Sequence[tuple[int, int]], substeps: int,
@@ -270,8 +282,10 @@ _WORKER_LOCK = threading.Lock()
 
 
 def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: int, reduce: Reduce | None = None,
-               group: int = 1) -> list:
-    """One Dask task: one simulate_batch call on this worker's threads, one chunk at a time."""
+               group: int = 1) -> tuple[list, float]:
+    """One Dask task: one simulate_batch call on this worker's threads, one chunk at a time.
+
+    Returns the results and the seconds they took to compute, which size the chunks still to come."""
     import numba
 
     try:
@@ -284,7 +298,9 @@ def _run_chunk(specs: list[RunSpec], blocks: list[tuple[int, int]], substeps: in
         old = numba.get_num_threads()
         numba.set_num_threads(max(1, min(threads, _max_threads())))
         try:
-            return _simulate_blocks(specs, blocks, substeps, reduce, group)
+            t0 = time.perf_counter()
+            out = _simulate_blocks(specs, blocks, substeps, reduce, group)
+            return out, time.perf_counter() - t0  # compute only: the wait for the lock is not the chunk's cost
         finally:
             numba.set_num_threads(old)
 
@@ -297,6 +313,28 @@ def _warm_in_background() -> None:
 def _first_line(err: BaseException) -> str:
     text = str(err).strip() or type(err).__name__
     return text.splitlines()[0]
+
+
+class TaskCost:
+    """Wall seconds per RK4 step of one task on its worker: the probe's estimate until tasks finish,
+    then the median of the last ``window`` finished tasks (the probe's short batch can be off by 2x
+    for the long runs of a study, and the chunks should take ``target_task_s`` in fact)."""
+
+    def __init__(self, initial_seconds_per_step: float, window: int = 16):
+        self._initial = initial_seconds_per_step
+        self._measured: list[float] = []
+        self._window = window
+
+    def add(self, compute_s: float, steps: int) -> None:
+        if steps > 0 and compute_s > 0:
+            self._measured.append(compute_s / steps)
+            del self._measured[:-self._window]
+
+    def seconds_per_step(self) -> float:
+        if not self._measured:
+            return self._initial
+        m = sorted(self._measured)
+        return m[len(m) // 2]
 
 
 class DaskExecutor(AbstractContextManager):
@@ -381,6 +419,11 @@ class DaskExecutor(AbstractContextManager):
     def cores(self) -> int:
         return sum(self.client.nthreads().values())
 
+    def _threads_per_worker(self) -> int:
+        """A task runs on all of its worker's threads (one chunk at a time per worker): the median count."""
+        counts = sorted(self.client.nthreads().values())
+        return counts[len(counts) // 2] if counts else 1
+
     def seconds_per_step(self) -> float:
         return self._seconds_per_step
 
@@ -389,9 +432,9 @@ class DaskExecutor(AbstractContextManager):
         from distributed import as_completed as dask_as_completed
 
         specs = list(specs)
-        # One task runs on one worker thread: its budget is target_task_s of one core.
-        chunks = plan_chunks(specs, substeps, self.target_task_s / self._seconds_per_step, self.block_steps, group)
-        pending = iter(chunks)
+        calibration = TaskCost(self._seconds_per_step / max(1, self._threads_per_worker()))
+        pending = iter_chunks(specs, substeps, lambda: self.target_task_s / calibration.seconds_per_step(),
+                              self.block_steps, group)
         live: dict = {}  # future -> start
         queue = dask_as_completed(loop=self.client.loop)
 
@@ -416,13 +459,14 @@ class DaskExecutor(AbstractContextManager):
             for fut in queue:
                 start, stop = live.pop(fut)
                 try:
-                    chunk = fut.result()
+                    chunk, compute_s = fut.result()
                 except SimulationError:
                     raise
                 except Exception as err:
                     raise RigError(f"the Dask task of runs {start}..{stop - 1} failed on the cluster: "
                                    f"{_first_line(err)}") from None
                 fut.release()
+                calibration.add(compute_s, sum(run_steps(sp, substeps) for sp in specs[start:stop]))
                 submit_more()
                 if raise_errors and reduce is None:
                     bad = _first_error(chunk)
@@ -455,5 +499,6 @@ def make_executor(cluster: str | None = None, **kwargs) -> LocalExecutor | DaskE
     return LocalExecutor(**{k: v for k, v in kwargs.items() if k in ("target_task_s", "block_steps")})
 
 
-__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "RunResult", "make_executor", "plan_blocks", "plan_chunks",
+__all__ = ["Executor", "LocalExecutor", "DaskExecutor", "RunResult", "TaskCost", "make_executor", "plan_blocks",
+           "plan_chunks", "iter_chunks",
            "probe_seconds_per_step", "SCHEDULER_ENV"]
