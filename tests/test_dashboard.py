@@ -12,6 +12,8 @@ from urllib.parse import urlsplit
 
 import pytest
 
+from rig.plc import interface as I
+
 from tests.stack import TOKEN, rig_stack
 
 CHROMIUM = "/usr/bin/chromium"
@@ -121,6 +123,20 @@ def _enter_token(page):
 
 def _traces(page, plot_id):
     return page.evaluate(f"() => (document.getElementById('{plot_id}').data || []).map(t => ({{name: t.name, x: Array.from(t.x || []), y: Array.from(t.y || [])}}))")
+
+
+def test_a_plc_that_stops_running_the_rig_program_is_named_on_the_dashboard(tmp_path, page):
+    """Issue 19: the client writes nothing to it, and the reason is on the dashboard, not only in health."""
+    with served(tmp_path, page) as st:
+        page.goto(st.url + "/")
+        page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=15000)
+        st.emulator.signature_override = (I.PROGRAM_VERSION + 1, I.PROGRAM_MAGIC)  # someone loaded another version
+        page.wait_for_function(
+            "() => /not the rig's program, nothing written: .*version %d/.test(document.getElementById('plc-mode').textContent)"
+            % (I.PROGRAM_VERSION + 1), timeout=15000)
+        assert "bad" in page.get_attribute("#plc-mode", "class")
+        st.emulator.signature_override = None  # the rig's program is back: identified again, reading only until then
+        page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=20000)
 
 
 def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):

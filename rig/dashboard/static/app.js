@@ -117,7 +117,11 @@ async function refreshHealth() {
   const p = h.plc || {};
   $("plc-address").textContent = p.address || "–";
   $("plc-cpu").textContent = p.cpu || "–";
-  $("plc-mode").textContent = p.connected ? (p.mode || "?") : `not connected${p.error ? ": " + p.error : ""}`;
+  // A PLC that is not identified as the rig's program gets nothing written; the engineer must see why.
+  const why = p.error || p.last_error;
+  $("plc-mode").textContent = p.connected ? (p.mode || "?")
+    : p.program_problem ? `not the rig's program, nothing written: ${p.program_problem}`
+    : `not connected${why ? ": " + why : ""}`;
   $("plc-mode").className = p.connected && p.mode === "RUN" ? "good" : "bad";
   $("plc-state").textContent = p.state ? `${p.state}${p.fault && p.fault !== "none" ? " (" + p.fault + ")" : ""}` : "–";
   $("plc-heartbeat").textContent = p.heartbeat !== undefined ? `${p.heartbeat}${p.watchdog_tripped ? " · watchdog tripped" : ""}` : "–";
