@@ -313,7 +313,16 @@ def test_the_simulation_lead_is_the_time_from_the_models_result_to_the_measureme
     assert leads == [round(2 * 0.123456, 4), round(2 * 0.123456, 4)] == [0.2469, 0.2469]
 
 
-def test_a_model_result_that_comes_after_the_measurement_has_a_negative_lead(maths, monkeypatch):
+class CallbackNotYetRun(Future):
+    """A future whose done callbacks have not run when its result is read: Future.set_result wakes the
+    waiters first and runs the callbacks after, so a waiter can see the result before them."""
+
+    def add_done_callback(self, fn):
+        self.deferred = fn
+
+
+@pytest.mark.parametrize("future_type", [Future, CallbackNotYetRun])
+def test_a_model_result_that_comes_after_the_measurement_has_a_negative_lead(maths, monkeypatch, future_type):
     clock = SteppedClock(50.0)
     monkeypatch.setattr(runner_mod, "time", clock)
     rec = Recorder()
@@ -328,7 +337,7 @@ def test_a_model_result_that_comes_after_the_measurement_has_a_negative_lead(mat
     monkeypatch.setattr(runner_mod, "point_metrics", point_metrics)
 
     def submit(counts, n, f, periods, params=None):
-        fut: Future = Future()
+        fut: Future = future_type()
         pending.append(fut)
         return fut
 
@@ -355,6 +364,49 @@ def test_a_store_failure_after_a_failed_point_counts_both_failures(maths):
     assert runner.progress(7)["failed"] == 2 and runner.progress(7)["done"] == 0
     assert rec.calls[-1][:3] == ("set_sweep_state", 7, "failed")
     assert [e.data["index"] for e in bus.since(0) if e.kind == "point_failed"] == [0, 1]
+
+
+def test_an_abort_between_the_single_and_the_dual_run_ends_the_sweep_with_its_reason(maths):
+    rec = Recorder()
+    runner, bus = make(rec)
+    original = rec.add_run
+
+    def add_run(pid, valves, record, name, counts, periods):
+        original(pid, valves, record, name, counts, periods)
+        if valves == "single":  # the single run is stored; the dual one has not started
+            runner.abort(7, "between the runs")
+
+    rec.add_run = add_run
+    run_to_end(runner)
+    assert [c[0] for c in rec.of("run")] == ["single"]
+    assert rec.calls[-1] == ("set_sweep_state", 7, "aborted", "between the runs")
+    assert ("set_point_state", P0, "failed", "not finished: between the runs") in rec.calls
+    assert rec.of("safe_stop") == [("between the runs",), ("between the runs",)]  # abort(), then the worker
+
+
+class NeverReady(Recorder):
+    def ready_future(self):
+        return Future()  # the simulator process never comes up
+
+
+def test_a_simulator_that_never_gets_ready_fails_the_sweep_after_its_timeout(maths):
+    rec = NeverReady()
+    runner, _ = make(rec, RunnerSettings(**SETTINGS, simulation_timeout_s=0.05))
+    run_to_end(runner)
+    assert rec.of("prepare") == [] and rec.of("run") == [] and rec.of("safe_stop") == [("unexpected error",)]
+    assert rec.calls[-1][:3] == ("set_sweep_state", 7, "failed") and "TimeoutError" in rec.calls[-1][3]
+
+
+def test_a_simulation_that_never_ends_fails_the_point_after_its_timeout(maths):
+    rec = Recorder()
+    rec.submit = lambda counts, n, f, periods, params=None: Future()  # the model run never finishes
+    runner, bus = make(rec, RunnerSettings(**SETTINGS, simulation_timeout_s=0.05))
+    run_to_end(runner)
+    assert [c[0] for c in rec.of("run")] == ["single", "dual"]  # measured, then waited for the model
+    assert rec.of("set_metrics") == [] and rec.of("safe_stop") == [("unexpected error",)]
+    assert rec.calls[-2][:3] == ("set_point_state", P0, "failed") and "TimeoutError" in rec.calls[-2][3]
+    assert rec.calls[-1][:3] == ("set_sweep_state", 7, "failed")
+    assert [e for e in bus.since(0) if e.kind == "point_done"] == []
 
 
 def test_the_expected_values_of_this_file_follow_the_spec():
