@@ -1,0 +1,101 @@
+"""Edges of the PLC program's twin that mutation testing found unpinned (issue 17, ``make mutate``).
+
+Each test names what the SCL must do there (rig/plc/s7/ehes_rig.scl follows the twin). Pure state
+machine, cycle by cycle, with the Bench of tests/test_plc_program.py.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rig.plc import interface as I
+from rig.plc.interface import Command, Fault, State, StatusFlags
+from rig.sim.program import RUN_ABORTED, Inputs, PlcProgram
+from tests.test_plc_program import TABLE, Bench
+
+
+def running_bench(run_samples: int = 1000) -> Bench:
+    b = Bench()
+    b.set(run_samples=run_samples)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING, 2000)
+    return b
+
+
+# ---------------------------------------------------------------- a fault from outside the program logic
+def test_a_fault_raised_during_a_run_aborts_it_and_zeroes_the_outputs_and_the_trigger():
+    b = running_bench()
+    b.cycle(1)  # sample 1 of the table is playing, inside the trigger's 10 cycles
+    assert (b.prog.out1, b.prog.trigger) == (int(TABLE[1]), True)
+    events = b.prog.raise_fault(Fault.INTERNAL)
+    assert events == [RUN_ABORTED]
+    assert (b.prog.state, b.prog.fault) == (State.FAULT, Fault.INTERNAL)
+    assert (b.prog.out1, b.prog.out2, b.prog.trigger) == (0, 0, False)
+    st = b.prog.status_block()
+    assert (st.out1, st.out2) == (0, 0)
+
+
+def test_a_fault_raised_while_homing_aborts_it_and_in_idle_aborts_nothing():
+    b = Bench()
+    b.start()
+    assert b.prog.raise_fault(Fault.END_STOP) == [RUN_ABORTED] and b.prog.state == State.FAULT
+    idle = PlcProgram()
+    assert idle.raise_fault(Fault.INTERNAL) == []
+    assert (idle.state, idle.fault, idle.out1, idle.out2, idle.trigger) == (State.FAULT, Fault.INTERNAL, 0, 0, False)
+    done = running_bench(run_samples=5)
+    done.until(lambda p: p.state == State.DONE, 100)
+    assert done.prog.raise_fault(Fault.INTERNAL) == []  # a finished run is not aborted
+
+
+def test_a_second_fault_keeps_the_first_as_the_cause():
+    b = running_bench()
+    b.prog.raise_fault(Fault.INTERNAL)
+    b.prog.raise_fault(Fault.END_STOP)
+    assert b.prog.fault == Fault.INTERNAL
+
+
+# ---------------------------------------------------------------- OB100, warm restart
+@pytest.mark.parametrize("moving", ["homing", "running"])
+def test_a_warm_restart_of_a_moving_program_reports_the_run_aborted(moving):
+    b = Bench()
+    b.set(run_samples=1000)
+    b.start()
+    if moving == "running":
+        b.until(lambda p: p.state == State.RUNNING, 2000)
+    assert b.prog.startup(b.ctrl, 0, b.inputs) == [RUN_ABORTED]
+    assert b.prog.fault == Fault.CPU_RESTART and (b.prog.out1, b.prog.out2, b.prog.trigger) == (0, 0, False)
+    idle = Bench()
+    idle.cycle(3)
+    assert idle.prog.startup(idle.ctrl, 0, idle.inputs) == [] and idle.prog.state == State.IDLE
+
+
+def test_a_verify_dropped_by_a_warm_restart_publishes_no_checksums():
+    """The engine may finish the old request after OB100, but nobody asked for it any more: the status
+    DB keeps the checksums it had (none here), so the host cannot take them for a verification."""
+    b = Bench(checksum_words_per_cycle=1)
+    b.cycle(2)
+    b.set(table_length=4)
+    b.command(Command.VERIFY)
+    b.cycle()
+    b.prog.startup(b.ctrl, 0, b.inputs)
+    b.tick = 0
+    b.cycle(20)  # the engine has long finished the 4 words
+    st = b.prog.status_block()
+    assert (st.checksum1, st.checksum2, st.checksum_length) == (0, 0, 0)
+    assert not st.flags & StatusFlags.VERIFY_BUSY and not b.prog.busy
+
+
+# ---------------------------------------------------------------- homing off an open end stop
+@pytest.mark.parametrize("sign", [1, -1])
+def test_homing_may_leave_an_open_end_stop_it_started_on_exactly_at_the_escape_position(sign):
+    b = Bench()
+    b.inputs = Inputs(position=sign * I.HOMING_ESCAPE_COUNTS, end_stop_ok=False)
+    b.start()
+    b.cycle(5)
+    assert b.prog.state == State.HOMING and b.prog.fault == Fault.NONE
+    b.inputs = Inputs(position=sign * (I.HOMING_ESCAPE_COUNTS + I.HOMING_TOL_COUNTS), end_stop_ok=False)
+    b.cycle()
+    assert b.prog.state == State.HOMING  # no further out than its start plus the tolerance
+    b.inputs = Inputs(position=sign * (I.HOMING_ESCAPE_COUNTS + I.HOMING_TOL_COUNTS + 1), end_stop_ok=False)
+    b.cycle()
+    assert b.prog.state == State.FAULT and b.prog.fault == Fault.END_STOP
