@@ -366,6 +366,10 @@ def test_warm_restart_while_homing_faults_cpu_restart_and_needs_a_new_heartbeat(
                                        [3000] * (I.HOMING_MAX_CYCLES + 500)])  # the last one times out
 def test_chunked_homing_with_a_constant_position_plays_the_same_cycles(positions):
     """The emulator's fast path (cycles_available(n, inputs_constant=True)) against cycle by cycle."""
+    run_end = [len(positions)] * len(positions)  # run_end[i]: the first j > i with another position
+    for j in range(len(positions) - 2, -1, -1):
+        run_end[j] = j + 1 if positions[j + 1] != positions[j] else run_end[j + 1]
+
     def run(chunked: bool):
         b = Bench()
         b.start()
@@ -379,8 +383,7 @@ def test_chunked_homing_with_a_constant_position_plays_the_same_cycles(positions
                 trace.append((0, b.prog.state))  # the cycle that ended the homing
                 break
             k = b.prog.cycles_available(50, inputs_constant=True) if chunked else 1
-            k = min(k, next((j for j in range(i + 1, len(positions)) if positions[j] != positions[i]),
-                            len(positions)) - i)  # the emulator chunks only while the position holds
+            k = min(k, run_end[i] - i)  # the emulator chunks only while the position holds
             out = b.prog.homing_output if b.prog.state == State.HOMING else 0
             b.prog.end_cycles(k, out, 0, tables)
             trace += [(out, b.prog.state)] * k

@@ -99,3 +99,28 @@ def test_homing_may_leave_an_open_end_stop_it_started_on_exactly_at_the_escape_p
     b.inputs = Inputs(position=sign * (I.HOMING_ESCAPE_COUNTS + I.HOMING_TOL_COUNTS + 1), end_stop_ok=False)
     b.cycle()
     assert b.prog.state == State.FAULT and b.prog.fault == Fault.END_STOP
+
+
+# ---------------------------------------------------------------- the status word's flags, together
+def test_the_status_flags_add_up_watchdog_then_estop_then_a_verify():
+    b = Bench(checksum_words_per_cycle=1)
+    b.set(run_samples=10**5)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING, 2000)
+    b.beating = False  # the host falls silent: WATCHDOG_MS cycles later the run faults
+    b.until(lambda p: p.state == State.FAULT, I.WATCHDOG_MS + 200)
+    assert b.prog.fault == Fault.WATCHDOG
+    assert b.prog.status_block().flags == StatusFlags.WATCHDOG_TRIPPED  # the heartbeat is stale too
+    b.set(estop=1)
+    b.cycle()
+    assert b.prog.status_block().flags == StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ESTOP_ACTIVE
+    b.command(Command.VERIFY)  # allowed in FAULT: the checksums of the tables, e-stop or not
+    b.cycle()
+    assert b.prog.verify_busy
+    assert b.prog.status_block().flags == (StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ESTOP_ACTIVE
+                                           | StatusFlags.VERIFY_BUSY)
+    b.beating = True
+    b.beat()
+    b.cycle()
+    assert b.prog.status_block().flags == (StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ESTOP_ACTIVE
+                                           | StatusFlags.VERIFY_BUSY | StatusFlags.HEARTBEAT_OK)
