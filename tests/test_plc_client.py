@@ -302,8 +302,8 @@ def test_start_right_after_a_cpu_restart_waits_for_the_heartbeat(late_s):
         gate = _LateStartup(emu._ctrl_event)
         emu._ctrl_event = gate
         emu.set_cpu_mode("RUN")
+        t0 = time.monotonic()  # before the timer starts: the release comes late_s after t0 at the earliest
         threading.Timer(late_s, gate.release).start()
-        t0 = time.monotonic()
         rid = cli.start_run("single", 100)
         waited = time.monotonic() - t0
         st = cli.wait_done(5.0)
