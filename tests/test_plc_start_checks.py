@@ -1,0 +1,157 @@
+"""``PlcClient.start_run``'s own checks against a scripted PLC, without S7 (issue 17, ``make mutate``).
+
+tests/test_plc_upload_checks.py makes the emulated PLC disagree over S7; these pin what that
+cannot reach in milliseconds: each refusal's exact words, the run parameters' bytes for a checksum
+of 2**31 or more, the name of a failed write, a heartbeat that is only late, and a NO_HEARTBEAT
+refusal at the last instant of the bound. The client's link, status and command are replaced on
+the instance; its checks are the real ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+
+import pytest
+
+from rig.plc import client as client_mod
+from rig.plc import interface as I
+from rig.plc.client import PlcClient
+from rig.plc.errors import PlcCommandRejected, PlcProtocolError, PlcStateError, PlcStopMode
+from rig.plc.interface import Command, CommandResult, CpuMode, Fault, State, StatusBlock, StatusFlags
+
+IDLE = StatusBlock(state=State.IDLE, fault=Fault.NONE, command_ack=0, command_result=CommandResult.OK,
+                   cycle_count=10, run_id=4, sample_index=0, run_samples=0, checksum1=0, checksum2=0,
+                   checksum_length=0, flags=StatusFlags.HEARTBEAT_OK, cpu_mode_word=int(CpuMode.RUN), out1=0,
+                   out2=0, valve_mask=0, table_length=0, heartbeat_seen=1)
+
+
+class Snap7Link:
+    """The snap7 client under ``PlcClient._io``: records writes, or fails them."""
+
+    def __init__(self, fail: Exception | None = None):
+        self.writes: list[tuple[int, int, bytes]] = []
+        self.fail = fail
+
+    def db_write(self, db, start, data):
+        if self.fail is not None:
+            raise self.fail
+        self.writes.append((db, start, bytes(data)))
+
+
+def scripted(verified=(0x1234_5678, 4), mode=CpuMode.RUN, status=IDLE, link=None, beating=True):
+    """A connected client whose PLC answers as scripted; ``cli.commands`` lists what it sent."""
+    cli = PlcClient(poll_interval=0.001)
+    cli._closed, cli._up = False, True
+    cli._main.cli = link or Snap7Link()
+    cli._verified = verified
+    cli._hb_last_ok = client_mod.time.monotonic() if beating else -1e9
+    cli.cpu_mode = lambda: mode
+    cli.status = lambda: status
+    cli._wait_heartbeat_seen = lambda before, deadline: None
+    cli.commands = []
+
+    def command(bits, timeout=None):
+        cli.commands.append(bits)
+        return dataclasses.replace(status, run_id=status.run_id + 1, state=State.HOMING)
+
+    cli._command = command
+    return cli
+
+
+def test_without_a_verified_upload_start_says_so_word_for_word():
+    with pytest.raises(PlcStateError) as exc:
+        PlcClient().start_run(1, 100)
+    assert str(exc.value) == "no verified table upload; call upload_tables() first"
+
+
+def test_a_cpu_in_stop_refuses_start_word_for_word():
+    cli = scripted(mode=CpuMode.STOP)
+    with pytest.raises(PlcStopMode) as exc:
+        cli.start_run("dual", 100)
+    assert str(exc.value) == "cannot start a run: the PLC CPU is in STOP mode; put it in RUN first"
+    assert cli.commands == [] and cli._main.cli.writes == []
+
+
+@pytest.mark.parametrize("state", [State.HOMING, State.RUNNING])
+def test_a_moving_plc_refuses_start_with_its_state(state):
+    cli = scripted(status=dataclasses.replace(IDLE, state=state))
+    with pytest.raises(PlcStateError) as exc:
+        cli.start_run(3, 100)
+    assert str(exc.value) == f"cannot start a run while the PLC is {state.name}"
+    assert cli.commands == [] and cli._main.cli.writes == []
+
+
+def test_the_run_parameters_are_written_as_the_control_db_lays_them_out():
+    """INT mask, INT length, DINT samples, DWORD checksum (docs/plc-interface.md), big-endian; an
+    Adler-32 of 2**31 or more is a DWORD, not a negative DINT."""
+    cli = scripted(verified=(0x9ABC_DEF0, 1234))
+    assert cli.start_run("valve2", 2**31 - 1) == 5
+    expected = bytes.fromhex("0002" "04d2" "7fffffff" "9abcdef0")
+    assert cli._main.cli.writes == [(I.DB_CONTROL, I.CTL_VALVE_MASK, expected)]
+    assert struct.calcsize(">hhiI") == len(expected) and cli.commands == [Command.START]
+
+
+def test_a_failed_parameter_write_is_named_and_sends_no_start():
+    cli = scripted(link=Snap7Link(fail=RuntimeError("CLI : function refused by CPU")))
+    with pytest.raises(PlcProtocolError) as exc:
+        cli.start_run(1, 100)
+    assert str(exc.value) == ("run parameters write: the PLC refused or sent an unexpected answer: "
+                              "CLI : function refused by CPU")
+    assert cli.commands == []
+
+
+def test_a_heartbeat_that_is_only_late_is_waited_for_and_the_run_starts():
+    cli = scripted(beating=False)
+    polls = []
+
+    def beat_arrives():  # the supervisor's next beat lands while start_run waits
+        polls.append(1)
+        cli._hb_last_ok = client_mod.time.monotonic()
+
+    cli.on_poll = beat_arrives
+    assert not cli.heartbeat_running
+    assert cli.start_run(1, 100) == 5
+    assert polls and cli.commands == [Command.START]
+
+
+def test_a_heartbeat_stopped_on_purpose_refuses_start_without_waiting():
+    cli = scripted(beating=False)
+    cli.stop_heartbeat()
+    cli.on_poll = lambda: pytest.fail("waited for a heartbeat that was stopped on purpose")
+    with pytest.raises(PlcStateError) as exc:
+        cli.start_run(1, 100)
+    assert str(exc.value) == "cannot start a run: the heartbeat is not running"
+    assert cli.commands == [] and cli._main.cli.writes == []
+
+
+class Clock:
+    """client_mod.time for one test: monotonic() stands where the test puts it; sleep() is free."""
+
+    def __init__(self, t):
+        self.t = t
+
+    def monotonic(self):
+        return self.t
+
+    def sleep(self, s):
+        pass
+
+
+def test_a_no_heartbeat_refusal_at_the_last_instant_of_the_bound_is_the_answer(monkeypatch):
+    clock = Clock(100.0)
+    monkeypatch.setattr(client_mod, "time", clock)
+    cli = scripted()
+    deadline = 100.0 + cli.start_heartbeat_wait_s  # as start_run takes it, after the parameter write
+
+    def refused_once(bits, timeout=None):
+        cli.commands.append(bits)
+        if len(cli.commands) == 1:
+            clock.t = deadline  # the refusal comes back exactly at the bound
+            raise PlcCommandRejected("PLC rejected START: NO_HEARTBEAT", CommandResult.NO_HEARTBEAT)
+        return dataclasses.replace(IDLE, run_id=5, state=State.HOMING)
+
+    cli._command = refused_once
+    with pytest.raises(PlcCommandRejected) as exc:
+        cli.start_run(1, 100)
+    assert exc.value.result == CommandResult.NO_HEARTBEAT and cli.commands == [Command.START]
