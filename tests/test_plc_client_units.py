@@ -78,3 +78,53 @@ def test_run_length_is_checked_before_anything_is_sent():
     for n in (10.5, True, "100"):
         with pytest.raises(PlcValueError, match="must be a whole number of samples"):
             cli.start_run(1, n)
+
+
+class _RecordingLink:
+    """The snap7 client under ``PlcClient._io``: a DB of bytes, and every request's offset and size."""
+
+    def __init__(self, data: bytes):
+        self.data = bytearray(data)
+        self.reads: list[tuple[int, int, int]] = []
+        self.writes: list[tuple[int, int, int]] = []
+
+    def db_read(self, db, start, size):
+        self.reads.append((db, start, size))
+        return bytearray(self.data[start:start + size])
+
+    def db_write(self, db, start, data):
+        self.writes.append((db, start, len(data)))
+        self.data[start:start + len(data)] = data
+
+
+def _linked_client(link):
+    from rig.plc.client import PlcClient
+
+    cli = PlcClient()
+    cli._closed, cli._up = False, True
+    cli._main.cli = link
+    return cli
+
+
+def test_reads_are_chunked_to_what_a_240_byte_pdu_answers_in_whole_ints():
+    """A read answer carries at most PDU - 18 bytes of data (the read overhead snap7 reserves):
+    222 at the CPU 314's 240, an even number, so no INT is split, and no more requests than needed.
+    The emulator refuses oversized requests but not oversized answers, so only this shows it."""
+    raw = bytes(range(256)) * 4  # 1024 bytes
+    link = _RecordingLink(raw)
+    cli = _linked_client(link)
+    assert cli.pdu_length == 240
+    assert cli._read_chunked(I.DB_WAVEFORM, 0, 1000) == raw[:1000]
+    assert link.reads == [(I.DB_WAVEFORM, off, n) for off, n in
+                          ((0, 222), (222, 222), (444, 222), (666, 222), (888, 112))]
+
+
+def test_writes_are_chunked_to_what_a_240_byte_pdu_carries_in_whole_ints():
+    """A write request carries at most PDU - 35 bytes of data (the write overhead snap7 reserves):
+    205 at 240, rounded down to 204 so that no INT is split."""
+    link = _RecordingLink(bytes(1024))
+    cli = _linked_client(link)
+    data = bytes(range(256)) * 2  # 512 bytes
+    assert cli._write_chunked(I.DB_WAVEFORM, 100, data) == 3
+    assert link.writes == [(I.DB_WAVEFORM, 100, 204), (I.DB_WAVEFORM, 304, 204), (I.DB_WAVEFORM, 508, 104)]
+    assert bytes(link.data[100:612]) == data
