@@ -21,7 +21,6 @@ multi-cause truths.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import tempfile
@@ -46,12 +45,8 @@ def _with_chain_bias(seed: int):
     original = sf.emulator_sweep
 
     def biased(folder, effects, s, points=None, periods=8, timeout_s=60.0, record_hook=None):
-        def hook(i, point, rec):
-            if record_hook is not None:
-                rec = record_hook(i, point, rec)
-            return dataclasses.replace(rec, values=rec.values * gain, trigger_delay_s=rec.trigger_delay_s + delay)
-
-        return original(folder, effects, s, points=points, periods=periods, timeout_s=timeout_s, record_hook=hook)
+        return original(folder, effects, s, points=points, periods=periods, timeout_s=timeout_s,
+                        record_hook=sf.chain_bias(gain, delay, then=record_hook))
 
     return biased, {"gain": gain, "delay_s": delay}
 

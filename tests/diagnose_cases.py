@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tests.sweep_factory import all_causes, bad_run, draw_effects, emulator_sweep, extra_noise, grid, sensor_resonance
+from tests.sweep_factory import all_causes, bad_run, chain_bias, draw_effects, emulator_sweep, extra_noise, grid, sensor_resonance
 
 # A small grid for CI: 4 frequencies (leave-one-out needs 3), 2 commands, both modes.
 SMALL_GRID = dict(frequencies=(8, 20, 35, 50), commands=(30, 100))
@@ -27,6 +27,7 @@ class Case:
     hook: str | None = None  # "resonance" | "bad_run" | "noise3"
     expect: str = "named"  # "named" | "not_explained" | "outlier" | "agrees"
     tags: tuple[str, ...] = field(default_factory=tuple)
+    bias: tuple[float, float] | None = None  # a chain bias the diagnosis is not told: (gain, delay_s)
 
 
 PAIRS = [
@@ -43,10 +44,22 @@ TRIPLES = [
 ]
 
 
+# Pairs under a chain bias near its limit (0.45 %, 20 us: 3x the chain's constants) that a
+# flat-gain cause (tank_pressure, supply_pressure, sensor_gain) can mimic once the other causes
+# re-adjust around it. The first is the draw that once came out `explained` with tank_pressure
+# as a third cause (docs/diagnosis.md §8: measurement_delay + valve_mismatch, seed 3, chain gain
+# -0.42 %, delay +15 us); the second the same kind of bias, of the other sign, under another pair.
+BIASED_PAIRS = [
+    (("measurement_delay", "valve_mismatch"), (0.9958, 15e-6)),
+    (("valve_mismatch", "friction"), (1.0042, -15e-6)),
+]
+
+
 def all_cases() -> list[Case]:
     out = [Case(f"single_{c}", (c,)) for c in all_causes()]
     out += [Case("pair_" + "+".join(p), p) for p in PAIRS]
     out += [Case("triple_" + "+".join(t), t) for t in TRIPLES]
+    out += [Case("bias_pair_" + "+".join(p), p, bias=b) for p, b in BIASED_PAIRS]
     out += [Case("outside_sensor_resonance", (), "resonance", "not_explained"),
             Case("bad_run", (), "bad_run", "outlier"),
             Case("agrees_at_3pct_noise", (), "noise3", "agrees")]
@@ -58,6 +71,7 @@ def all_cases() -> list[Case]:
 CI_CASES = ["single_external_load", "single_measurement_delay", "single_tank_pressure", "single_supply_pressure",
             "single_junction_loss",
             *("pair_" + "+".join(p) for p in PAIRS), *("triple_" + "+".join(t) for t in TRIPLES),
+            "bias_pair_measurement_delay+valve_mismatch",
             "outside_sensor_resonance", "bad_run", "agrees_at_3pct_noise"]
 
 
@@ -71,6 +85,8 @@ def make_case_sweep(case: Case, folder: Path, seed: int, points=None) -> tuple[P
     effects = draw_effects(case.causes, s)
     hook = {"resonance": lambda: sensor_resonance(150.0, 0.05), "bad_run": lambda: bad_run(BAD_RUN_INDEX, 0.94),
             "noise3": lambda: extra_noise(0.03, s), None: lambda: None}[case.hook]()
+    if case.bias is not None:
+        hook = chain_bias(*case.bias, then=hook)
     emulator_sweep(folder, effects, s, points=points or grid(**SMALL_GRID), record_hook=hook)
     return folder, effects
 

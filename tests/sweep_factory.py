@@ -112,6 +112,21 @@ def extra_noise(relative: float, seed: int):
     return hook
 
 
+def chain_bias(gain: float, delay_s: float, then=None):
+    """A record hook: a systematic error of the measurement chain the diagnosis is not told: every
+    record reads ``gain`` times the truth and its time stamps are ``delay_s`` late (a trigger
+    latency). ``then``: another record hook applied first."""
+    import dataclasses
+
+    def hook(i, point, rec: ExportRecord) -> ExportRecord:
+        if then is not None:
+            rec = then(i, point, rec)
+        return dataclasses.replace(rec, values=np.asarray(rec.values, dtype=float) * gain,
+                                   trigger_delay_s=rec.trigger_delay_s + delay_s)
+
+    return hook
+
+
 def _with_values(rec: ExportRecord, values) -> ExportRecord:
     import dataclasses
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from rig.model.executor import DaskExecutor, Executor
 from rig.model.params import RigParams
-from rig.diagnose import rules
+from rig.diagnose import chain_bias, rules
 from rig.diagnose.causes import catalogue
 from rig.diagnose.errors import model_error, worsened_metrics, within_accuracy
 from rig.diagnose.evaluate import Evaluator, Request, drive
@@ -201,7 +201,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         (ext_all,) = ev_all.evaluate([Request(final.values())])
     fit_runs = [mruns[i] for i in fitted]
     if final.k and not final.interval_z:
-        drive([profile(final, ev.W)], ev)
+        drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
     ext_h = list(ext_all.harmonics)
 
     # Errors, the fit after the fit, the verdict.
@@ -236,7 +236,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                         "why": "it makes " + "; ".join(worsened) + " worse beyond the chain's accuracy where the baseline was within it"}
             final = fallback
             if not final.interval_z:
-                drive([profile(final, ev.W)], ev)
+                drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
             (ext_all,) = ev_all.evaluate([Request(final.values())])
             ext_h = list(ext_all.harmonics)
             e_sub = [ext_h[i] for i in fitted]
@@ -264,7 +264,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         alts = [a for a in res.ambiguous]
         for a in alts:
             if a.k and not a.interval_z:
-                drive([profile(a, ev.W)], ev)
+                drive([profile(a, ev.W, [r.frequency_hz for r in ev.runs])], ev)
         ambiguous = [{"causes": [cause_entry(a, i) for i in range(len(a.causes))],
                       "validated_error": a.validated_w(), "bic": search.bic(a),
                       "why": (f"{'+'.join(a.names)} fits as well as {'+'.join(chosen.names)}: validated error {a.validated_w():.3g} vs "
@@ -328,6 +328,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         "residual_units": "tolerance units: one unit = 0.5 % amplitude, 0.5° phase, 0.5 % of the fundamental (harmonics 2-3); "
                           "noise units: one standard error of the chain's measured noise per component",
     }
+    decision["chain_bias"] = _chain_bias_words(chosen, ev, fitted, mruns)
     cands = candidates_table(res, search) if res is not None else []
     timing.update({
         "total_s": time.perf_counter() - t_start,
@@ -341,6 +342,22 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                      runs=mruns, baseline_runs=base_h, extended_runs=ext_h if chosen.k else base_h, outlier_index=outlier_idx)
     diag.summary = summary_paragraph(diag)
     return diag
+
+
+def _chain_bias_words(chosen: JointFit, ev: Evaluator, fitted: list[int], mruns) -> dict | None:
+    """The chosen set with a chain bias (gain, delay) fitted as a nuisance: how much of what is left it takes."""
+    if not chosen.k or chosen.J is None or chosen.heldout_Rw is None or chosen.ev is None or len(chosen.ev.runs) != ev.n:
+        return None
+    sub = [mruns[i] for i in fitted]
+    b = chain_bias.refit(chosen, ev.W, _fold_of(sub), [r.frequency_hz for r in sub])
+    if b is None:
+        return None
+    return {"gain_pct": 100 * b.gain, "delay_us": 1e6 * b.delay_s,
+            "limits": {"gain_pct": 100 * chain_bias.GAIN_MAX, "delay_us": 1e6 * chain_bias.DELAY_MAX_S},
+            "validated_noise_weighted_rms": b.validated_w(), "validated_noise_weighted_rms_without": chosen.validated_w(),
+            "text": (f"{'+'.join(chosen.names)} with {b.words()} (a bias of the measurement chain, not a cause) leaves "
+                     f"{b.validated_w():.3g} noise units validated, against {chosen.validated_w():.3g} without it; a further "
+                     "cause is named only when it does better than such a bias")}
 
 
 def _fallback(res, search, fit_runs, b_sub, final: JointFit) -> JointFit | None:

@@ -15,7 +15,8 @@ is a generator (evaluate.py) so that many fits share each batch of runs.
   (at least the noise's), the others are re-fitted (Gauss-Newton on the
   Jacobian) at each trial end, which is simulated exactly; an end is moved out
   until the profile crosses the threshold. A chain bias of ``CHAIN_BIAS_FACTOR``
-  times the chain's constants, propagated through the Jacobian, is added.
+  times the chain's constants (gain, constant phase) and a chain delay up to
+  ``chain_bias.DELAY_MAX_S``, each propagated through the Jacobian, are added.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
+from rig.diagnose import chain_bias
 from rig.diagnose.causes import Cause, Param
 from rig.diagnose.evaluate import Eval, Request
 from rig.diagnose.residuals import CHAIN
@@ -200,8 +202,11 @@ def _conditional(fit: JointFit, j: int, zj: float) -> np.ndarray:
     return _clip(fit.params, z)
 
 
-def profile(fit: JointFit, W: np.ndarray, rounds: int = 3):
-    """Generator: 95 % profile-likelihood interval of every parameter (see module docstring)."""
+def profile(fit: JointFit, W: np.ndarray, frequencies_hz=None, rounds: int = 3):
+    """Generator: 95 % profile-likelihood interval of every parameter (see module docstring).
+
+    ``frequencies_hz`` (one per run of the evaluator) adds the chain's timing bias (up to
+    chain_bias.DELAY_MAX_S) to the chain-bias term; without it only gain and a constant phase."""
     params = fit.params
     k = fit.k
     fit.interval_z, fit.at_bound, fit.interval_detail = [], [], []
@@ -252,6 +257,10 @@ def profile(fit: JointFit, W: np.ndarray, rounds: int = 3):
         b = np.zeros_like(fit.ev.Rw)
         b[:, comp] = CHAIN_BIAS_FACTOR * CHAIN[comp] * W[:, comp]
         shift += np.abs(cov @ (fit.J.T @ b.ravel()))
+    if frequencies_hz is not None:  # a timing bias of the chain: a phase growing with frequency
+        f = np.asarray(frequencies_hz, dtype=float)[fit.ev.runs]
+        delay = chain_bias.columns(W, f)[:, 1] * chain_bias.DELAY_MAX_S
+        shift += np.abs(cov @ (fit.J.T @ delay))
     for j, q in enumerate(params):
         lo_b, hi_b = q.z_bounds
         lo = fit.z[j] - off[j][0] - shift[j]

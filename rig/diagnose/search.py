@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from rig.diagnose import rules
+from rig.diagnose import chain_bias, rules
 from rig.diagnose.causes import Cause
 from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
 from rig.diagnose.joint import JointFit, lm, lofo, profile
@@ -79,10 +79,12 @@ class Search:
         self.grid_points = grid_points
         self.n = evaluator.n
         self.n_obs = self.n * 6
-        freqs = sorted({r.frequency_hz for r in evaluator.runs})
+        self.freqs = [r.frequency_hz for r in evaluator.runs]
+        freqs = sorted(set(self.freqs))
         self.fold_of = np.array([freqs.index(r.frequency_hz) for r in evaluator.runs])
         self.all_runs = list(range(self.n))
         self.tried: dict[tuple, JointFit] = {}
+        self._biased: dict[tuple, chain_bias.BiasedFit | None] = {}
         self.steps: list[dict] = []
 
     # ------------------------------------------------------------------ helpers
@@ -131,12 +133,12 @@ class Search:
         stage["search"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if current.k:
-            drive([profile(current, self.ev.W)], self.ev)
+            drive([profile(current, self.ev.W, self.freqs)], self.ev)
         stage["intervals"] = time.perf_counter() - t0
         ambiguous = self.alternatives(current)
         for alt in ambiguous:
             if alt.k and not alt.interval_z:
-                drive([profile(alt, self.ev.W)], self.ev)
+                drive([profile(alt, self.ev.W, self.freqs)], self.ev)
         return SearchResult(base, current, list(self.tried.values()), screens, self.steps, ambiguous, stage)
 
     def screen(self, base_ev: Eval) -> dict[str, Screen]:
@@ -235,6 +237,8 @@ class Search:
             kept = []
             for f in fits:
                 cb = self._chain_like(f, current)
+                if not cb.ok:
+                    cb = self._beats_chain_bias(current, f)
                 if cb.ok:
                     chain_like.append(f"{f.names[-1]}: {cb.reason}")
                 else:
@@ -258,6 +262,25 @@ class Search:
             return rules.Decision(False, "not comparable")
         return rules.chain_bias_like(a.R - b.R, [self.ev.runs[i].frequency_hz for i in a.runs])
 
+    def biased(self, fit: JointFit) -> chain_bias.BiasedFit | None:
+        """``fit`` with the chain's bias (gain, delay) fitted as a nuisance (linearised, no simulation)."""
+        key = self._key(fit.causes)
+        if key not in self._biased:
+            self._biased[key] = chain_bias.refit(fit, self.ev.W, self.fold_of, self.freqs)
+        return self._biased[key]
+
+    def _beats_chain_bias(self, without: JointFit, with_cause: JointFit) -> rules.Decision:
+        """``ok`` means the cause that ``with_cause`` adds is NOT needed: the set without it plus a
+        fitted chain bias does as well by the rules (with the bias fitted on both sides)."""
+        a, b = self.biased(without), self.biased(with_cause)
+        if a is None or b is None:
+            return rules.Decision(False, "not comparable")
+        d = rules.accept_addition(a.validated_w(), b.validated_w(), bic(a.ss, self.n_obs, a.k), bic(b.ss, self.n_obs, b.k))
+        if d.ok:
+            return rules.Decision(False, f"it beats a chain bias: with the bias fitted on both sides, {d.reason}")
+        return rules.Decision(True, f"{'+'.join(without.names)} with {a.words()} does as well "
+                                    f"(validated {a.validated_w():.3g} vs {b.validated_w():.3g} noise units, both with the bias): {d.reason}")
+
     def _accept(self, before: JointFit, after: JointFit) -> rules.Decision:
         if before.k == 0:
             return rules.accept_first(before.validated_w(), after.validated_w(), self.bic(before), self.bic(after))
@@ -277,6 +300,8 @@ class Search:
                     self.base.validated_w(), current.validated_w(), self.bic(self.base), self.bic(current))
                 if d.ok and red.k:
                     cb = self._chain_like(current, red)
+                    if not cb.ok:
+                        cb = self._beats_chain_bias(red, current)
                     if cb.ok:
                         d = rules.Decision(False, cb.reason)
                 if not d.ok:
