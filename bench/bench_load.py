@@ -141,6 +141,10 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
                 sweep: dict, presses: int) -> dict:
     import httpx
 
+    from bench.raw_http import RawConnection, one_request
+
+    host, port = url.removeprefix("http://").rsplit(":", 1)
+    port = int(port)
     auth = {"Authorization": f"Bearer {token}"}
     limits = httpx.Limits(max_connections=readers + listeners + 10, max_keepalive_connections=readers + listeners + 10)
     stop = asyncio.Event()
@@ -185,7 +189,10 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
 
         async def read(k: int):
             # what a dashboard asks: the sweep, health, the list, and now and then the point it shows;
-            # like a browser's cache it sends the ETag it holds (a 304 when nothing changed)
+            # like a browser's cache it sends the ETag it holds (a 304 when nothing changed). One
+            # keep-alive connection each, with the lean client (bench.raw_http): httpx cost as much
+            # CPU per request as the service, on the same 2 cores.
+            conn = RawConnection(host, port)
             paths = [("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"), ("list", "/api/sweeps"),
                      ("sweep", f"/api/sweeps/{sid_box['sid']}"), ("health", "/api/health"),
                      ("point", f"/api/sweeps/{sid_box['sid']}/points/0")]
@@ -196,14 +203,16 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
                 i += 1
                 t0 = time.perf_counter()
                 try:
-                    r = await client.get(path, headers={"If-None-Match": etags[path]} if path in etags else None)
+                    r = await conn.request("GET", path, {"If-None-Match": etags[path]} if path in etags else None)
                     lat[name].append(time.perf_counter() - t0)
-                    codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                    codes[r.status] = codes.get(r.status, 0) + 1
                     if "etag" in r.headers:
                         etags[path] = r.headers["etag"]
                 except Exception as err:  # noqa: BLE001
                     errors.append(f"{path}: {type(err).__name__}: {err}")
+                    await conn.close()
                 await asyncio.sleep(pause_s)
+            await conn.close()
 
         t_start = time.monotonic()
         tasks = [asyncio.create_task(listen(k)) for k in range(listeners)]
@@ -225,14 +234,25 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         t_end = time.monotonic()
         # e-stop while the readers still poll: no token, and answered past the crowd of GETs
         estop_ms, estop_codes = [], []
+        listener_ms, listener_codes = [], []
         # The answer is sent after the PLC acknowledged the e-stop write (PlcClient.estop), so the
-        # round trip bounds the time from request to PLC acknowledgement.
+        # round trip bounds the time from request to PLC acknowledgement. Each press goes both
+        # ways, in turn: the rig process's own listener (POST /estop, bearer token;
+        # rig.sweep.estop_http) and the API's /api/estop. Each on a connection of its own, connect timed too.
+        health = await client.get("/api/health")
+        listener_port = (health.json().get("estop_listener") or {}).get("port")
         for _ in range(presses):
+            if listener_port:
+                t0 = time.perf_counter()
+                r = await one_request(host, listener_port, "POST", "/estop", auth)
+                listener_ms.append((time.perf_counter() - t0) * 1e3)
+                listener_codes.append(r.status)
+                await asyncio.sleep(ESTOP_PAUSE_S / 2)
             t0 = time.perf_counter()
-            r = await client.post("/api/estop")
+            r = await one_request(host, port, "POST", "/api/estop")
             estop_ms.append((time.perf_counter() - t0) * 1e3)
-            estop_codes.append(r.status_code)
-            await asyncio.sleep(ESTOP_PAUSE_S)
+            estop_codes.append(r.status)
+            await asyncio.sleep(ESTOP_PAUSE_S / 2 if listener_port else ESTOP_PAUSE_S)
         reset = await client.post("/api/reset", headers=auth)
         stop.set()
         await asyncio.wait(tasks, timeout=30)
@@ -251,6 +271,8 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         "streams": streams,
         "estop_ms": estop_ms,
         "estop_codes": estop_codes,
+        "listener_ms": listener_ms,
+        "listener_codes": listener_codes,
         "reset_code": reset.status_code,
     }
 
@@ -370,9 +392,12 @@ def report(r: dict) -> str:
         f"{all(s['end'] for s in r['streams'])}",
         f"heartbeat: {r['heartbeats']['rate_hz']:.2f} /s, largest gap {r['heartbeats']['max_gap_ms']:.0f} ms "
         f"(p99 {r['heartbeats']['p99_gap_ms']:.0f} ms; the watchdog trips at 500 ms)",
-        f"e-stop under that load, request to PLC acknowledgement (HTTP round trip), {len(r['estop_ms'])} presses: "
+        f"e-stop through /api/estop under that load, request to PLC acknowledgement (HTTP round trip), {len(r['estop_ms'])} presses: "
         f"p50 {_pct(r['estop_ms'], 50):.1f} ms, p99 {_pct(r['estop_ms'], 99):.1f} ms, max {max(r['estop_ms']):.1f} ms, "
         f"codes {sorted(set(r['estop_codes']))}",
+        (f"e-stop through the rig process's listener (POST /estop, its own port), {len(r['listener_ms'])} presses: "
+         f"p50 {_pct(r['listener_ms'], 50):.1f} ms, p99 {_pct(r['listener_ms'], 99):.1f} ms, max {max(r['listener_ms']):.1f} ms, "
+         f"codes {sorted(set(r['listener_codes']))}") if r["listener_ms"] else "e-stop listener: not listening",
         f"304 Not Modified: {r['codes'].get(304, 0)} of {r['requests']} requests",
         f"PLC: watchdog tripped {r['plc']['watchdog_ever']}, faults seen {r['plc']['faults_seen']}, "
         f"late cycles {r['plc']['late_cycles']}, heartbeat OK in every sample {r['plc']['heartbeat_ok_always']}",

@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from rig.errors import ConfigError
 from rig.model.params import find_config, load_config
@@ -29,6 +29,9 @@ class ServiceSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     host: str = Field("127.0.0.1", min_length=1, description="bind address; 127.0.0.1 unless told otherwise")
     port: int = Field(8000, ge=1, le=65535)
+    # the e-stop's own listener in the rig process (rig.sweep.estop_http), on the same host
+    estop_port: int = Field(8001, ge=0, le=65535,
+                            description="port of POST /estop in the rig process (bearer token); 0 = a free port")
     database: str = Field("var/rig.db", min_length=1)
     export_dir: str = Field("var/exports", min_length=1, description="where the VIBXPERT writes its exports")
     export_root: str = Field("var/sweeps", min_length=1, description="the only folder sweep import/export may use")
@@ -56,6 +59,12 @@ class ServiceSettings(BaseModel):
             if host_port(v, 80) is None:
                 raise ValueError(f"{v!r} is no host name or host:port")
         return values
+
+    @model_validator(mode="after")
+    def _two_ports(self) -> "ServiceSettings":
+        if self.estop_port == self.port:
+            raise ValueError(f"estop_port {self.estop_port} is the API's port too; the e-stop listener needs a port of its own")
+        return self
 
 
 class SweepSettings(BaseModel):

@@ -128,6 +128,7 @@ class Stack:
             plc=PlcSettings(host="127.0.0.1", port=self.proxy.port if self.proxy else self.emulator.port),
             service=ServiceSettings(**{"database": str(tmp / "rig.db"), "export_dir": str(self.exports),
                                        "export_root": str(tmp / "sweeps"), "api_token": TOKEN, "port": free_port(),
+                                       "estop_port": 0,  # the e-stop listener on a free port
                                        **(service_settings or {})}),
             sweep=sweep_settings or SweepSettings(export_timeout_s=20.0),
         )

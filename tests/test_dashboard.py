@@ -213,6 +213,24 @@ def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
         assert st.http.get("/api/health").json()["plc"]["estop_active"]
 
 
+def test_estop_with_a_token_goes_to_the_rig_process_listener(tmp_path, page):
+    """With the token kept, the button e-stops through the rig process's own listener (CORS and
+    CSP let the page reach it), not through the API's /api/estop."""
+    with served(tmp_path, page) as st:
+        page.goto(st.url + "/")
+        _enter_token(page)
+        page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=15000)
+        page.wait_for_function("() => state.estopPort > 0", timeout=15000)  # health told the page its port
+        via_api = []
+        page.on("request", lambda r: via_api.append(r.url) if r.url.endswith("/api/estop") else None)
+        assert st.endpoints.listener.served == 0
+        page.click("#estop")
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')", timeout=5000)
+        assert st.endpoints.listener.served == 1
+        assert not via_api
+        assert st.emulator.status().estop_active
+
+
 def test_diagnosis_shows_cause_parameter_and_gain(tmp_path, page):
     with served(tmp_path, page, effects={"valve2_gain_ratio": 0.8}) as st:
         sid = st.post("/api/sweeps", {"frequencies_hz": [5, 20, 50], "commands_pct": [20, 100], "periods": 8}).json()["id"]

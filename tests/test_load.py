@@ -58,3 +58,10 @@ def test_heartbeat_and_plc_cycle_kept_time_under_load(load):
     assert hb["sent"] >= 8 * hb["window_s"] * 0.8
     assert 8.0 <= hb["rate_hz"] <= 10.5
     assert hb["max_gap_ms"] < 500  # the watchdog: a longer gap during a run would zero the outputs
+
+
+def test_every_estop_press_reached_the_plc_both_ways(load):
+    # the rig process's own listener (POST /estop with the token) and /api/estop; a 200 is sent
+    # only after the PLC acknowledged the e-stop write. Their times are printed, not asserted.
+    assert len(load["listener_ms"]) == len(load["estop_ms"]) >= 5
+    assert set(load["listener_codes"]) == {200} and set(load["estop_codes"]) == {200}

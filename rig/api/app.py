@@ -20,6 +20,7 @@ from pydantic import BaseModel, Field
 from rig import __version__
 from rig.api.auth import TokenGuard
 from rig.api.errors import install_error_handlers, parse_event_id
+from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
 from rig.api.guards import install_guards
 from rig.api.models import StartRequest, model_router, resolve_start
 from rig.errors import RigError
@@ -37,7 +38,6 @@ API_THREADS = 8  # worker threads for the synchronous endpoints
 
 SweepId = Annotated[int, PathParam(ge=1, le=2**63 - 1, description="sweep id")]
 PointIndex = Annotated[int, PathParam(ge=0, le=2**31 - 1, description="point index within the sweep")]
-GZIP_MIN_BYTES = 1024  # a sweep resource, a point's curves, the list; not the small answers
 
 
 def _status_of(err: RigError) -> int:
@@ -95,12 +95,21 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         description="Controls the dual-valve EHES rig: sweeps, live simulated-vs-measured bias gain, e-stop.",
         docs_url=None, redoc_url=None, swagger_ui_oauth2_redirect_url=None,  # /docs offline: rig.api.docs
     )
-    app.add_middleware(ApiGZip, minimum_size=GZIP_MIN_BYTES)
+    app.add_middleware(ApiGZip, minimum_size=GZIP_MIN_BYTES)  # passes the bodies gzipped already (GzipCache)
+    gz = GzipCache()
+    # the polled GETs of an unchanged store, from the cache on the event loop (rig.api.fast_reads)
+    app.add_middleware(FastReads, service=service, gz=gz)
+    app.state.gzip_cache = gz
     # POST /api/estop is answered by the outermost guard, before any check could refuse it (rig.api.guards)
-    install_guards(app, service.settings.service, estop=service.estop, status_of=_status_of)
+    install_guards(app, service.settings.service, estop=service.estop, status_of=_status_of,
+                   estop_port=service.known_estop_port)
     install_error_handlers(app, _status_of)
     app.state.service = service
     app.state.guard = guard
+    # the e-stop listener of the rig process checks the same token, as its hash (rig.sweep.estop_http)
+    service.share_estop_auth(guard.estop_auth)
+    guard.on_rotate(lambda: service.share_estop_auth(guard.estop_auth))
+    service.rig_status()  # its e-stop port, for the dashboard's CSP (SecurityHeaders)
     auth = Depends(guard.check)
 
     @app.get("/api/health")
@@ -114,8 +123,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.get("/api/sweeps", response_model=list[SweepListItem])
     def list_sweeps(request: Request) -> Response:
-        body = service.list_json()
-        return _conditional(request, body, etag_of(body))
+        body, etag = service.list_json_etag()
+        return _conditional(request, body, etag)
 
     @app.get("/api/sweeps/{sweep_id}", response_model=SweepView)
     def get_sweep(request: Request, sweep_id: SweepId) -> Response:
@@ -247,16 +256,11 @@ def _sse(ev) -> str:
     return f"id: {ev.id}\nevent: {ev.kind}\ndata: {json.dumps({**ev.data, 'ts': ev.ts}, default=str)}\n\n"
 
 
-def _matches(if_none_match: str | None, etag: str) -> bool:
-    if not if_none_match:
-        return False
-    tags = [t.strip() for t in if_none_match.split(",")]
-    return "*" in tags or any(t.removeprefix("W/") == etag for t in tags)
-
-
 def _conditional(request: Request, body: bytes, etag: str) -> Response:
-    """200 with the body and its ETag, or 304 when the client holds that version already."""
-    headers = {"ETag": etag, "Cache-Control": "no-cache"}  # no-cache: revalidate every time, a 304 is cheap
-    if _matches(request.headers.get("if-none-match"), etag):
-        return Response(status_code=304, headers=headers)
-    return Response(body, media_type="application/json", headers=headers)
+    """200 with the body and its ETag (gzipped once per ETag when the client takes gzip), or 304
+    when the client holds that version already."""
+    status, out, headers = conditional_parts(body, etag, request.headers.get("if-none-match"),
+                                             request.headers.get("accept-encoding"), request.app.state.gzip_cache)
+    if status == 304:
+        return Response(status_code=304, headers=dict(headers))
+    return Response(out, media_type="application/json", headers=dict(headers))

@@ -17,6 +17,7 @@ carry them.)
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import logging
 import secrets
@@ -62,12 +63,23 @@ class TokenGuard:
         self._token = token
         self._issued = clock()
         self._lock = threading.Lock()
+        self._on_rotate: list = []  # called with no argument after each rotation (the e-stop listener's hash)
 
     def expires_in_s(self) -> float | None:
         if self.lifetime_s is None:
             return None
         with self._lock:
             return max(self._issued + self.lifetime_s - self._clock(), 0.0)
+
+    def estop_auth(self) -> dict:
+        """What the rig process's e-stop listener checks (wire.EstopAuth): the token's SHA-256 and
+        the seconds it has left; the token itself never leaves this process."""
+        with self._lock:
+            sha = hashlib.sha256(self._token.encode("ascii")).hexdigest()
+        return {"sha256": sha, "expires_in_s": self.expires_in_s()}
+
+    def on_rotate(self, callback) -> None:
+        self._on_rotate.append(callback)
 
     def rotate(self, new: str | None = None) -> str:
         new = new or secrets.token_urlsafe(24)
@@ -78,6 +90,8 @@ class TokenGuard:
             self._token = new
             self._issued = self._clock()
         log.warning("API token rotated; the previous token is refused from now on")
+        for callback in self._on_rotate:
+            callback()
         return new
 
     def check(self, request: Request) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 from collections.abc import Callable
 
 from rig.api.errors import json_safe, safe_text
@@ -64,12 +65,29 @@ def _header(scope, name: bytes) -> str | None:
 # ---------------------------------------------------------------- the middlewares
 
 
-class SecurityHeaders:
-    """Adds the anti-framing headers to every answer, and the CSP unless the route set its own."""
+_HOSTNAME = re.compile(r"[a-z0-9.-]{1,253}|\[[0-9a-f:.]{2,45}\]")
 
-    def __init__(self, app, csp: str = CSP):
+
+def _csp_with_estop(csp: bytes, host_header: str | None, port: int | None) -> bytes:
+    """The CSP that lets the dashboard reach the rig process's e-stop listener (rig.sweep.estop_http)
+    at the host it was loaded from: ``connect-src 'self' http://HOST:PORT``."""
+    if not port or not host_header:
+        return csp
+    hp = host_port(host_header, 80)
+    name = hp.rsplit(":", 1)[0] if hp else ""
+    if not _HOSTNAME.fullmatch(name):
+        return csp
+    return csp.replace(b"connect-src 'self'", f"connect-src 'self' http://{name}:{int(port)}".encode(), 1)
+
+
+class SecurityHeaders:
+    """Adds the anti-framing headers to every answer, and the CSP unless the route set its own.
+    ``estop_port()``: the e-stop listener's port, which the CSP lets the dashboard connect to."""
+
+    def __init__(self, app, csp: str = CSP, estop_port: Callable[[], int | None] | None = None):
         self.app = app
         self.csp = csp.encode()
+        self.estop_port = estop_port
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -81,7 +99,8 @@ class SecurityHeaders:
                 have = {k.lower() for k, _ in headers}
                 headers += [(k, v) for k, v in SECURITY_HEADERS if k not in have]
                 if b"content-security-policy" not in have:
-                    headers.append((b"content-security-policy", self.csp))
+                    port = self.estop_port() if self.estop_port is not None else None
+                    headers.append((b"content-security-policy", _csp_with_estop(self.csp, _header(scope, b"host"), port)))
                 msg = {**msg, "headers": headers}
             await send(msg)
 
@@ -194,12 +213,13 @@ class BodyLimit:
         return await self.app(scope, replay, send)
 
 
-def install_guards(app, service_settings, estop: Callable[[], dict], status_of: Callable[[RigError], int]) -> None:
+def install_guards(app, service_settings, estop: Callable[[], dict], status_of: Callable[[RigError], int],
+                   estop_port: Callable[[], int | None] | None = None) -> None:
     """Register the guards on a FastAPI app, in the order of the module's doc (the last added is the outermost)."""
     hosts = allowed_hosts(service_settings)
     app.add_middleware(BodyLimit, max_bytes=service_settings.max_body_bytes, timeout_s=service_settings.body_timeout_s)
     app.add_middleware(SameOrigin, hosts=hosts, default_port=service_settings.port)
     app.add_middleware(EstopFirst, act=estop, status_of=status_of, hosts=hosts)
-    app.add_middleware(SecurityHeaders)
+    app.add_middleware(SecurityHeaders, estop_port=estop_port)
     app.state.allowed_hosts = hosts
     app.state.service_settings = service_settings  # rig.api.connections.server_config reads its limits

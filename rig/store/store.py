@@ -771,6 +771,17 @@ class Store:
             s["points"] = per.get(s["id"], {})
         return out
 
+    def data_version(self) -> int:
+        """SQLite's ``PRAGMA data_version`` of this connection: it changes whenever another
+        connection (the rig process's writer) has committed since the last call, and costs no
+        read of any table. A reader uses it as the cheap check before ``sweep_version``."""
+        with self._lock:
+            conn = self._connection("read the data version")
+            try:
+                return int(conn.execute("PRAGMA data_version").fetchone()[0])
+            except sqlite3.Error as err:
+                raise _wrap(self.path, "read the data version", err, wrote=False) from err
+
     def sweep_version(self, sweep_id: int) -> str:
         """A short text that changes whenever anything stored for the sweep changes: its row,
         a point's state, a run, a metric or an event (every write touches one of these). Readers

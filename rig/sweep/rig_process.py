@@ -26,8 +26,11 @@ from pathlib import Path
 
 from rig.model.params import RigParams
 from rig.settings import Settings
+from rig.api.origins import allowed_hosts
+from rig.sweep import wire
 from rig.sweep.channel import COMMANDS, ESTOP, CommandServer, EstopServer
 from rig.sweep.core import RigCore
+from rig.sweep.estop_http import EstopListener
 
 log = logging.getLogger("rig.rig_process")
 
@@ -69,14 +72,31 @@ def build_rig(settings: Settings, params: RigParams, driver) -> RigCore:
 
 
 class RigEndpoints:
-    """The two sockets of a rig core: commands (a thread per call) and the e-stop (a thread of its own)."""
+    """The sockets of a rig core: commands (a thread per call), the API's e-stop (a thread of its
+    own) and the e-stop's HTTP listener (rig.sweep.estop_http, a thread of its own)."""
 
-    def __init__(self, core: RigCore, channel_dir: str | os.PathLike):
+    def __init__(self, core: RigCore, channel_dir: str | os.PathLike, estop_auth: dict | None = None):
         d = Path(channel_dir)
+        self.core = core
+        s = core.settings.service
+        self.listener = EstopListener(s.host, s.estop_port, core.estop_now, core.estop_after, allowed_hosts(s))
+        if estop_auth is not None:
+            self.listener.auth.set(wire.EstopAuth.model_validate(estop_auth))
+        self.listener.start()
         self.estop = EstopServer(d / ESTOP, core.estop_now, core.estop_after).start()
-        self.commands = CommandServer(d / COMMANDS, core.handle).start()
+        self.commands = CommandServer(d / COMMANDS, self.handle).start()
+
+    def handle(self, command) -> object:
+        if isinstance(command, wire.EstopAuth):  # the API's token, as its hash (start, rotation)
+            self.listener.auth.set(command)
+            return {"estop_auth": True}
+        result = self.core.handle(command)
+        if isinstance(command, wire.StatusQuery):
+            result = result.model_copy(update={"estop_listener": self.listener.info()})
+        return result
 
     def close(self) -> None:
+        self.listener.close()
         self.commands.close()
         self.estop.close()
 
@@ -114,8 +134,8 @@ def main() -> int:
     core = build_rig(settings, params, driver)
     endpoints = None
     try:
-        endpoints = RigEndpoints(core, cfg["channel_dir"])
-        sys.stdout.write(json.dumps({"ready": True, "pid": os.getpid()}) + "\n")
+        endpoints = RigEndpoints(core, cfg["channel_dir"], cfg.get("estop_auth"))
+        sys.stdout.write(json.dumps({"ready": True, "pid": os.getpid(), "estop_port": endpoints.listener.port}) + "\n")
         sys.stdout.flush()
         log.info("rig process %s: PLC %s, database %s", os.getpid(), driver.address, settings.service.database)
         while not stopping.wait(0.5):

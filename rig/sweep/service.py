@@ -54,14 +54,21 @@ class RigService:
         self.supervisor = supervisor
         database = settings.service.database
         self.store = store or Store(database, readonly=True)
+        # a connection of its own for the cheap change check (PRAGMA data_version), so that the
+        # check never waits for the store's lock held by a rebuild in another thread
+        self._changes = Store(database, readonly=True)
         self.bus = EventBus()
         self.tail = StoreTail(Store(database, readonly=True), self.bus).start()
         self.unrecorded = UnrecordedEnds(unrecorded_path(self.store.path))
         self._view_lock = threading.Lock()
-        # sweep id -> (store version + overlay, view, its JSON, its ETag); the store is the only source
-        self._views: dict[int, tuple[tuple, SweepView, bytes, str]] = {}
-        self._point_views: dict[tuple[int, int], tuple[str, bytes, str]] = {}  # (sweep, index) -> (version, JSON, ETag)
+        # sweep id -> (store version + overlay, view, its JSON, its ETag, the change token it was
+        # last checked at); the store is the only source
+        self._views: dict[int, tuple[tuple, SweepView, bytes, str, tuple]] = {}
+        # (sweep, index) -> (version, JSON, ETag, change token)
+        self._point_views: dict[tuple[int, int], tuple[str, bytes, str, tuple]] = {}
+        self._list: tuple[tuple, bytes, str] | None = None  # (change token, JSON, ETag)
         self._rig_status: tuple[float, dict] | None = None
+        self._estop_auth = None  # share_estop_auth
         self._calls = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rig-diagnose")
         # model versions (issue 12): read here from the store, made and activated by the rig process
         self.models = RemoteModelVersions(
@@ -85,7 +92,7 @@ class RigService:
             status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
         except (RigUnavailable, RigError) as err:  # health must answer even when the rig process does not
             status = {"pid": None, "plc": {"connected": False, "error": str(err)}, "export_folder": None,
-                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": []}
+                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": [], "estop_listener": None}
         with self._view_lock:
             self._rig_status = (time.monotonic(), status)
         return status
@@ -93,8 +100,16 @@ class RigService:
     def plc_status(self) -> dict:
         return self.rig_status()["plc"]
 
-    def health(self) -> dict:
-        rig = self.rig_status()
+    def fresh_health(self) -> dict | None:
+        """Health when the rig process's status is cached and fresh (no call to make), else None."""
+        with self._view_lock:
+            hit = self._rig_status
+        if hit is None or time.monotonic() - hit[0] >= self.RIG_STATUS_TTL_S:
+            return None
+        return self.health(hit[1])
+
+    def health(self, rig: dict | None = None) -> dict:
+        rig = rig if rig is not None else self.rig_status()
         out = {
             "version": __version__,
             "plc": rig["plc"],
@@ -102,6 +117,8 @@ class RigService:
             "active_sweep": rig["active_sweep"],
             "diagnosing": rig["diagnosing"],
             "interrupted_on_startup": rig["interrupted_on_startup"],
+            # the e-stop's own listener in the rig process (POST /estop on this port, bearer token)
+            "estop_listener": rig.get("estop_listener"),
             "event_listeners": self.bus.listener_count,
             "rig_process": {"pid": rig["pid"], "event_log_error": self.tail.error},
         }
@@ -112,8 +129,45 @@ class RigService:
     def list_sweeps(self) -> list[dict]:
         return [list_item(s).model_dump(mode="json") for s in self.store.list_sweeps()]
 
+    def change_token(self) -> tuple:
+        """Changes whenever anything the readers show may have changed: a commit of the rig
+        process (``Store.data_version``) or the file of unrecorded ends. It reads no table (a
+        few microseconds), so a poll of an unchanged resource costs no query beyond it."""
+        try:
+            mtime = self.unrecorded.path.stat().st_mtime_ns
+        except OSError:
+            mtime = None
+        return self._changes.data_version(), mtime
+
     def list_json(self) -> bytes:
-        return pydantic_core.to_json([list_item(s) for s in self.store.list_sweeps()])
+        return self.list_json_etag()[0]
+
+    def list_json_etag(self) -> tuple[bytes, str]:
+        """The list as JSON and its ETag, built once per change of the store."""
+        change = self.change_token()
+        hit = self._list
+        if hit is not None and hit[0] == change:
+            return hit[1], hit[2]
+        body = pydantic_core.to_json([list_item(s) for s in self.store.list_sweeps()])
+        self._list = (change, body, etag_of(body))
+        return body, self._list[2]
+
+    def fresh_list(self) -> tuple[bytes, str] | None:
+        """The cached list when nothing changed since it was built, else None (no query)."""
+        hit = self._list
+        return (hit[1], hit[2]) if hit is not None and hit[0] == self.change_token() else None
+
+    def fresh_sweep(self, sweep_id: int) -> tuple[bytes, str] | None:
+        """The cached sweep resource and its ETag when nothing changed since it was last checked,
+        else None (then ``sweep_json`` checks the versions and rebuilds if needed)."""
+        with self._view_lock:
+            hit = self._views.get(sweep_id)
+        return (hit[2], hit[3]) if hit is not None and hit[4] == self.change_token() else None
+
+    def fresh_point(self, sweep_id: int, index: int) -> tuple[bytes, str] | None:
+        with self._view_lock:
+            hit = self._point_views.get((sweep_id, index))
+        return (hit[1], hit[2]) if hit is not None and hit[3] == self.change_token() else None
 
     def _version(self, sweep_id: int) -> str:
         try:
@@ -128,12 +182,14 @@ class RigService:
         crowd of pollers costs a few index lookups each, and a reader in another process
         sees the same versions. An end the store refused to keep (rig.sweep.unrecorded, a file
         beside the store) is part of the key: it is the one thing the store cannot tell."""
+        change = self.change_token()  # first: a commit after it makes the next check miss
         overlay = self.unrecorded.get(sweep_id)
         key = (self._version(sweep_id), overlay, live_sweep(self.store))  # a confirmation waits for a live sweep
         with self._view_lock:
             hit = self._views.get(sweep_id)
-        if hit is not None and hit[0] == key:
-            return hit[1], hit[2], hit[3]
+            if hit is not None and hit[0] == key:
+                self._views[sweep_id] = (*hit[:4], change)
+                return hit[1], hit[2], hit[3]
         try:
             raw = self.store.get_sweep(sweep_id, curves=False)
         except NotFoundError:
@@ -143,7 +199,7 @@ class RigService:
         body = view.model_dump_json().encode()
         etag = etag_of(body)
         with self._view_lock:
-            self._views[sweep_id] = (key, view, body, etag)
+            self._views[sweep_id] = (key, view, body, etag, change)
             while len(self._views) > self.VIEW_CACHE:
                 self._views.pop(next(iter(self._views)))
         return view, body, etag
@@ -166,15 +222,17 @@ class RigService:
         """A point's resource as JSON and its ETag, built once per stored change of the sweep
         (decoding and checking 2 x 6 curves of 400 values costs ~8 ms of CPU; a hit ~0.2 ms)."""
         key = (sweep_id, index)
+        change = self.change_token()
         version = self._version(sweep_id)
         with self._view_lock:
             hit = self._point_views.get(key)
-        if hit is not None and hit[0] == version:
-            return hit[1], hit[2]
+            if hit is not None and hit[0] == version:
+                self._point_views[key] = (*hit[:3], change)
+                return hit[1], hit[2]
         body = self.point(sweep_id, index).model_dump_json().encode()
         etag = etag_of(body)
         with self._view_lock:
-            self._point_views[key] = (version, body, etag)
+            self._point_views[key] = (version, body, etag, change)
             while len(self._point_views) > self.POINT_CACHE:
                 self._point_views.pop(next(iter(self._point_views)))
         return body, etag
@@ -201,6 +259,28 @@ class RigService:
         r = wire.AbortResult.model_validate(
             self.channel.call(wire.SweepCommand(op="abort", sweep_id=sweep_id), timeout=self.ABORT_WAIT_S + 10))
         return {**r.model_dump(), "state": self._cached_view(sweep_id)[0].state}
+
+    def share_estop_auth(self, provider) -> None:
+        """Give the rig process's e-stop listener the token's hash (``provider()``: the fields of
+        wire.EstopAuth), now and, through the supervisor, to every restarted rig process. Called
+        again after each rotation: the call returns once the rig process holds the new hash."""
+        self._estop_auth = provider
+        if self.supervisor is not None:
+            self.supervisor.estop_auth = provider
+        try:
+            self.channel.call(wire.EstopAuth(**provider()), timeout=5.0)
+        except RigError as err:  # restarting: the supervisor hands the hash to the new rig process
+            log.warning("the e-stop listener did not get the token's hash now (%s); a restarted rig "
+                        "process gets it at start", err)
+
+    def known_estop_port(self) -> int | None:
+        """The e-stop listener's port as last heard (no call to the rig process)."""
+        if self.supervisor is not None and self.supervisor.estop_port:
+            return self.supervisor.estop_port
+        with self._view_lock:
+            hit = self._rig_status
+        listener = (hit[1].get("estop_listener") or {}) if hit is not None else {}
+        return listener.get("port")
 
     def estop(self) -> dict:
         """Over the e-stop's own socket to its own thread in the rig process (rig.sweep.channel)."""
@@ -267,6 +347,7 @@ class RigService:
         self.tail.close()
         self.tail.store.close()
         self.store.close()
+        self._changes.close()
 
 
 class RemoteModelVersions:

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 from rig.errors import RigError
 from rig.model.params import RigParams
@@ -48,12 +49,17 @@ class RigSupervisor:
         self._stopping = threading.Event()
         self._lock = threading.Lock()
         self._watcher: threading.Thread | None = None
+        # the API token as the e-stop listener checks it (wire.EstopAuth fields), set by
+        # RigService.share_estop_auth; a restarted rig process gets it in its configuration line
+        self.estop_auth: Callable[[], dict] | None = None
+        self.estop_port: int | None = None
 
-    def _config_line(self) -> bytes:
+    def _config_line(self, estop_auth: dict | None) -> bytes:
         cfg = {
             "settings": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}}),
             "params": self.params.model_dump(mode="json"),
             "channel_dir": str(self.channel_dir),
+            "estop_auth": estop_auth,  # the token's hash, never the token
         }
         return (json.dumps(cfg) + "\n").encode()
 
@@ -61,7 +67,8 @@ class RigSupervisor:
         proc = subprocess.Popen([sys.executable, "-m", "rig.sweep.rig_process"], stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, close_fds=True)
         assert proc.stdin is not None and proc.stdout is not None
-        proc.stdin.write(self._config_line())
+        auth = self.estop_auth() if self.estop_auth is not None else None
+        proc.stdin.write(self._config_line(auth))
         proc.stdin.flush()  # stdin stays open: its end tells the rig process that we are gone
         got: list[bytes] = []
         reader = threading.Thread(target=lambda: got.append(proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
@@ -79,7 +86,23 @@ class RigSupervisor:
                                    f"(exit code {proc.returncode}); its log above says why")
         with self._lock:
             self.proc, self.pid = proc, proc.pid
+            self.estop_port = json.loads(line).get("estop_port")
         log.info("rig process %s is up", proc.pid)
+        self._reshare_if_rotated(auth)
+
+    def _reshare_if_rotated(self, sent: dict | None) -> None:
+        """A rotation while the rig process started could not reach it: send the hash again."""
+        now = self.estop_auth() if self.estop_auth is not None else None
+        if now is None or (sent is not None and now["sha256"] == sent["sha256"]):
+            return
+        from rig.sweep import wire
+        from rig.sweep.channel import RigChannel
+
+        try:
+            RigChannel(self.channel_dir).call(wire.EstopAuth(**now), timeout=5.0)
+        except RigError as err:
+            log.error("the e-stop listener did not get the rotated token (%s); it refuses the new token "
+                      "until the next rotation; POST /api/estop still works", err)
 
     def start(self) -> "RigSupervisor":
         self._spawn()

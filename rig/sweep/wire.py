@@ -86,8 +86,17 @@ class AdoptModelFile(_Record):
     by: str
 
 
+class EstopAuth(_Record):
+    """The API token as the e-stop listener checks it (rig.sweep.estop_http): its SHA-256, never
+    the token, and the seconds it has left (None: no lifetime). Sent at start and after a rotation."""
+
+    op: Literal["estop_auth"] = "estop_auth"
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    expires_in_s: float | None = Field(None, ge=0)
+
+
 Command = Annotated[Union[StartSweep, SweepCommand, ResetPlc, DiagnoseSweep, ImportFolder, StatusQuery,
-                          CreateModel, ActivateModel, AdoptModelFile],
+                          CreateModel, ActivateModel, AdoptModelFile, EstopAuth],
                     Field(discriminator="op")]
 
 
@@ -153,6 +162,7 @@ class RigStatus(_Record):
     active_sweep: int | None
     diagnosing: int | None
     interrupted_on_startup: list[int]
+    estop_listener: dict | None = None  # {"port", "path", "error"} of rig.sweep.estop_http
 
 
 # ------------------------------------------------------------------ errors both ways

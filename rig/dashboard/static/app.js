@@ -4,7 +4,7 @@
 // selected: the point shown in the point plots; it follows the newest finished
 // point until the operator clicks one (pinned). The sweep resource is lean (state, progress,
 // each point's figures); a point's curves are fetched only for the point shown (detail).
-const state = { sweepId: null, sweep: null, selected: null, pinned: false, refreshTimer: null, lastEventId: 0,
+const state = { estopPort: null, sweepId: null, sweep: null, selected: null, pinned: false, refreshTimer: null, lastEventId: 0,
   detail: null, detailKey: null, detailLoading: null };
 const $ = (id) => document.getElementById(id);
 
@@ -92,13 +92,29 @@ $("resume").addEventListener("click", sweepCall("resume"));
 $("abort").addEventListener("click", sweepCall("abort"));
 $("reset").addEventListener("click", () => act(() => api("POST", "/api/reset"), "PLC reset"));
 
-$("estop").addEventListener("click", async () => {
-  // Never blocked by the token, the form or anything else.
+// The e-stop first goes to the rig process's own listener (POST /estop on its own port, with the
+// token; no queue of reads before it), then, if that fails or there is no token, to /api/estop
+// (no token needed). Never blocked by the token, the form or anything else.
+async function estopDirect() {
+  const port = state.estopPort;
+  if (!port || !token() || location.protocol !== "http:") return null;
   try {
-    const r = await fetch("/api/estop", { method: "POST" });
-    const data = await r.json();
-    message(r.ok ? `E-STOP: outputs at 0 V${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}` : `E-STOP failed: ${data.detail}`, r.ok);
-  } catch (err) { message(`E-STOP: the service did not answer (${err}). Use the hardware e-stop.`); }
+    const r = await fetch(`http://${location.hostname}:${port}/estop`, {
+      method: "POST", headers: { Authorization: "Bearer " + token() }, signal: AbortSignal.timeout(1000) });
+    return r.ok ? await r.json() : null;
+  } catch (err) { return null; }
+}
+$("estop").addEventListener("click", async () => {
+  const direct = await estopDirect();
+  if (direct) {
+    message(`E-STOP: outputs at 0 V${direct.aborted_sweep ? `, sweep ${direct.aborted_sweep} aborted` : ""}`, true);
+  } else {
+    try {
+      const r = await fetch("/api/estop", { method: "POST" });
+      const data = await r.json();
+      message(r.ok ? `E-STOP: outputs at 0 V${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}` : `E-STOP failed: ${data.detail}`, r.ok);
+    } catch (err) { message(`E-STOP: the service did not answer (${err}). Use the hardware e-stop.`); }
+  }
   refreshHealth();
   scheduleRefresh();
 });
@@ -114,6 +130,7 @@ $("diagnose").addEventListener("click", async () => {
 async function refreshHealth() {
   let h;
   try { h = await api("GET", "/api/health"); } catch (err) { $("plc-mode").textContent = "service unreachable"; return; }
+  state.estopPort = (h.estop_listener && !h.estop_listener.error) ? h.estop_listener.port : null;
   const p = h.plc || {};
   $("plc-address").textContent = p.address || "–";
   $("plc-cpu").textContent = p.cpu || "–";
