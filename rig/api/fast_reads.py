@@ -47,7 +47,7 @@ class GzipCache:
 
 
 def accepts_gzip(accept_encoding: str | None) -> bool:
-    return bool(accept_encoding) and "gzip" in accept_encoding.lower()  # as Starlette's GZipMiddleware decides
+    return accept_encoding is not None and "gzip" in accept_encoding.lower()  # as Starlette's GZipMiddleware decides
 
 
 def matches(if_none_match: str | None, etag: str) -> bool:

@@ -240,13 +240,13 @@ class EstopListener:
             log.exception("after the e-stop")
 
     def _finish(self, conns: dict, c: _Conn, status: int, body: dict | None,
-                headers: list[tuple[str, str]] = ()) -> None:
+                headers: list[tuple[str, str]] | None = None) -> None:
         data = b"" if body is None else json.dumps(body).encode()
         head = [f"HTTP/1.1 {status} {REASONS.get(status, '')}", "Connection: close", "Cache-Control: no-store",
                 f"Content-Length: {len(data)}"]
         if body is not None:
             head.append("Content-Type: application/json")
-        head += [f"{k}: {v}" for k, v in headers]
+        head += [f"{k}: {v}" for k, v in headers or ()]
         try:
             c.sock.setblocking(True)
             c.sock.settimeout(0.2)  # a few hundred bytes: the kernel's buffer takes them at once

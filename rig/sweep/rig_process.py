@@ -91,7 +91,7 @@ class RigEndpoints:
             self.listener.auth.set(command)
             return {"estop_auth": True}
         result = self.core.handle(command)
-        if isinstance(command, wire.StatusQuery):
+        if isinstance(result, wire.RigStatus):
             result = result.model_copy(update={"estop_listener": self.listener.info()})
         return result
 
