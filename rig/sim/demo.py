@@ -62,6 +62,9 @@ def cmd_demo(args) -> int:
                   f"({'as fast as possible' if args.fast else 'real time'}), database {data / 'demo.db'}", flush=True)
             print(f"  dashboard:  {url}", flush=True)
             print(f"  API token:  {token}", flush=True)
+            if service.supervisor is not None and service.supervisor.estop_port:
+                print(f"  e-stop:     POST http://{args.host}:{service.supervisor.estop_port}/estop with the token "
+                      "(or POST /api/estop without it)", flush=True)
             if effects:
                 print(f"  hidden effect in the emulated rig: {effects}", flush=True)
             if not args.fast:

@@ -68,6 +68,7 @@ class RigService:
         self._point_views: dict[tuple[int, int], tuple[str, bytes, str, tuple]] = {}
         self._list: tuple[tuple, bytes, str] | None = None  # (change token, JSON, ETag)
         self._rig_status: tuple[float, dict] | None = None
+        self._status_refreshing = False
         self._estop_auth = None  # share_estop_auth
         self._calls = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rig-diagnose")
         # model versions (issue 12): read here from the store, made and activated by the rig process
@@ -77,22 +78,32 @@ class RigService:
     # ------------------------------------------------------------ queries
 
     RIG_STATUS_TTL_S = 0.1
+    RIG_STATUS_STALE_S = 2.0  # while one call to the rig process is under way, others get an answer this old at most
     ABORT_WAIT_S = ABORT_WAIT_S
     VIEW_CACHE = 16
     POINT_CACHE = 64
 
     def rig_status(self) -> dict:
         """The rig process's own status (PLC, export folder, active sweep), at most 100 ms old: a
-        crowd of pollers costs the rig process at most ten status reads a second per API process."""
+        crowd of pollers costs the rig process at most ten status reads a second per API process.
+        One caller at a time asks; while it waits, the others get the previous answer (at most
+        ``RIG_STATUS_STALE_S`` old) instead of each asking the rig process too."""
         with self._view_lock:
             hit = self._rig_status
-            if hit is not None and time.monotonic() - hit[0] < self.RIG_STATUS_TTL_S:
+            age = time.monotonic() - hit[0] if hit is not None else None
+            if age is not None and age < self.RIG_STATUS_TTL_S:
                 return hit[1]
+            if self._status_refreshing and age is not None and age < self.RIG_STATUS_STALE_S:
+                return hit[1]  # one caller asks the rig process; the others take the last answer meanwhile
+            self._status_refreshing = True
         try:
             status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
         except (RigUnavailable, RigError) as err:  # health must answer even when the rig process does not
             status = {"pid": None, "plc": {"connected": False, "error": str(err)}, "export_folder": None,
                       "active_sweep": None, "diagnosing": None, "interrupted_on_startup": [], "estop_listener": None}
+        finally:
+            with self._view_lock:
+                self._status_refreshing = False
         with self._view_lock:
             self._rig_status = (time.monotonic(), status)
         return status
