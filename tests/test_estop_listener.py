@@ -172,3 +172,22 @@ def test_blocked_loop_helper_really_blocks(stack):
         assert not done.wait(0.5)
     assert done.wait(20)
 
+
+
+def test_a_write_refused_for_busy_links_is_tried_again(stack, monkeypatch):
+    from rig.plc.errors import PlcConnectionError
+
+    driver = stack.rig.runner.driver
+    real, refused = driver.estop, []
+
+    def busy_once():
+        if not refused:
+            refused.append(1)
+            raise PlcConnectionError("e-stop could not be delivered (safety: busy; main: busy)")
+        return real()
+
+    monkeypatch.setattr(driver, "estop", busy_once)
+    before = estop_writes(stack.emulator)
+    r = press(stack)
+    assert r.status_code == 200, r.text
+    assert refused == [1] and estop_writes(stack.emulator) > before

@@ -135,8 +135,12 @@ class FakeDriver:
     def safe_stop(self, reason):
         self.calls.append(("driver.safe_stop", reason))
 
+    estop_error: Exception | None = None
+
     def estop(self):
         self.calls.append(("driver.estop",))
+        if self.estop_error is not None:
+            raise self.estop_error
 
     def recover(self, timeout_s):
         self.calls.append(("driver.recover", timeout_s))
@@ -340,6 +344,20 @@ def test_an_estop_mid_run_zeroes_the_outputs_first_and_ends_the_sweep_as_aborted
     assert store.sweep_states[-1] == ("aborted", "e-stop")
     assert ("driver.prepare", 1) not in calls
     assert [e.data for e in bus.since(0) if e.kind == "estop"] == [{"sweep_id": sid}]
+
+
+def test_an_estop_the_plc_did_not_take_still_ends_the_sweep():
+    # both links busy: the client raises (and stops the heartbeat); the sweep must not go on
+    runner, store, driver, calls, bus = make({(0, "dual"): "block"})
+    sid = runner.start(REQUEST, {}, "test")
+    assert driver.in_run.wait(BOUND_S)
+    driver.estop_error = RigFailure("e-stop could not be delivered (safety: busy; main: busy)")
+    with pytest.raises(RigFailure):
+        runner.estop_now()
+    assert runner.wait_ended(BOUND_S)
+    assert store.sweep_states[-1] == ("aborted", "e-stop")
+    assert ("driver.prepare", 1) not in calls
+    assert sid == 7
 
 
 def test_an_estop_without_a_sweep_still_reaches_the_rig():

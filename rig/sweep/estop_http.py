@@ -16,6 +16,7 @@ arrived and passed the checks.
 - **Bounds**: one thread, non-blocking sockets (``selectors``): a slow client cannot hold the
   others. A head must arrive within ``HEAD_TIMEOUT_S`` and fit in ``MAX_HEAD_BYTES``; at most
   ``MAX_CONNECTIONS`` are open. Every answer closes its connection. The body is never read.
+- A PLC write the client refused because both links were busy is tried again (3 tries in all).
 - After the answer is sent, ``after(result)`` (the e-stop's event in the store) runs on a
   thread of its own, so a store write never delays the next e-stop.
 
@@ -46,6 +47,7 @@ HEAD_TIMEOUT_S = 1.0
 MAX_HEAD_BYTES = 8192
 MAX_CONNECTIONS = 64
 PREFLIGHT_MAX_AGE_S = 600
+ACT_TRIES = 3  # the PLC e-stop write, when the client found both links busy
 REASONS = {200: "OK", 204: "No Content", 400: "Bad Request", 401: "Unauthorized", 403: "Forbidden",
            404: "Not Found", 405: "Method Not Allowed", 500: "Internal Server Error", 503: "Service Unavailable"}
 
@@ -221,7 +223,7 @@ class EstopListener:
         if refused is not None:
             return self._finish(conns, c, refused[0], {"detail": refused[1]}, cors)
         try:
-            result = self._act()
+            result = self._act_with_retries()
         except Exception as err:  # noqa: BLE001 - the caller must learn that it failed
             log.exception("e-stop (listener) failed")
             e = wire.wire_error(err)
@@ -232,6 +234,23 @@ class EstopListener:
         self.served += 1
         self._finish(conns, c, 200, result.model_dump(mode="json"), cors)
         self._after_pool.submit(self._after_safely, result)
+
+    def _act_with_retries(self) -> wire.EstopResult:
+        """The PLC client gives an e-stop 5 ms to get a link that another call holds (the
+        heartbeat's, a status read's); on a starved machine both can be held longer. A refused
+        write is tried again, ``ACT_TRIES`` times in all, at once: each try is bounded by the
+        client (lock wait + socket budget), and a failed one has stopped the heartbeat already,
+        so the watchdog zeroes the outputs whatever happens here."""
+        from rig.plc.errors import PlcConnectionError
+
+        for attempt in range(ACT_TRIES):
+            try:
+                return self._act()
+            except PlcConnectionError:
+                if attempt == ACT_TRIES - 1:
+                    raise
+                log.warning("e-stop (listener): the PLC write was refused (links busy); trying again")
+        raise AssertionError("unreachable")
 
     def _after_safely(self, result: wire.EstopResult) -> None:
         try:

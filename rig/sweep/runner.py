@@ -222,14 +222,20 @@ class SweepRunner:
         return sid
 
     def estop_now(self) -> int | None:
-        """The e-stop's urgent half: the PLC's e-stop, then the active sweep told to end; no store write."""
-        self.driver.estop()
-        sid = self.active_id
-        if sid is not None:
-            self._abort_reason = "e-stop"
-            self._abort_at = time.monotonic()
-            self._abort.set()
-            self._resume.set()
+        """The e-stop's urgent half: the PLC's e-stop, then the active sweep told to end; no store write.
+
+        The sweep is told to end even when the PLC write fails (both links busy or down: the
+        client then stops the heartbeat and the watchdog zeroes the outputs); before, the error
+        skipped the abort, and the sweep recovered from the watchdog fault and went on."""
+        try:
+            self.driver.estop()
+        finally:
+            sid = self.active_id
+            if sid is not None:
+                self._abort_reason = "e-stop"
+                self._abort_at = time.monotonic()
+                self._abort.set()
+                self._resume.set()
         return sid
 
     def estop_published(self, sid: int | None) -> None:
