@@ -280,7 +280,7 @@ class RigService:
             self.supervisor.estop_auth = provider
         try:
             self.channel.call(wire.EstopAuth(**provider()), timeout=5.0)
-        except RigError as err:  # restarting: the supervisor hands the hash to the new rig process
+        except Exception as err:  # noqa: BLE001 - restarting: the supervisor hands the hash to the new rig process
             log.warning("the e-stop listener did not get the token's hash now (%s); a restarted rig "
                         "process gets it at start", err)
 
