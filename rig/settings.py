@@ -23,6 +23,10 @@ class PlcSettings(BaseModel):
     port: int = Field(102, ge=1, le=65535)
     rack: int = Field(0, ge=0, le=7)
     slot: int = Field(2, ge=0, le=31)
+    # How long the e-stop write may wait for the PLC's acknowledgement on one link before the client
+    # gives it up (tries the other link, then stops the heartbeat: the watchdog zeroes the outputs).
+    estop_budget_s: float = Field(0.040, gt=0, le=2.0,
+                                  description="a CPU 314 acknowledges a write in a few ms; 40 ms by default")
 
 
 class ServiceSettings(BaseModel):

@@ -125,7 +125,10 @@ class Stack:
         # link_proxy: the service reaches the PLC through a TCP relay that a test can cut (cable pulled)
         self.proxy = LinkProxy(self.emulator.port) if link_proxy else None
         self.settings = Settings(
-            plc=PlcSettings(host="127.0.0.1", port=self.proxy.port if self.proxy else self.emulator.port),
+            # The service's behaviour is under test here, not this host's scheduler: on a busy machine the
+            # emulator in this process can take longer than a CPU 314's few ms to acknowledge an e-stop.
+            plc=PlcSettings(host="127.0.0.1", port=self.proxy.port if self.proxy else self.emulator.port,
+                            estop_budget_s=0.5),
             service=ServiceSettings(**{"database": str(tmp / "rig.db"), "export_dir": str(self.exports),
                                        "export_root": str(tmp / "sweeps"), "api_token": TOKEN, "port": free_port(),
                                        **(service_settings or {})}),

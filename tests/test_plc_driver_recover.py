@@ -54,3 +54,13 @@ def test_a_refused_reset_is_not_retried():
     with pytest.raises(PlcCommandRejected):
         driver(cli).recover(5.0)
     assert cli.resets == 1
+
+
+def test_the_e_stop_budget_is_a_checked_plc_setting_that_reaches_the_client():
+    from pydantic import ValidationError
+
+    assert PlcDriver(PlcSettings()).client.estop_budget == 0.040  # the rig's default
+    assert PlcDriver(PlcSettings(estop_budget_s=0.25)).client.estop_budget == 0.25
+    for bad in (0, -1, 5.0):
+        with pytest.raises(ValidationError, match="estop_budget_s"):
+            PlcSettings(estop_budget_s=bad)

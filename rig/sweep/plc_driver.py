@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 class PlcDriver:
     def __init__(self, settings: PlcSettings, client: PlcClient | None = None):
         self.settings = settings
-        self.client = client or PlcClient()
+        self.client = client or PlcClient(estop_budget=settings.estop_budget_s)
         self._lock = threading.Lock()
         self.last_error: str | None = None
 
