@@ -91,9 +91,9 @@ class RigService:
         with self._view_lock:
             hit = self._rig_status
             age = time.monotonic() - hit[0] if hit is not None else None
-            if age is not None and age < self.RIG_STATUS_TTL_S:
+            if hit is not None and age is not None and age < self.RIG_STATUS_TTL_S:
                 return hit[1]
-            if self._status_refreshing and age is not None and age < self.RIG_STATUS_STALE_S:
+            if self._status_refreshing and hit is not None and age is not None and age < self.RIG_STATUS_STALE_S:
                 return hit[1]  # one caller asks the rig process; the others take the last answer meanwhile
             self._status_refreshing = True
         try:
