@@ -7,6 +7,8 @@ seeded), which exercises the whole search up to 3 causes. Timed: reading the
 folder and the whole diagnosis, median of 3 repeats after one warm-up (numba's
 on-disk cache loads in the warm-up). CPU seconds are printed beside the wall
 time: on a shared machine the wall time is mostly waiting for a core.
+``RIG_BENCH_REPEATS=1 python -m bench diagnose`` times one run after the warm-up (enough for the
+CPU seconds and the model-run counts, which do not depend on the load).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from rig.model import load_params
 ROOT = Path(__file__).resolve().parents[1]
 ARCHIVE = ROOT / "tests" / "data" / "practice_junction.tar.xz"
 TARGET_S = 30.0
-REPEATS = 3
+REPEATS = int(os.environ.get("RIG_BENCH_REPEATS", "3"))  # 1: one timed run after the warm-up (CPU seconds on a busy machine)
 TRIPLE = ("valve_mismatch", "friction", "measurement_delay")
 
 

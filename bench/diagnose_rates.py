@@ -113,7 +113,9 @@ def main(argv=None) -> int:
         for case in cases:
             for seed in a.seeds:
                 bias = None
-                if a.chain_bias:
+                if case.bias is not None:  # the case carries its own chain bias: no second one on top
+                    bias = {"gain": case.bias[0], "delay_s": case.bias[1]}
+                elif a.chain_bias:
                     dc.emulator_sweep, bias = _with_chain_bias(seed * 1000 + len(case.name))
                 with tempfile.TemporaryDirectory() as tmp:
                     t0 = time.perf_counter()

@@ -51,6 +51,7 @@ class JointFit:
     at_bound: list = field(default_factory=list)  # per parameter: list of "low"/"high"
     interval_detail: list = field(default_factory=list)
     iterations: int = 0
+    lin_ss: float = math.nan  # a probe, not a fit (search.probe_without): the re-fit's predicted sum of squares
 
     @property
     def params(self) -> list[Param]:

@@ -33,10 +33,11 @@ import numpy as np
 from rig.diagnose import chain_bias, rules
 from rig.diagnose.causes import Cause
 from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
-from rig.diagnose.joint import JointFit, lm, lofo, profile
+from rig.diagnose.joint import JointFit, assignment, lm, lofo, profile
 
 GRID_POINTS = 6
 SURROGATE_FACTOR = 3.0
+KEEP_FACTOR = 25.0  # backward: removal leaves this x the sum of squares -> kept without a re-fit
 DENSE = 121  # surrogate evaluation points across a cause's range  # candidates whose surrogate sum of squares is within this factor of the best are fitted
 
 
@@ -85,6 +86,7 @@ class Search:
         self.all_runs = list(range(self.n))
         self.tried: dict[tuple, JointFit] = {}
         self._biased: dict[tuple, chain_bias.BiasedFit | None] = {}
+        self._light: dict[str, JointFit] = {}  # backward probes, by the member left out
         self.steps: list[dict] = []
 
     # ------------------------------------------------------------------ helpers
@@ -286,16 +288,62 @@ class Search:
             return rules.accept_first(before.validated_w(), after.validated_w(), self.bic(before), self.bic(after))
         return rules.accept_addition(before.validated_w(), after.validated_w(), self.bic(before), self.bic(after))
 
+    def probe_without(self, current: JointFit, members: Sequence[Cause]) -> dict[str, JointFit]:
+        """For each member, the set without it, *not* fitted: the member at its null (the baseline's
+        value), the others moved by one Gauss-Newton step on ``current``'s Jacobian, simulated
+        exactly at both points (two batches for all members). The lower of the two is kept, with the
+        linear prediction of the re-fit's sum of squares (``lin_ss``) and the others' Jacobian columns."""
+        J = current.J
+        assert J is not None and current.ev is not None
+        pts = []
+        for m in members:
+            rest = tuple(c for c in current.causes if c is not m)
+            cols = np.concatenate([np.arange(self._slice(current, c).start, self._slice(current, c).stop) for c in rest])
+            pts.append((m, rest, cols, current.z[cols].copy()))
+        starts = self.ev.evaluate([Request(assignment([q for c in rest for q in c.params], z)) for _, rest, _, z in pts])
+        gn, lin = [], []
+        for (_m, rest, cols, z), ev in zip(pts, starts):
+            params = [q for c in rest for q in c.params]
+            Jr = J[:, cols]
+            r = ev.Rw.ravel() if ev.valid else np.full(Jr.shape[0], 1e3)
+            dz = np.linalg.lstsq(Jr, -r, rcond=None)[0]
+            zg = np.array([q.clip(float(v)) for q, v in zip(params, z + dz)])
+            gn.append(zg)
+            lin.append(float(np.sum((r + Jr @ (zg - z)) ** 2)))
+        moved = self.ev.evaluate([Request(assignment([q for c in rest for q in c.params], zg)) for (_, rest, _, _), zg in zip(pts, gn)])
+        out = {}
+        for (m, rest, cols, z), ev0, zg, ev1, ss_lin in zip(pts, starts, gn, moved, lin):
+            zz, ev = (zg, ev1) if ev1.ss <= ev0.ss else (z, ev0)
+            out[m.name] = JointFit(rest, zz, ev, J[:, cols], lin_ss=ss_lin)
+        return out
+
     def backward(self, current: JointFit) -> JointFit:
         while current.k and len(current.causes) >= 2:
+            # A member whose removal leaves KEEP_FACTOR x the set's sum of squares even after the
+            # others are re-adjusted (the linear prediction and the simulated Gauss-Newton point
+            # both) is kept without a joint re-fit of the set without it: the rules need 1.25x.
+            untried = [m for m in current.causes if self._key(c for c in current.causes if c is not m) not in self.tried]
+            probes = self.probe_without(current, untried) if untried and current.J is not None else {}
+            floor = KEEP_FACTOR * max(current.ss, self.n_obs)
+            clear = {n for n, p in probes.items() if min(p.lin_ss, p.ss) >= floor}
+            self._light.update(probes)
+            if clear:
+                self.steps.append({"step": "keep", "from": list(current.names), "kept": sorted(clear),
+                                   "reason": f"without it the others re-adjusted leave >= {KEEP_FACTOR:g}x the sum of squares "
+                                             "(one Gauss-Newton step, simulated); the rules need 1.25x: kept without a re-fit"})
             starts = []
             for m in current.causes:
+                if m.name in clear:
+                    continue
                 rest = tuple(c for c in current.causes if c is not m)
                 z0 = np.concatenate([current.z[self._slice(current, c)] for c in rest])
                 starts.append((rest, z0))
-            reduced = self.fit_sets(starts)
+            reduced = iter(self.fit_sets(starts))
             drops = []
-            for m, red in zip(current.causes, reduced):
+            for m in current.causes:
+                if m.name in clear:
+                    continue
+                red = next(reduced)
                 d = self._accept(red, current) if red.k else rules.accept_first(
                     self.base.validated_w(), current.validated_w(), self.bic(self.base), self.bic(current))
                 if d.ok and red.k:
@@ -321,12 +369,16 @@ class Search:
         for m in current.causes:
             rest = tuple(c for c in current.causes if c is not m)
             rest_fit = self.tried.get(self._key(rest)) if rest else self.base
+            if rest_fit is None:  # kept in backward without a re-fit: its probe (one Gauss-Newton step)
+                rest_fit = self._light.get(m.name) if self._light.get(m.name) is not None and \
+                    self._key(self._light[m.name].causes) == self._key(rest) else None
             if rest_fit is None:
                 continue
             ranked = sorted(((self._surrogate(rest_fit, screens[c.name]), c) for c in self.causes if c.name not in names),
                             key=lambda x: x[0][0])
             for (ss, z), c in ranked[:1]:
-                if math.isfinite(ss):
+                # a swap the surrogate puts far above the set itself cannot win by 10 %: not fitted
+                if math.isfinite(ss) and ss <= SURROGATE_FACTOR * max(current.ss, self.n_obs):
                     z0 = np.concatenate([rest_fit.z, [z], [q.start_z() for q in c.params[1:]]])
                     starts.append((rest + (c,), z0))
         if not starts:
