@@ -365,6 +365,8 @@ def _fallback(res, search, fit_runs, b_sub, final: JointFit) -> JointFit | None:
     for f in res.tried:
         if f is final or not f.k or f.ev is None or not f.ev.valid:
             continue
+        if len(f.ev.harmonics) != len(fit_runs):  # fitted before suspects went back in: not on these runs
+            continue
         if not rules.accept_first(res.baseline.validated_w(), f.validated_w(), search.bic(res.baseline), search.bic(f)).ok:
             continue
         if worsened_metrics(fit_runs, b_sub, f.ev.harmonics):
