@@ -128,3 +128,36 @@ def test_writes_are_chunked_to_what_a_240_byte_pdu_carries_in_whole_ints():
     assert cli._write_chunked(I.DB_WAVEFORM, 100, data) == 3
     assert link.writes == [(I.DB_WAVEFORM, 100, 204), (I.DB_WAVEFORM, 304, 204), (I.DB_WAVEFORM, 508, 104)]
     assert bytes(link.data[100:612]) == data
+
+
+class _RefusingLink(_RecordingLink):
+    """Refuses the request that starts at byte ``at``."""
+
+    def __init__(self, data: bytes, at: int):
+        super().__init__(data)
+        self.at = at
+
+    def db_read(self, db, start, size):
+        if start == self.at:
+            raise RuntimeError("CLI : address out of range")
+        return super().db_read(db, start, size)
+
+    def db_write(self, db, start, data):
+        if start == self.at:
+            raise RuntimeError("CLI : address out of range")
+        return super().db_write(db, start, data)
+
+
+def test_a_refused_chunk_is_named_by_its_db_and_byte_offset():
+    from rig.plc.errors import PlcProtocolError
+
+    cli = _linked_client(_RefusingLink(bytes(1024), at=10 + 222))
+    with pytest.raises(PlcProtocolError) as exc:
+        cli._read_chunked(I.DB_WAVEFORM, 10, 600)
+    assert str(exc.value) == (f"read DB{I.DB_WAVEFORM}.232: the PLC refused or sent an unexpected answer: "
+                              "CLI : address out of range")
+    cli = _linked_client(_RefusingLink(bytes(1024), at=10 + 204))
+    with pytest.raises(PlcProtocolError) as exc:
+        cli._write_chunked(I.DB_WAVEFORM, 10, bytes(600))
+    assert str(exc.value) == (f"write DB{I.DB_WAVEFORM}.214: the PLC refused or sent an unexpected answer: "
+                              "CLI : address out of range")
