@@ -155,3 +155,79 @@ def test_a_no_heartbeat_refusal_at_the_last_instant_of_the_bound_is_the_answer(m
     with pytest.raises(PlcCommandRejected) as exc:
         cli.start_run(1, 100)
     assert exc.value.result == CommandResult.NO_HEARTBEAT and cli.commands == [Command.START]
+
+
+# ---------------------------------------------------------------- _command over a scripted DB image
+class DbImage:
+    """The snap7 client under ``PlcClient._io``: the control and status DBs as bytes."""
+
+    def __init__(self, command_seq: int = 0, refuse: str | None = None, status=IDLE):
+        self.dbs = {I.DB_CONTROL: bytearray(I.CONTROL_SIZE), I.DB_STATUS: bytearray(I.encode_status(status))}
+        self.dbs[I.DB_CONTROL][I.CTL_COMMAND_SEQ:I.CTL_COMMAND_SEQ + 2] = struct.pack(">h", command_seq)
+        self.refuse = refuse  # "read DB, offset" or "write DB, offset" that fails
+        self.writes: list[tuple[int, int, bytes]] = []
+
+    def _check(self, what):
+        if what == self.refuse:
+            raise RuntimeError("CLI : function refused by CPU")
+
+    def db_read(self, db, start, size):
+        self._check(f"read {db},{start}")
+        return bytearray(self.dbs[db][start:start + size])
+
+    def db_write(self, db, start, data):
+        self._check(f"write {db},{start}")
+        self.writes.append((db, start, bytes(data)))
+        self.dbs[db][start:start + len(data)] = data
+
+
+def commanding(image: DbImage):
+    cli = PlcClient(poll_interval=0.001)
+    cli._closed, cli._up = False, True
+    cli._main.cli = image
+    answered = []
+
+    def wait_status(what, done, timeout):  # the PLC acknowledges whatever sequence was written
+        seq = struct.unpack_from(">h", image.dbs[I.DB_CONTROL], I.CTL_COMMAND_SEQ)[0]
+        st = dataclasses.replace(IDLE, command_ack=seq)
+        assert done(st)
+        answered.append((what, seq))
+        return st
+
+    cli._wait_status = wait_status
+    cli.answered = answered
+    return cli
+
+
+@pytest.mark.parametrize("in_db,expected", [(0, 1), (41, 42), (32767, 1), (-1, 32767)])
+def test_a_command_writes_its_word_then_the_next_sequence_number_of_the_plcs_int(in_db, expected):
+    image = DbImage(command_seq=in_db)
+    cli = commanding(image)
+    cli._command(Command.VERIFY)
+    assert image.writes == [(I.DB_CONTROL, I.CTL_COMMAND, struct.pack(">h", int(Command.VERIFY))),
+                            (I.DB_CONTROL, I.CTL_COMMAND_SEQ, struct.pack(">h", expected))]
+    assert cli.answered == [("VERIFY command", expected)]
+
+
+@pytest.mark.parametrize("refuse,where", [
+    (f"read {I.DB_CONTROL},{I.CTL_COMMAND_SEQ}", "command sequence read"),
+    (f"write {I.DB_CONTROL},{I.CTL_COMMAND}", "START command"),
+    (f"write {I.DB_CONTROL},{I.CTL_COMMAND_SEQ}", "START command"),
+])
+def test_a_refused_command_step_is_named(refuse, where):
+    cli = commanding(DbImage(refuse=refuse))
+    with pytest.raises(PlcProtocolError) as exc:
+        cli._command(Command.START)
+    assert str(exc.value) == f"{where}: the PLC refused or sent an unexpected answer: CLI : function refused by CPU"
+
+
+def test_a_command_to_a_plc_that_no_longer_runs_the_program_names_the_command_and_writes_nothing():
+    from rig.plc.errors import PlcProgramMismatch
+
+    image = DbImage(status=dataclasses.replace(IDLE, magic=0x1234_5678))
+    cli = commanding(image)
+    cli.host, cli.port = "127.0.0.1", 10299
+    with pytest.raises(PlcProgramMismatch) as exc:
+        cli._command(Command.RESET)
+    assert str(exc.value).startswith("RESET command: the PLC at 127.0.0.1:10299 no longer runs the EHES rig program: ")
+    assert image.writes == []
