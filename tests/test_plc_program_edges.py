@@ -9,9 +9,9 @@ from __future__ import annotations
 import pytest
 
 from rig.plc import interface as I
-from rig.plc.interface import Command, Fault, State, StatusFlags
+from rig.plc.interface import Command, CommandResult, Fault, State, StatusFlags
 from rig.sim.program import RUN_ABORTED, Inputs, PlcProgram
-from tests.test_plc_program import TABLE, Bench
+from tests.test_plc_program import TABLE, Bench, tables
 
 
 def running_bench(run_samples: int = 1000) -> Bench:
@@ -124,3 +124,55 @@ def test_the_status_flags_add_up_watchdog_then_estop_then_a_verify():
     b.cycle()
     assert b.prog.status_block().flags == (StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ESTOP_ACTIVE
                                            | StatusFlags.VERIFY_BUSY | StatusFlags.HEARTBEAT_OK)
+
+
+# ---------------------------------------------------------------- the emulator's fast path and the OB1 engine
+def test_an_idle_program_verifying_may_play_exactly_up_to_the_engines_publish():
+    """cycles_available is the emulator's fast path: while a VERIFY sums 300 words at 1 word a
+    cycle, the cycles up to the publish can be played at once, and not one more (the ack is due)."""
+    b = Bench(checksum_words_per_cycle=1)
+    b.cycle(2)
+    b.set(table_length=300)
+    b.command(Command.VERIFY)
+    b.cycle()  # the VERIFY is taken and the engine has summed 1 word
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 299
+    assert b.prog.cycles_available(1000) == 299
+    b.prog.begin_cycle(b.ctrl, b.tick, lambda n: (bytes(2 * n), bytes(2 * n)), b.inputs)
+    b.prog.end_cycles(299, 0, 0, lambda n: (bytes(2 * n), bytes(2 * n)))
+    assert b.prog.engine.cycles_left() == 0  # published: the next cycle acknowledges
+    b.prog.begin_cycle(b.ctrl, b.tick + 300, tables, b.inputs)
+    assert not b.prog.verify_busy and b.prog.command_result == CommandResult.OK
+    assert b.prog.cycles_available(1000) == 1000  # idle, nothing pending: any number of cycles
+
+
+def test_homing_with_its_checksum_done_plays_up_to_the_next_homing_decision_at_once():
+    b = Bench()
+    b.start()  # START taken: first homing cycle, the 4-word checksum summed at the end of it
+    b.cycle()
+    assert b.prog.state == State.HOMING and b.prog.engine.cycles_left() == 0
+    # centred at 0 since 2 cycles: the next decision is the 50th centred cycle
+    assert b.prog.cycles_available(1000, inputs_constant=True) == 1 + I.HOMING_CENTRED_CYCLES - 2
+
+
+def test_a_slow_checksum_ends_chunked_homing_in_the_same_cycle_as_cycle_by_cycle():
+    """A 333-word table at 1 word a cycle: the checksum, not the homing minimum, decides when the run
+    may start; the fast path must stop at the cycle its publish is seen."""
+    def homing_end(chunked: bool) -> tuple[int, State]:
+        b = Bench(checksum_words_per_cycle=1)
+        b.set(table_length=333)
+        b.start()
+        cycles = 0
+        while b.prog.state == State.HOMING and cycles < 2000:
+            b.beat()
+            b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+            if b.prog.state != State.HOMING:
+                break
+            k = b.prog.cycles_available(50, inputs_constant=True) if chunked else 1
+            b.prog.end_cycles(k, b.prog.homing_output, 0, tables)
+            b.tick += k
+            cycles += k
+        return cycles, b.prog.state
+
+    exact = homing_end(False)
+    assert exact[0] >= 333 - 1 and exact[1] != State.HOMING  # start() played the first homing cycle
+    assert homing_end(True) == exact
