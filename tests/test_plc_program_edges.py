@@ -176,3 +176,15 @@ def test_a_slow_checksum_ends_chunked_homing_in_the_same_cycle_as_cycle_by_cycle
     exact = homing_end(False)
     assert exact[0] >= 333 - 1 and exact[1] != State.HOMING  # start() played the first homing cycle
     assert homing_end(True) == exact
+
+
+def test_a_verify_just_taken_may_play_the_whole_sum_at_once_and_no_more():
+    """The cycle that takes the VERIFY has only requested the sum: 301 words at 2 words a cycle are
+    151 cycles, the last of which publishes."""
+    b = Bench(checksum_words_per_cycle=2)
+    b.cycle(2)
+    b.set(table_length=301)
+    b.command(Command.VERIFY)
+    b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)  # OB35 takes the command; OB1 has not run
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 151
+    assert b.prog.cycles_available(1000) == 151
