@@ -12,12 +12,13 @@ from __future__ import annotations
 import dataclasses
 import struct
 
+import numpy as np
 import pytest
 
 from rig.plc import client as client_mod
 from rig.plc import interface as I
 from rig.plc.client import PlcClient
-from rig.plc.errors import PlcCommandRejected, PlcProtocolError, PlcStateError, PlcStopMode
+from rig.plc.errors import PlcCommandRejected, PlcProtocolError, PlcStateError, PlcStopMode, PlcVerifyError
 from rig.plc.interface import Command, CommandResult, CpuMode, Fault, State, StatusBlock, StatusFlags
 
 IDLE = StatusBlock(state=State.IDLE, fault=Fault.NONE, command_ack=0, command_result=CommandResult.OK,
@@ -162,7 +163,8 @@ class DbImage:
     """The snap7 client under ``PlcClient._io``: the control and status DBs as bytes."""
 
     def __init__(self, command_seq: int = 0, refuse: str | None = None, status=IDLE):
-        self.dbs = {I.DB_CONTROL: bytearray(I.CONTROL_SIZE), I.DB_STATUS: bytearray(I.encode_status(status))}
+        self.dbs = {I.DB_CONTROL: bytearray(I.CONTROL_SIZE), I.DB_STATUS: bytearray(I.encode_status(status)),
+                    I.DB_WAVEFORM: bytearray(I.WAVEFORM_SIZE)}
         self.dbs[I.DB_CONTROL][I.CTL_COMMAND_SEQ:I.CTL_COMMAND_SEQ + 2] = struct.pack(">h", command_seq)
         self.refuse = refuse  # "read DB, offset" or "write DB, offset" that fails
         self.writes: list[tuple[int, int, bytes]] = []
@@ -181,7 +183,8 @@ class DbImage:
         self.dbs[db][start:start + len(data)] = data
 
 
-def commanding(image: DbImage):
+def commanding(image: DbImage, **answer):
+    """A client over ``image`` whose PLC acknowledges every command at once, with ``answer``'s fields."""
     cli = PlcClient(poll_interval=0.001)
     cli._closed, cli._up = False, True
     cli._main.cli = image
@@ -189,9 +192,9 @@ def commanding(image: DbImage):
 
     def wait_status(what, done, timeout):  # the PLC acknowledges whatever sequence was written
         seq = struct.unpack_from(">h", image.dbs[I.DB_CONTROL], I.CTL_COMMAND_SEQ)[0]
-        st = dataclasses.replace(IDLE, command_ack=seq)
+        st = dataclasses.replace(IDLE, command_ack=seq, **answer)
         assert done(st)
-        answered.append((what, seq))
+        answered.append((what, seq, timeout))
         return st
 
     cli._wait_status = wait_status
@@ -206,7 +209,7 @@ def test_a_command_writes_its_word_then_the_next_sequence_number_of_the_plcs_int
     cli._command(Command.VERIFY)
     assert image.writes == [(I.DB_CONTROL, I.CTL_COMMAND, struct.pack(">h", int(Command.VERIFY))),
                             (I.DB_CONTROL, I.CTL_COMMAND_SEQ, struct.pack(">h", expected))]
-    assert cli.answered == [("VERIFY command", expected)]
+    assert cli.answered == [("VERIFY command", expected, cli.command_timeout)]
 
 
 @pytest.mark.parametrize("refuse,where", [
@@ -231,3 +234,68 @@ def test_a_command_to_a_plc_that_no_longer_runs_the_program_names_the_command_an
         cli._command(Command.RESET)
     assert str(exc.value).startswith("RESET command: the PLC at 127.0.0.1:10299 no longer runs the EHES rig program: ")
     assert image.writes == []
+
+
+def test_a_commands_own_timeout_is_the_one_waited():
+    cli = commanding(DbImage())
+    cli._command(Command.STOP, timeout=0.25)
+    assert cli.answered == [("STOP command", 1, 0.25)]
+
+
+@pytest.mark.parametrize("code,words", [
+    (CommandResult.BAD_STATE, f"BAD_STATE ({I.RESULT_TEXT[CommandResult.BAD_STATE]})"),
+    (99, "99 (code 99)"),  # a code this client does not know: its number, twice
+])
+def test_a_refused_command_says_what_the_plc_answered(code, words):
+    cli = commanding(DbImage(), command_result=code)
+    with pytest.raises(PlcCommandRejected) as exc:
+        cli._command(Command.START)
+    assert str(exc.value) == f"PLC rejected START: {words}; state IDLE" and exc.value.result == code
+
+
+# ---------------------------------------------------------------- upload_tables over a scripted DB image
+TABLE = [0, 1000, 0, -1000]
+ADLER = I.table_checksum(np.array(TABLE, np.int16))
+
+
+def test_an_upload_writes_both_tables_the_length_and_the_checksum_and_says_what_it_did():
+    image = DbImage()
+    cli = commanding(image, checksum1=ADLER, checksum2=ADLER, checksum_length=4)
+    result = cli.upload_tables(TABLE)
+    assert (result.length, result.checksum, result.write_requests) == (4, ADLER, 2)
+    raw = struct.pack(">4h", *TABLE)
+    assert image.writes[:4] == [(I.DB_WAVEFORM, I.WAV_TABLE1, raw), (I.DB_WAVEFORM, I.WAV_TABLE2, raw),
+                                (I.DB_CONTROL, I.CTL_TABLE_LENGTH, struct.pack(">h", 4)),
+                                (I.DB_CONTROL, I.CTL_EXPECTED_CHECKSUM, struct.pack(">I", ADLER))]
+    assert cli._verified == (ADLER, 4)
+
+
+@pytest.mark.parametrize("state", [State.HOMING, State.RUNNING])
+def test_an_upload_while_moving_is_refused_with_the_state(state):
+    image = DbImage(status=dataclasses.replace(IDLE, state=state))
+    cli = commanding(image)
+    with pytest.raises(PlcStateError) as exc:
+        cli.upload_tables(TABLE)
+    assert str(exc.value) == f"cannot upload while the PLC is {state.name}; stop the run first"
+    assert image.writes == []
+
+
+@pytest.mark.parametrize("refuse,where", [
+    (f"write {I.DB_CONTROL},{I.CTL_TABLE_LENGTH}", "table length write"),
+    (f"write {I.DB_CONTROL},{I.CTL_EXPECTED_CHECKSUM}", "checksum write"),
+])
+def test_a_refused_upload_step_is_named(refuse, where):
+    cli = commanding(DbImage(refuse=refuse))
+    with pytest.raises(PlcProtocolError) as exc:
+        cli.upload_tables(TABLE)
+    assert str(exc.value) == f"{where}: the PLC refused or sent an unexpected answer: CLI : function refused by CPU"
+    assert cli._verified is None
+
+
+def test_a_verification_that_fails_says_every_problem_in_one_line():
+    cli = commanding(DbImage(), checksum1=ADLER, checksum2=0x0000_0001, checksum_length=4)
+    with pytest.raises(PlcVerifyError) as exc:
+        cli.upload_tables(TABLE)
+    assert str(exc.value) == (f"table verification failed: table 2 checksum is 0x00000001 on the PLC, {ADLER:#010x} "
+                              "sent; the two valves' tables differ; nothing will start")
+    assert cli._verified is None
