@@ -188,3 +188,36 @@ def test_a_verify_just_taken_may_play_the_whole_sum_at_once_and_no_more():
     b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)  # OB35 takes the command; OB1 has not run
     assert b.prog.verify_busy and b.prog.engine.cycles_left() == 151
     assert b.prog.cycles_available(1000) == 151
+
+
+# ---------------------------------------------------------------- a new program (power-up DB values), before and in its first cycles
+def test_a_new_program_has_the_trigger_low_and_counts_no_overrun():
+    prog = PlcProgram()
+    assert prog.trigger is False and (prog.out1, prog.out2) == (0, 0)  # Q4.0 low before the first cycle
+    assert prog.status_block().overruns == 0
+
+
+def test_an_untouched_control_db_is_no_command_in_the_first_cycles():
+    b = Bench()
+    b.cycle(3)
+    st = b.prog.status_block()
+    assert (st.command_ack, st.command_result, st.state) == (0, CommandResult.OK, State.IDLE)
+
+
+def test_a_new_program_sees_no_heartbeat_until_it_changes():
+    b = Bench()
+    b.beating = False  # the control DB's heartbeat word stays at its power-up 0
+    b.cycle(3)
+    assert not b.prog.heartbeat_ok
+    seq = b.command(Command.START)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result) == (seq, CommandResult.NO_HEARTBEAT)
+    assert b.prog.state == State.IDLE
+
+
+def test_a_verify_in_the_programs_very_first_cycle_is_summed_and_acknowledged():
+    b = Bench()
+    seq = b.command(Command.VERIFY)  # written before the first OB35 cycle (no OB100 in between)
+    b.until(lambda p: p.command_ack == seq, 50)
+    st = b.prog.status_block()
+    assert st.command_result == CommandResult.OK and st.checksum1 == I.table_checksum(TABLE)
