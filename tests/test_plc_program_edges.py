@@ -221,3 +221,11 @@ def test_a_verify_in_the_programs_very_first_cycle_is_summed_and_acknowledged():
     b.until(lambda p: p.command_ack == seq, 50)
     st = b.prog.status_block()
     assert st.command_result == CommandResult.OK and st.checksum1 == I.table_checksum(TABLE)
+
+
+@pytest.mark.parametrize("table_length,valve_mask", [(1, 1), (1, 2), (4, 2), (4, 3), (2000, 2)])
+def test_start_takes_every_valve_mask_and_a_one_sample_table(table_length, valve_mask):
+    b = Bench()
+    b.set(table_length=table_length, valve_mask=valve_mask)
+    b.start()  # asserts START was acknowledged OK and homing began
+    assert (b.prog.valve_mask, b.prog.table_length) == (valve_mask, table_length)
