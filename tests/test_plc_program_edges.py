@@ -10,7 +10,7 @@ import pytest
 
 from rig.plc import interface as I
 from rig.plc.interface import Command, CommandResult, Fault, State, StatusFlags
-from rig.sim.program import RUN_ABORTED, Inputs, PlcProgram
+from rig.sim.program import JOB_VERIFY, RUN_ABORTED, Inputs, PlcProgram
 from tests.test_plc_program import TABLE, Bench, tables
 
 
@@ -229,3 +229,63 @@ def test_start_takes_every_valve_mask_and_a_one_sample_table(table_length, valve
     b.set(table_length=table_length, valve_mask=valve_mask)
     b.start()  # asserts START was acknowledged OK and homing began
     assert (b.prog.valve_mask, b.prog.table_length) == (valve_mask, table_length)
+
+
+# ---------------------------------------------------------------- STOP, RESET and VERIFY acknowledgements
+def test_stop_is_acknowledged_ok_in_every_state():
+    b = Bench()
+    b.cycle(2)
+    seq = b.command(Command.STOP)  # idle: nothing to stop, still acknowledged
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state) == (seq, CommandResult.OK, State.IDLE)
+    b.start()
+    seq = b.command(Command.STOP)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state) == (seq, CommandResult.OK, State.IDLE)
+
+
+@pytest.mark.parametrize("command", [Command.RESET, Command.VERIFY])
+def test_reset_and_verify_while_moving_are_refused_with_their_own_sequence_and_the_run_goes_on(command):
+    b = Bench()
+    b.set(run_samples=10**5)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING, 2000)
+    seq = b.command(command)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result) == (seq, CommandResult.BAD_STATE)
+    assert b.prog.state == State.RUNNING and b.prog.fault == Fault.NONE
+
+
+def test_reset_after_a_watchdog_trip_clears_the_flag():
+    b = Bench()
+    b.set(run_samples=10**5)
+    b.start()
+    b.beating = False
+    b.until(lambda p: p.state == State.FAULT, I.WATCHDOG_MS + 200)
+    assert b.prog.status_block().flags & StatusFlags.WATCHDOG_TRIPPED
+    b.beating = True
+    seq = b.command(Command.RESET)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state, b.prog.fault) == (
+        seq, CommandResult.OK, State.IDLE, Fault.NONE)
+    assert b.prog.watchdog_tripped is False and not b.prog.status_block().flags & StatusFlags.WATCHDOG_TRIPPED
+
+
+def test_a_verify_of_a_one_sample_table_is_taken():
+    b = Bench()
+    b.cycle(2)
+    b.set(table_length=1)
+    seq = b.command(Command.VERIFY)
+    b.until(lambda p: p.command_ack == seq, 20)
+    assert b.prog.command_result == CommandResult.OK and b.prog.checksum_length == 1
+
+
+def test_the_checksum_jobs_sequence_is_an_int_that_wraps_to_1_and_is_never_0():
+    """CsSeq (DB103) is an INT like the command sequence: 1..32767, then 1 again."""
+    prog = PlcProgram()
+    seen = []
+    for _ in range(32767 + 3):
+        prog._new_job(JOB_VERIFY, 4)
+        seen.append(prog.engine.req_seq)
+    assert seen[:3] == [1, 2, 3] and seen[32766] == 32767 and seen[32767:] == [1, 2, 3]
+    assert min(seen) == 1 and max(seen) == 32767
