@@ -121,3 +121,29 @@ def test_verdict_edges():
     assert v(False, False, 1, 0.2999, [], 0.5) == "unexplained"
     assert v(False, False, 1, NAN, [], 0.5) == "unexplained"
     assert v(False, False, 1, INF, [], 0.5) == "unexplained"
+
+
+# ---------------------------------------------------------------- chain_bias_like: what it refuses, and its words
+NO_EFFECT = rules.Decision(False, "no finite effect to compare")
+
+
+@pytest.mark.parametrize("effect,freqs", [
+    ([0.8, 0, 0, 0, 0, 0], [20.0] * 6),  # one-dimensional: not one row per run
+    ([[0.0] * 6 for _ in range(0)], []),  # no run at all
+    ([[0.8, 0, 0, 0, 0, 0]] * 3, [8.0, 20.0]),  # three runs, two frequencies
+    ([[0.8, 0, 0, 0, 0, 0], [0.8, math.nan, 0, 0, 0, 0]], [8.0, 20.0]),
+])
+def test_chain_bias_like_refuses_what_is_not_one_finite_row_per_run(effect, freqs):
+    assert rules.chain_bias_like(effect, freqs) == NO_EFFECT
+
+
+def test_chain_bias_like_takes_one_run_and_whole_numbers():
+    assert rules.chain_bias_like([[1, 0, 0, 0, 0, 0]], [20]) == rules.Decision(  # ints, as a caller may pass them
+        False, "its effect is a gain of +0.50 % and a timing phase up to 0.00° with 0.00 tolerance units left: "
+               "more than a bias of the chain")
+    assert rules.chain_bias_like([[0.8, 0, 0, 0, 0, 0]], [20.0]) == rules.Decision(
+        True, "its effect is a gain of +0.40 % and a timing phase up to 0.00° with 0.00 tolerance units left: "
+              "a bias of the measurement chain would do the same")
+    assert rules.chain_bias_like([[2, 0, 0, 0, 0, 0], [2, 0, 0, 0, 0, 0]], [8, 20]) == rules.Decision(
+        False, "its effect is a gain of +1.00 % and a timing phase up to 0.00° with 0.00 tolerance units left: "
+               "more than a bias of the chain")
