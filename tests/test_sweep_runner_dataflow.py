@@ -415,3 +415,38 @@ def test_the_expected_values_of_this_file_follow_the_spec():
     assert c.size == 10 and c[0] == 0 and c[5] == 0
     assert c[1] == round(16588.8 * math.sin(math.pi / 5)) == 9751
     assert expected_samples(50.0) == 60 and expected_samples(25.0) == 120
+
+
+def test_a_paused_sweep_keeps_showing_life_so_the_heartbeat_holds(maths):
+    """While paused at a point boundary the sweep thread holds the lease: it must stamp it from its
+    wait (every 100 ms), or the heartbeat stops and the PLC's watchdog faults the paused rig."""
+    rec = Recorder()
+    runner, _ = make(rec)
+    paused, ticks_in_pause = threading.Event(), threading.Semaphore(0)
+    original = rec.set_sweep_state
+
+    def set_sweep_state(sid, state, reason=None):
+        original(sid, state, reason)
+        if state == "paused":
+            paused.set()
+
+    rec.set_sweep_state = set_sweep_state
+    in_run, gate = threading.Event(), threading.Event()
+    original_run = rec.run
+
+    def run(valves, n, timeout_s, cancelled):  # the first run waits until the pause is asked for
+        if not in_run.is_set():
+            in_run.set()
+            assert gate.wait(BOUND_S)
+        return original_run(valves, n, timeout_s, cancelled)
+
+    rec.run = run
+    runner.on_tick = lambda: ticks_in_pause.release() if paused.is_set() else None
+    runner.start(REQUEST, {}, "test")
+    assert in_run.wait(BOUND_S)
+    runner.pause(7)  # taken at the next point boundary, after point 0
+    gate.set()
+    assert paused.wait(BOUND_S)
+    assert all(ticks_in_pause.acquire(timeout=BOUND_S) for _ in range(3))  # the wait shows life, again and again
+    runner.resume(7)
+    assert runner.wait_ended(BOUND_S)
