@@ -289,3 +289,30 @@ def test_the_checksum_jobs_sequence_is_an_int_that_wraps_to_1_and_is_never_0():
         seen.append(prog.engine.req_seq)
     assert seen[:3] == [1, 2, 3] and seen[32766] == 32767 and seen[32767:] == [1, 2, 3]
     assert min(seen) == 1 and max(seen) == 32767
+
+
+def test_a_run_that_ends_in_the_cycle_a_command_arrives_still_reports_its_end():
+    b = Bench()
+    b.set(run_samples=5)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING and p.sample_index == 5, 2000)
+    b.command(Command.STOP)  # arrives in the cycle that sees the last sample played
+    events = b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+    assert events == ["run_done"] and b.prog.state == State.DONE
+
+
+def test_the_fast_path_stops_at_the_trigger_end_the_homing_minimum_and_the_timeout():
+    b = Bench()
+    b.set(run_samples=1000)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING and p._trigger_left == 1, 2000)
+    assert b.prog.cycles_available(50) == 1  # the trigger's last cycle: Q4.0 falls after it
+    near_min = Bench()
+    near_min.start()
+    near_min.until(lambda p: p._homing_left == 1 and p._homing_centred >= I.HOMING_CENTRED_CYCLES, 2000)
+    assert near_min.prog.cycles_available(1000, inputs_constant=True) == 2  # the minimum ends next cycle
+    off = Bench()
+    off.inputs = Inputs(position=3000)  # never centred: only the timeout ends the homing
+    off.start()
+    off.until(lambda p: p._homing_time == I.HOMING_MAX_CYCLES - 3, I.HOMING_MAX_CYCLES)
+    assert off.prog.cycles_available(1000, inputs_constant=True) == 4
