@@ -450,3 +450,30 @@ def test_a_paused_sweep_keeps_showing_life_so_the_heartbeat_holds(maths):
     assert all(ticks_in_pause.acquire(timeout=BOUND_S) for _ in range(3))  # the wait shows life, again and again
     runner.resume(7)
     assert runner.wait_ended(BOUND_S)
+
+
+def test_the_drivers_heartbeat_is_bound_to_the_sweeps_lease():
+    rec = Recorder()
+    bound = []
+    rec.bind_lease = lambda alive, tick: bound.append((alive, tick))
+    runner, _ = make(rec)
+    assert bound == [(runner.lease.alive, runner.tick)]
+
+
+def test_a_model_that_comes_up_after_several_waits_is_still_waited_for(maths):
+    """_result polls in 100 ms steps until its own deadline: a simulator ready after three of them
+    (resolved from the third proof of life) starts the sweep."""
+    rec = Recorder()
+    ready: Future = Future()
+    rec.ready_future = lambda: ready
+    runner, _ = make(rec)
+    ticks = []
+
+    def tick():
+        ticks.append(1)
+        if len(ticks) == 3 and not ready.done():
+            ready.set_result(True)
+
+    runner.on_tick = tick
+    run_to_end(runner)
+    assert len(ticks) >= 3 and rec.calls[-1] == ("set_sweep_state", 7, "done", None)
