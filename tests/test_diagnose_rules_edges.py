@@ -8,6 +8,7 @@ Two kinds of mutant cannot be killed here, and docs/reliability.md says why: ``r
 
 import math
 
+import numpy as np
 import pytest
 
 from rig.diagnose import rules
@@ -130,6 +131,7 @@ NO_EFFECT = rules.Decision(False, "no finite effect to compare")
 @pytest.mark.parametrize("effect,freqs", [
     ([0.8, 0, 0, 0, 0, 0], [20.0] * 6),  # one-dimensional: not one row per run
     ([[0.0] * 6 for _ in range(0)], []),  # no run at all
+    (np.zeros((0, 6)), []),  # no run at all, in the effect's shape
     ([[0.8, 0, 0, 0, 0, 0]] * 3, [8.0, 20.0]),  # three runs, two frequencies
     ([[0.8, 0, 0, 0, 0, 0], [0.8, math.nan, 0, 0, 0, 0]], [8.0, 20.0]),
 ])
