@@ -316,3 +316,34 @@ def test_the_fast_path_stops_at_the_trigger_end_the_homing_minimum_and_the_timeo
     off.start()
     off.until(lambda p: p._homing_time == I.HOMING_MAX_CYCLES - 3, I.HOMING_MAX_CYCLES)
     assert off.prog.cycles_available(1000, inputs_constant=True) == 4
+
+
+def test_with_one_cycle_of_a_checksum_pass_left_the_fast_path_plays_one_cycle():
+    b = Bench(checksum_words_per_cycle=1)
+    b.cycle(2)
+    b.set(table_length=3)
+    b.command(Command.VERIFY)
+    b.cycle(2)  # taken, and 2 of the 3 words summed
+    b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 1
+    assert b.prog.cycles_available(1000) == 1
+
+
+def test_homing_played_two_cycles_at_a_time_ends_in_the_same_cycle():
+    def homing_end(step: int) -> int:
+        b = Bench()
+        b.start()
+        cycles = 1  # start() played the first homing cycle
+        while b.prog.state == State.HOMING and cycles < 2000:
+            b.beat()
+            b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+            if b.prog.state != State.HOMING:
+                break
+            k = min(step, b.prog.cycles_available(step, inputs_constant=True))
+            b.prog.end_cycles(k, b.prog.homing_output, 0, tables)
+            b.tick += k
+            cycles += k
+        assert b.prog.state == State.RUNNING
+        return cycles
+
+    assert homing_end(2) == homing_end(1)
