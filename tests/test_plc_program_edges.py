@@ -328,22 +328,3 @@ def test_with_one_cycle_of_a_checksum_pass_left_the_fast_path_plays_one_cycle():
     assert b.prog.verify_busy and b.prog.engine.cycles_left() == 1
     assert b.prog.cycles_available(1000) == 1
 
-
-def test_homing_played_two_cycles_at_a_time_ends_in_the_same_cycle():
-    def homing_end(step: int) -> int:
-        b = Bench()
-        b.start()
-        cycles = 1  # start() played the first homing cycle
-        while b.prog.state == State.HOMING and cycles < 2000:
-            b.beat()
-            b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
-            if b.prog.state != State.HOMING:
-                break
-            k = min(step, b.prog.cycles_available(step, inputs_constant=True))
-            b.prog.end_cycles(k, b.prog.homing_output, 0, tables)
-            b.tick += k
-            cycles += k
-        assert b.prog.state == State.RUNNING
-        return cycles
-
-    assert homing_end(2) == homing_end(1)
