@@ -9,9 +9,9 @@ from __future__ import annotations
 import pytest
 
 from rig.plc import interface as I
-from rig.plc.interface import Command, Fault, State, StatusFlags
-from rig.sim.program import RUN_ABORTED, Inputs, PlcProgram
-from tests.test_plc_program import TABLE, Bench
+from rig.plc.interface import Command, CommandResult, Fault, State, StatusFlags
+from rig.sim.program import JOB_VERIFY, RUN_ABORTED, Inputs, PlcProgram
+from tests.test_plc_program import TABLE, Bench, tables
 
 
 def running_bench(run_samples: int = 1000) -> Bench:
@@ -124,3 +124,207 @@ def test_the_status_flags_add_up_watchdog_then_estop_then_a_verify():
     b.cycle()
     assert b.prog.status_block().flags == (StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ESTOP_ACTIVE
                                            | StatusFlags.VERIFY_BUSY | StatusFlags.HEARTBEAT_OK)
+
+
+# ---------------------------------------------------------------- the emulator's fast path and the OB1 engine
+def test_an_idle_program_verifying_may_play_exactly_up_to_the_engines_publish():
+    """cycles_available is the emulator's fast path: while a VERIFY sums 300 words at 1 word a
+    cycle, the cycles up to the publish can be played at once, and not one more (the ack is due)."""
+    b = Bench(checksum_words_per_cycle=1)
+    b.cycle(2)
+    b.set(table_length=300)
+    b.command(Command.VERIFY)
+    b.cycle()  # the VERIFY is taken and the engine has summed 1 word
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 299
+    assert b.prog.cycles_available(1000) == 299
+    b.prog.begin_cycle(b.ctrl, b.tick, lambda n: (bytes(2 * n), bytes(2 * n)), b.inputs)
+    b.prog.end_cycles(299, 0, 0, lambda n: (bytes(2 * n), bytes(2 * n)))
+    assert b.prog.engine.cycles_left() == 0  # published: the next cycle acknowledges
+    b.prog.begin_cycle(b.ctrl, b.tick + 300, tables, b.inputs)
+    assert not b.prog.verify_busy and b.prog.command_result == CommandResult.OK
+    assert b.prog.cycles_available(1000) == 1000  # idle, nothing pending: any number of cycles
+
+
+def test_homing_with_its_checksum_done_plays_up_to_the_next_homing_decision_at_once():
+    b = Bench()
+    b.start()  # START taken: first homing cycle, the 4-word checksum summed at the end of it
+    b.cycle()
+    assert b.prog.state == State.HOMING and b.prog.engine.cycles_left() == 0
+    # centred at 0 since 2 cycles: the next decision is the 50th centred cycle
+    assert b.prog.cycles_available(1000, inputs_constant=True) == 1 + I.HOMING_CENTRED_CYCLES - 2
+
+
+def test_a_slow_checksum_ends_chunked_homing_in_the_same_cycle_as_cycle_by_cycle():
+    """A 333-word table at 1 word a cycle: the checksum, not the homing minimum, decides when the run
+    may start; the fast path must stop at the cycle its publish is seen."""
+    def homing_end(chunked: bool) -> tuple[int, State]:
+        b = Bench(checksum_words_per_cycle=1)
+        b.set(table_length=333)
+        b.start()
+        cycles = 0
+        while b.prog.state == State.HOMING and cycles < 2000:
+            b.beat()
+            b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+            if b.prog.state != State.HOMING:
+                break
+            k = b.prog.cycles_available(50, inputs_constant=True) if chunked else 1
+            b.prog.end_cycles(k, b.prog.homing_output, 0, tables)
+            b.tick += k
+            cycles += k
+        return cycles, b.prog.state
+
+    exact = homing_end(False)
+    assert exact[0] >= 333 - 1 and exact[1] != State.HOMING  # start() played the first homing cycle
+    assert homing_end(True) == exact
+
+
+def test_a_verify_just_taken_may_play_the_whole_sum_at_once_and_no_more():
+    """The cycle that takes the VERIFY has only requested the sum: 301 words at 2 words a cycle are
+    151 cycles, the last of which publishes."""
+    b = Bench(checksum_words_per_cycle=2)
+    b.cycle(2)
+    b.set(table_length=301)
+    b.command(Command.VERIFY)
+    b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)  # OB35 takes the command; OB1 has not run
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 151
+    assert b.prog.cycles_available(1000) == 151
+
+
+# ---------------------------------------------------------------- a new program (power-up DB values), before and in its first cycles
+def test_a_new_program_has_the_trigger_low_and_counts_no_overrun():
+    prog = PlcProgram()
+    assert prog.trigger is False and (prog.out1, prog.out2) == (0, 0)  # Q4.0 low before the first cycle
+    assert prog.status_block().overruns == 0
+
+
+def test_an_untouched_control_db_is_no_command_in_the_first_cycles():
+    b = Bench()
+    b.cycle(3)
+    st = b.prog.status_block()
+    assert (st.command_ack, st.command_result, st.state) == (0, CommandResult.OK, State.IDLE)
+
+
+def test_a_new_program_sees_no_heartbeat_until_it_changes():
+    b = Bench()
+    b.beating = False  # the control DB's heartbeat word stays at its power-up 0
+    b.cycle(3)
+    assert not b.prog.heartbeat_ok
+    seq = b.command(Command.START)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result) == (seq, CommandResult.NO_HEARTBEAT)
+    assert b.prog.state == State.IDLE
+
+
+def test_a_verify_in_the_programs_very_first_cycle_is_summed_and_acknowledged():
+    b = Bench()
+    seq = b.command(Command.VERIFY)  # written before the first OB35 cycle (no OB100 in between)
+    b.until(lambda p: p.command_ack == seq, 50)
+    st = b.prog.status_block()
+    assert st.command_result == CommandResult.OK and st.checksum1 == I.table_checksum(TABLE)
+
+
+@pytest.mark.parametrize("table_length,valve_mask", [(1, 1), (1, 2), (4, 2), (4, 3), (2000, 2)])
+def test_start_takes_every_valve_mask_and_a_one_sample_table(table_length, valve_mask):
+    b = Bench()
+    b.set(table_length=table_length, valve_mask=valve_mask)
+    b.start()  # asserts START was acknowledged OK and homing began
+    assert (b.prog.valve_mask, b.prog.table_length) == (valve_mask, table_length)
+
+
+# ---------------------------------------------------------------- STOP, RESET and VERIFY acknowledgements
+def test_stop_is_acknowledged_ok_in_every_state():
+    b = Bench()
+    b.cycle(2)
+    seq = b.command(Command.STOP)  # idle: nothing to stop, still acknowledged
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state) == (seq, CommandResult.OK, State.IDLE)
+    b.start()
+    seq = b.command(Command.STOP)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state) == (seq, CommandResult.OK, State.IDLE)
+
+
+@pytest.mark.parametrize("command", [Command.RESET, Command.VERIFY])
+def test_reset_and_verify_while_moving_are_refused_with_their_own_sequence_and_the_run_goes_on(command):
+    b = Bench()
+    b.set(run_samples=10**5)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING, 2000)
+    seq = b.command(command)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result) == (seq, CommandResult.BAD_STATE)
+    assert b.prog.state == State.RUNNING and b.prog.fault == Fault.NONE
+
+
+def test_reset_after_a_watchdog_trip_clears_the_flag():
+    b = Bench()
+    b.set(run_samples=10**5)
+    b.start()
+    b.beating = False
+    b.until(lambda p: p.state == State.FAULT, I.WATCHDOG_MS + 200)
+    assert b.prog.status_block().flags & StatusFlags.WATCHDOG_TRIPPED
+    b.beating = True
+    seq = b.command(Command.RESET)
+    b.cycle()
+    assert (b.prog.command_ack, b.prog.command_result, b.prog.state, b.prog.fault) == (
+        seq, CommandResult.OK, State.IDLE, Fault.NONE)
+    assert b.prog.watchdog_tripped is False and not b.prog.status_block().flags & StatusFlags.WATCHDOG_TRIPPED
+
+
+def test_a_verify_of_a_one_sample_table_is_taken():
+    b = Bench()
+    b.cycle(2)
+    b.set(table_length=1)
+    seq = b.command(Command.VERIFY)
+    b.until(lambda p: p.command_ack == seq, 20)
+    assert b.prog.command_result == CommandResult.OK and b.prog.checksum_length == 1
+
+
+def test_the_checksum_jobs_sequence_is_an_int_that_wraps_to_1_and_is_never_0():
+    """CsSeq (DB103) is an INT like the command sequence: 1..32767, then 1 again."""
+    prog = PlcProgram()
+    seen = []
+    for _ in range(32767 + 3):
+        prog._new_job(JOB_VERIFY, 4)
+        seen.append(prog.engine.req_seq)
+    assert seen[:3] == [1, 2, 3] and seen[32766] == 32767 and seen[32767:] == [1, 2, 3]
+    assert min(seen) == 1 and max(seen) == 32767
+
+
+def test_a_run_that_ends_in_the_cycle_a_command_arrives_still_reports_its_end():
+    b = Bench()
+    b.set(run_samples=5)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING and p.sample_index == 5, 2000)
+    b.command(Command.STOP)  # arrives in the cycle that sees the last sample played
+    events = b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+    assert events == ["run_done"] and b.prog.state == State.DONE
+
+
+def test_the_fast_path_stops_at_the_trigger_end_the_homing_minimum_and_the_timeout():
+    b = Bench()
+    b.set(run_samples=1000)
+    b.start()
+    b.until(lambda p: p.state == State.RUNNING and p._trigger_left == 1, 2000)
+    assert b.prog.cycles_available(50) == 1  # the trigger's last cycle: Q4.0 falls after it
+    near_min = Bench()
+    near_min.start()
+    near_min.until(lambda p: p._homing_left == 1 and p._homing_centred >= I.HOMING_CENTRED_CYCLES, 2000)
+    assert near_min.prog.cycles_available(1000, inputs_constant=True) == 2  # the minimum ends next cycle
+    off = Bench()
+    off.inputs = Inputs(position=3000)  # never centred: only the timeout ends the homing
+    off.start()
+    off.until(lambda p: p._homing_time == I.HOMING_MAX_CYCLES - 3, I.HOMING_MAX_CYCLES)
+    assert off.prog.cycles_available(1000, inputs_constant=True) == 4
+
+
+def test_with_one_cycle_of_a_checksum_pass_left_the_fast_path_plays_one_cycle():
+    b = Bench(checksum_words_per_cycle=1)
+    b.cycle(2)
+    b.set(table_length=3)
+    b.command(Command.VERIFY)
+    b.cycle(2)  # taken, and 2 of the 3 words summed
+    b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+    assert b.prog.verify_busy and b.prog.engine.cycles_left() == 1
+    assert b.prog.cycles_available(1000) == 1
+
