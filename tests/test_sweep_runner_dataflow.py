@@ -395,6 +395,7 @@ def test_a_simulator_that_never_gets_ready_fails_the_sweep_after_its_timeout(mat
     run_to_end(runner)
     assert rec.of("prepare") == [] and rec.of("run") == [] and rec.of("safe_stop") == [("unexpected error",)]
     assert rec.calls[-1][:3] == ("set_sweep_state", 7, "failed") and "TimeoutError" in rec.calls[-1][3]
+    assert "the model's process (start-up) gave no result within 0.05 s" in rec.calls[-1][3]  # says what, not "TimeoutError: "
 
 
 def test_a_simulation_that_never_ends_fails_the_point_after_its_timeout(maths):
@@ -405,6 +406,7 @@ def test_a_simulation_that_never_ends_fails_the_point_after_its_timeout(maths):
     assert [c[0] for c in rec.of("run")] == ["single", "dual"]  # measured, then waited for the model
     assert rec.of("set_metrics") == [] and rec.of("safe_stop") == [("unexpected error",)]
     assert rec.calls[-2][:3] == ("set_point_state", P0, "failed") and "TimeoutError" in rec.calls[-2][3]
+    assert "the model run of this point gave no result within 0.05 s" in rec.calls[-2][3]
     assert rec.calls[-1][:3] == ("set_sweep_state", 7, "failed")
     assert [e for e in bus.since(0) if e.kind == "point_done"] == []
 

@@ -296,8 +296,8 @@ class SweepRunner:
             if hook is not None:
                 hook()
 
-    def _result(self, future: Future, timeout: float | None):
-        """``future.result(timeout)``, showing life every 100 ms meanwhile."""
+    def _result(self, future: Future, timeout: float | None, what: str):
+        """``future.result(timeout)``, showing life every 100 ms meanwhile; a timeout names ``what``."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self.tick()
@@ -306,7 +306,8 @@ class SweepRunner:
                 return future.result(max(left, 0.0))
             except FutureTimeout:
                 if deadline is not None and time.monotonic() >= deadline:
-                    raise
+                    raise FutureTimeout(f"{what} gave no result within {timeout:g} s "
+                                        "([sweep] simulation_timeout_s)") from None
 
     def _checkpoint(self, sweep_id: int) -> None:
         """Point boundary: honour abort, block while paused."""
@@ -331,7 +332,7 @@ class SweepRunner:
         try:
             # The rig waits for the model, not the other way round: once the simulator
             # process is up, each point's model runs finish while the rig measures it.
-            self._result(self.simulator.ready_future(), self.settings.simulation_timeout_s)
+            self._result(self.simulator.ready_future(), self.settings.simulation_timeout_s, "the model's process (start-up)")
             self._set_sweep(sweep_id, "running")
             for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
                 self._checkpoint(sweep_id)
@@ -434,7 +435,7 @@ class SweepRunner:
             self._publish("run_done", {"sweep_id": sweep_id, "index": idx, "valves": valves, "run_id": run_id, "file": arrival.path.name})
         measured_at = time.monotonic()  # the dual run's record is in
         measured = point_metrics(harmonics["single"], harmonics["dual"])
-        simulated = self._result(sim, self.settings.simulation_timeout_s)
+        simulated = self._result(sim, self.settings.simulation_timeout_s, "the model run of this point")
         # > 0: the model's result was there that long before the measurement ended.
         sim_lead_s = measured_at - (sim_done_at[0] if sim_done_at else time.monotonic())
         self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
