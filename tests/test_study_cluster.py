@@ -90,7 +90,10 @@ def test_sobol_finds_the_dominant_and_the_ineffective_parameter(cluster):
     # density over ±2 % barely matters; tee_bore (the sink-flow area) carries the variance.
     axes = [parse_range(a) for a in ("tee_bore=2.2e-3:4e-3", "sensor_gain=0.5:2", "density=880:920")]
     with DaskExecutor(cluster.scheduler_address) as ex:  # default task sizes: the study is 640 runs
+        assert ex.task_cost.measured == 0  # the probe's estimate until a task returns
         res = sensitivity(RigParams(), axes, [(50.0, 100.0)], 64, ex, progress=False, resamples=200)
+        # the chunks of later calls are sized from the tasks measured in this one
+        assert ex.task_cost.measured > 0 and ex.task_cost.seconds_per_step() > 0
     assert res.n_sets == 64 * (3 + 2)
     for out in ("peak_bias_gain", "improvement"):
         idx = res.indices[(0, out)]

@@ -32,8 +32,9 @@ The whole API::
   substeps x the seconds per RK4 step, is about ``target_task_s`` (default 1 s, within
   the 0.5-2 s that keeps scheduler overhead small and Ctrl-C prompt). Locally a chunk runs on all
   numba threads, costed by the probe; on a cluster it is one Dask task on one worker, costed by
-  the probe until tasks finish and then by the median compute time per step of the last finished
-  tasks (``TaskCost``: the probe's short runs can misjudge a study's long ones by 2x). A block of long
+  the probe until tasks finish and then by the median compute time per step of the executor's
+  last finished tasks, over all its calls (``TaskCost``: the probe's short runs can misjudge a
+  study's long ones by 2x, and a call's first chunks go out before any of them returns). A block of long
   (low-frequency) runs holds few of them, so on a many-core machine the local executor keeps
   fewer threads busy than one big ``simulate_batch`` call would; on 2-8 cores it does not matter.
 
@@ -324,17 +325,24 @@ class TaskCost:
         self._initial = initial_seconds_per_step
         self._measured: list[float] = []
         self._window = window
+        self._lock = threading.Lock()  # one executor may serve several streams at once
 
     def add(self, compute_s: float, steps: int) -> None:
         if steps > 0 and compute_s > 0:
-            self._measured.append(compute_s / steps)
-            del self._measured[:-self._window]
+            with self._lock:
+                self._measured.append(compute_s / steps)
+                del self._measured[:-self._window]
+
+    @property
+    def measured(self) -> int:
+        """How many finished tasks the estimate rests on (0: still the probe's)."""
+        with self._lock:
+            return len(self._measured)
 
     def seconds_per_step(self) -> float:
-        if not self._measured:
-            return self._initial
-        m = sorted(self._measured)
-        return m[len(m) // 2]
+        with self._lock:
+            m = sorted(self._measured)
+        return m[len(m) // 2] if m else self._initial
 
 
 class DaskExecutor(AbstractContextManager):
@@ -369,6 +377,7 @@ class DaskExecutor(AbstractContextManager):
         try:
             self._register_warm_plugin()
             self._seconds_per_step = self._probe_workers(connect_timeout_s)
+            self.task_cost = TaskCost(self._seconds_per_step / max(1, self._threads_per_worker()))
         except BaseException:
             self.close()
             raise
@@ -432,7 +441,7 @@ class DaskExecutor(AbstractContextManager):
         from distributed import as_completed as dask_as_completed
 
         specs = list(specs)
-        calibration = TaskCost(self._seconds_per_step / max(1, self._threads_per_worker()))
+        calibration = self.task_cost  # kept across calls: a call's first chunks go out before any returns
         pending = iter_chunks(specs, substeps, lambda: self.target_task_s / calibration.seconds_per_step(),
                               self.block_steps, group)
         live: dict = {}  # future -> start
