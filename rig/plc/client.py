@@ -458,17 +458,7 @@ class PlcClient:
 
     def cpu_mode(self) -> CpuMode:
         """RUN/STOP from SZL 0x0424 (the status DB cannot say STOP: the program is not running then)."""
-
-        def read(c):
-            szl = c.read_szl(0x0424, 0)
-            return int(szl.Data[7])
-
-        mode = self._io(self._main, "CPU mode read (SZL 0x0424)", read)
-        if mode == CpuMode.RUN:
-            return CpuMode.RUN
-        if mode == CpuMode.UNKNOWN:
-            return CpuMode.UNKNOWN
-        return CpuMode.STOP  # older CPUs code STOP as 3 (snap7's convention)
+        return identify.mode_of(self._io(self._main, "CPU mode read (SZL 0x0424)", identify.read_mode_byte))
 
     def _read_chunked(self, db: int, start: int, size: int) -> bytes:
         step = (self._pdu - READ_OVERHEAD) // 2 * 2

@@ -231,7 +231,7 @@ class Commissioning:
                 r.figures["cpu_type"] = info.ModuleTypeName.decode(errors="replace").strip("\x00 ")
             except Exception as err:  # noqa: BLE001 - identity is a figure, not a gate
                 r.notes.append(f"CPU identity (SZL 0x001C) not readable: {err}")
-            mode = int(raw.read_szl(0x0424, 0).Data[7])
+            mode = identify.read_mode_byte(raw)
             r.figures["cpu_mode"] = "RUN" if mode == CpuMode.RUN else f"STOP ({mode})"
         finally:
             try:

@@ -103,20 +103,29 @@ def liveness_problem(cli, timeout_s: float = 2.0, poll_s: float = 0.01) -> str |
             "with the CPU in RUN: these DBs only look like the EHES rig program's; no program cycles in them")
 
 
+def read_mode_byte(cli) -> int:
+    """The operating-mode byte of SZL 0x0424 (``CpuMode``'s coding; read it with ``mode_of``)."""
+    return int(cli.read_szl(0x0424, 0).Data[7])
+
+
+def mode_of(byte: int) -> I.CpuMode:
+    """RUN, UNKNOWN, or STOP for every other code (older CPUs code STOP as 3, snap7's convention)."""
+    if byte == I.CpuMode.RUN:
+        return I.CpuMode.RUN
+    if byte == I.CpuMode.UNKNOWN:
+        return I.CpuMode.UNKNOWN
+    return I.CpuMode.STOP
+
+
 def cpu_in_stop(cli) -> bool | None:
     """True/False from SZL 0x0424 (operating mode), None if the server does not answer that SZL."""
     try:
-        szl = cli.read_szl(0x0424, 0)
-        mode = int(szl.Data[7])
+        mode = mode_of(read_mode_byte(cli))
     except LINK_ERRORS:
         raise
     except (S7Error, RuntimeError, ValueError, IndexError, AttributeError):
         return None
-    if mode == int(I.CpuMode.RUN):
-        return False
-    if mode == int(I.CpuMode.UNKNOWN):
-        return None
-    return True
+    return None if mode == I.CpuMode.UNKNOWN else mode == I.CpuMode.STOP
 
 
 def running_problem(cli, timeout_s: float = 2.0) -> str | None:

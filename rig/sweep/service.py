@@ -90,11 +90,11 @@ class RigService:
         ``RIG_STATUS_STALE_S`` old) instead of each asking the rig process too."""
         with self._view_lock:
             hit = self._rig_status
-            age = time.monotonic() - hit[0] if hit is not None else None
-            if hit is not None and age is not None and age < self.RIG_STATUS_TTL_S:
-                return hit[1]
-            if self._status_refreshing and hit is not None and age is not None and age < self.RIG_STATUS_STALE_S:
-                return hit[1]  # one caller asks the rig process; the others take the last answer meanwhile
+            if hit is not None:
+                age = time.monotonic() - hit[0]
+                # fresh, or one caller is asking the rig process: the others take the last answer meanwhile
+                if age < self.RIG_STATUS_TTL_S or (self._status_refreshing and age < self.RIG_STATUS_STALE_S):
+                    return hit[1]
             self._status_refreshing = True
         try:
             status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
