@@ -6,7 +6,6 @@ with Last-Event-ID gets what it missed from the store's live log."""
 from __future__ import annotations
 
 import asyncio
-import time
 
 import pytest
 
@@ -14,19 +13,14 @@ from rig.model.params import load_params
 from rig.sweep.channel import RigChannel
 from rig.sweep.request import SweepRequest
 from rig.sweep.service import RigService
+from rig.sim.testing import wait_until as poll_until
 from tests.stack import rig_stack
 
 pytestmark = pytest.mark.timeout(180)
 
 
 def wait_until(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"{what}: not within {timeout} s")
+    return poll_until(pred, timeout, interval=0.02, what=what)
 
 
 def _replay(service: RigService, after_id: int):

@@ -20,6 +20,7 @@ import pytest
 from rig.plc.interface import Fault, State, StatusFlags
 from rig.settings import SweepSettings
 from rig.store import Store
+from rig.sim.testing import wait_until as poll_until
 from tests.stack import TOKEN, free_port, rig_stack
 
 pytestmark = pytest.mark.timeout(240)
@@ -29,13 +30,21 @@ SWEEP = {"frequencies_hz": [50, 5, 40], "commands_pct": [60], "periods": 8, "lab
 
 
 def wait_until(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.005)
-    raise AssertionError(f"{what}: not within {timeout} s")
+    return poll_until(pred, timeout, interval=0.005, what=what)
+
+
+def _assert_interrupted_keeping_point_0(url, sid, before, db):
+    """After a kill mid-point 1: the sweep is interrupted, point 1 incomplete, point 0 as it was, the store sound."""
+    s = httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()
+    assert s["state"] == "interrupted" and s["reason"], s
+    p1 = next(p for p in s["points"] if p["index"] == 1)
+    assert p1["state"] == "incomplete" and p1["reason"]
+    assert s["points"][0]["measured"] == before[0]["measured"] and s["points"][0]["simulated"] == before[0]["simulated"]
+    store = Store(db)
+    try:
+        assert store.integrity_problems(samples=True) == []
+    finally:
+        store.close()
 
 
 def start_and_reach_point1_running(st):
@@ -369,16 +378,7 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
         # the simulator worker does not outlive the killed service
         wait_until(lambda: not any(Path(f"/proc/{c}").exists() for c in children), 5, "orphaned simulator worker exits")
         proc = start()
-        s = httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()
-        assert s["state"] == "interrupted" and s["reason"], s
-        p1 = next(p for p in s["points"] if p["index"] == 1)
-        assert p1["state"] == "incomplete" and p1["reason"]
-        assert s["points"][0]["measured"] == before[0]["measured"] and s["points"][0]["simulated"] == before[0]["simulated"]
-        store = Store(db)
-        try:
-            assert store.integrity_problems(samples=True) == []
-        finally:
-            store.close()
+        _assert_interrupted_keeping_point_0(url, sid, before, db)
         h = httpx.get(f"{url}/api/health", timeout=5).json()
         assert h["interrupted_on_startup"] == [sid] and h["plc"]["outputs"] == [0, 0]
         assert h["plc"]["state"] == "fault" and h["plc"]["watchdog_tripped"]
@@ -432,16 +432,7 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
         h = httpx.get(f"{url}/api/health", timeout=5).json()
         assert h["rig_process"]["restarts"] == 1 and h["rig_process"]["last_exit"] == -signal.SIGKILL
         assert h["interrupted_on_startup"] == [sid]
-        s = httpx.get(f"{url}/api/sweeps/{sid}", timeout=5).json()
-        assert s["state"] == "interrupted" and s["reason"], s
-        p1 = next(p for p in s["points"] if p["index"] == 1)
-        assert p1["state"] == "incomplete" and p1["reason"]
-        assert s["points"][0]["measured"] == before[0]["measured"] and s["points"][0]["simulated"] == before[0]["simulated"]
-        store = Store(db)
-        try:
-            assert store.integrity_problems(samples=True) == []
-        finally:
-            store.close()
+        _assert_interrupted_keeping_point_0(url, sid, before, db)
         # the rig works again: reset the watchdog fault, run a point
         assert httpx.post(f"{url}/api/reset", headers=auth, timeout=10).status_code == 200
         sid2 = httpx.post(f"{url}/api/sweeps", json={"frequencies_hz": [50], "commands_pct": [20], "periods": 6},
