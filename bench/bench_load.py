@@ -154,6 +154,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
     lat: dict[str, list[float]] = {"sweep": [], "health": [], "list": [], "point": []}
     codes: dict[int, int] = {}
     errors: list[str] = []
+    trace: list[tuple[float, float, str, int]] = []  # (start since the sweep began, latency, endpoint, status)
 
     async with httpx.AsyncClient(base_url=url, timeout=30, limits=limits) as client:
 
@@ -198,6 +199,10 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
                      ("point", f"/api/sweeps/{sid_box['sid']}/points/0")]
             etags: dict[str, str] = {}
             i = k
+            # independent clients: each starts at its own phase of the poll interval, not all 100
+            # in the same millisecond (a synchronised start measured its own burst: 100 cold
+            # requests at once, 4-8 % of a dashboard run's requests)
+            await asyncio.sleep(pause_s * k / readers)
             while not stop.is_set():
                 name, path = paths[i % len(paths)]
                 i += 1
@@ -205,6 +210,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
                 try:
                     r = await conn.request("GET", path, {"If-None-Match": etags[path]} if path in etags else None)
                     lat[name].append(time.perf_counter() - t0)
+                    trace.append((t0 - t_sweep_pc, time.perf_counter() - t0, name, r.status))
                     codes[r.status] = codes.get(r.status, 0) + 1
                     if "etag" in r.headers:
                         etags[path] = r.headers["etag"]
@@ -222,6 +228,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         r.raise_for_status()
         sid_box["sid"] = r.json()["id"]
         t_sweep = time.monotonic()
+        t_sweep_pc = time.perf_counter()
         tasks += [asyncio.create_task(read(k)) for k in range(readers)]
 
         async def until_end():
@@ -274,6 +281,8 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         "listener_ms": listener_ms,
         "listener_codes": listener_codes,
         "reset_code": reset.status_code,
+        "trace": trace,
+        "t_sweep_pc": t_sweep_pc,
     }
 
 
@@ -456,6 +465,8 @@ def run(profiles=None) -> None:
             continue
         with tempfile.TemporaryDirectory() as tmp:
             r = run_load(Path(tmp), **prof)
+        if os.environ.get("BENCH_LOAD_TRACE"):  # every request: start since the sweep began, latency, endpoint, status
+            Path(f"{os.environ['BENCH_LOAD_TRACE']}.{name}.json").write_text(json.dumps(r["trace"]))
         sw = prof["sweep"]
         print(f"--- {name}: {READERS} readers, {LISTENERS} SSE listeners, real-time sweep "
               f"{len(sw['frequencies_hz'])} x {len(sw['commands_pct'])} points (targets: {TARGETS[name]})")

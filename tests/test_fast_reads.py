@@ -68,3 +68,72 @@ def test_what_the_cache_cannot_answer_goes_to_the_routes(finished):
     assert st.http.get(f"/api/sweeps/{sid}/points/99").status_code == 404
     # a query string is the route's (?model= re-simulates): never a cached answer
     assert st.http.get(f"/api/sweeps/{sid}/points/0?model=-1").status_code == 422
+
+
+def test_a_crowd_polling_after_a_commit_costs_one_rebuild(finished, monkeypatch):
+    """Every commit changes the change token; the polls that arrive while the first one
+    revalidates share its answer (one revalidation per change, not one per reader, and none
+    through the routes), and each gets the new version."""
+    import asyncio
+    import time
+
+    import httpx
+
+    st, sid = finished
+    url = f"/api/sweeps/{sid}"
+    n = 40
+
+    async def crowd():
+        limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
+        async with httpx.AsyncClient(base_url=st.url, timeout=30, limits=limits) as client:
+            warm = await asyncio.gather(*(client.get(url) for _ in range(n)))  # n connections, kept alive
+            old = warm[0].headers["etag"]
+            st.rig.store.log_event(sid, "diagnosis", {"cause": "a commit", "summary": "one rebuild"})
+            rebuilt: list[int] = []
+            original = st.service.sweep_json
+
+            def slow_rebuild(i):  # a slow rebuild: the whole crowd arrives while it runs
+                rebuilt.append(i)
+                time.sleep(0.5)
+                return original(i)
+
+            monkeypatch.setattr(st.service, "sweep_json", slow_rebuild)
+            answers = await asyncio.gather(*(client.get(url, headers={"If-None-Match": old}) for _ in range(n)))
+            return old, rebuilt, answers
+
+    old, rebuilt, answers = asyncio.run(crowd())
+    assert {r.status_code for r in answers} == {200}
+    assert len({r.headers["etag"] for r in answers}) == 1 and answers[0].headers["etag"] != old
+    assert all(r.json()["diagnosis"]["summary"] == "one rebuild" for r in answers)
+    assert rebuilt == [sid]
+
+
+def test_health_answers_from_the_last_status_while_the_rig_process_is_busy(finished, monkeypatch):
+    """A poll of health does not queue behind a slow status query of the rig process: it gets
+    the last status (at most RIG_STATUS_STALE_S old) while one query, shared, is under way."""
+    import threading
+    import time
+
+    from rig.sweep import wire
+
+    st, _ = finished
+    svc = st.service
+    svc.rig_status()  # a status to fall back on
+    released, asked = threading.Event(), []
+    original = svc.channel.call
+
+    def busy_rig(call, *a, **kw):
+        if isinstance(call, wire.StatusQuery):
+            asked.append(time.monotonic())
+            assert released.wait(10), "the status query was never released"
+        return original(call, *a, **kw)
+
+    monkeypatch.setattr(svc.channel, "call", busy_rig)
+    time.sleep(svc.RIG_STATUS_TTL_S * 1.5)  # the status is past its TTL, well within the stale bound
+    try:
+        answers = [st.http.get("/api/health", timeout=5) for _ in range(10)]  # would time out if they waited
+    finally:
+        released.set()
+    assert {r.status_code for r in answers} == {200}
+    assert all(r.json()["plc"] == answers[0].json()["plc"] for r in answers)
+    assert len(asked) == 1  # one query for the ten polls

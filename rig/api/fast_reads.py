@@ -4,17 +4,33 @@ A dashboard polls the sweep, the list, a point and health every second. When not
 committed since a resource was built (``RigService.change_token``: SQLite's data_version and
 the file of unrecorded ends, no table read), the answer is in memory: a 304 for the ETag the
 client holds, or the body (gzipped once per version, ``GzipCache``). That costs no thread hop,
-no dependency solving and no query. Everything else (a changed store, a query string, an id
-that is not a plain number, an unknown sweep) goes on to the routes in rig.api.app, which
-rebuild the cache or answer the error, as before. The routes stay the documented API.
+no dependency solving and no query.
+
+When the store changed (every commit of the rig process changes the token, several a second
+during a sweep), the first poll of a resource revalidates it in a worker thread, and every
+poll of the same resource that arrives meanwhile waits for that one answer instead of
+rebuilding it too: one rebuild per change, not one per reader. (Without it, each of those polls
+went on to the routes and queued for the 8 worker threads; in the load bench's dashboard
+profile, two runs each alternated at load average 4.5-8.8, the GET p99 was 935 and 989 ms
+without it, 499 and 644 ms with it.)
+Health is answered at once from the rig process's last status while a newer one is asked
+for in the background (stale while revalidating, as ``RigService.rig_status`` does for its
+callers): the rig process answers a status query within milliseconds, but at a point's end it
+is busy, and the polls should not queue behind it. The answer is at most
+``RigService.RIG_STATUS_STALE_S`` (2 s) old; older than that, the poll waits for the new one.
+Everything else (a query string, an id that is not a plain number, an unknown sweep, a
+revalidation that failed) goes on to the routes in rig.api.app, which answer it, errors
+included, as before. The routes stay the documented API.
 """
 
 from __future__ import annotations
 
+import asyncio
 import gzip
 import re
 import threading
 
+import anyio.to_thread
 import pydantic_core
 
 GZIP_MIN_BYTES = 1024  # a sweep resource, a point's curves, the list; not the small answers
@@ -80,6 +96,9 @@ class FastReads:
         self.app = app
         self.service = service
         self.gz = gz
+        # path -> the revalidation under way (its answer: (body, ETag), or None to go to the route)
+        self._inflight: dict[str, asyncio.Future] = {}
+        self._background: set[asyncio.Task] = set()
 
     def _cached(self, path: str):
         svc = self.service
@@ -96,6 +115,54 @@ class FastReads:
             return svc.fresh_point(int(m.group(1)), int(m.group(2)))
         return None
 
+    def _recent_health(self):
+        """Health from a status up to RIG_STATUS_STALE_S old, a newer one asked for meanwhile; None if older."""
+        svc = self.service
+        try:
+            h = svc.fresh_health(svc.RIG_STATUS_STALE_S)
+        except Exception:  # noqa: BLE001 - the route answers it
+            return None
+        if h is None:
+            return None
+        if svc.status_stale() and "/api/health" not in self._inflight:
+            task = asyncio.get_running_loop().create_task(self._shared_revalidation("/api/health"))
+            self._background.add(task)  # held until done: the loop keeps only weak references
+            task.add_done_callback(self._background.discard)
+        return pydantic_core.to_json(h), None
+
+    def _revalidate(self, path: str):
+        """The resource of ``path`` checked against the store and rebuilt if it changed (the
+        same calls the routes make, which refill the cache); None when ``path`` is not one."""
+        svc = self.service
+        if path == "/api/health":
+            return pydantic_core.to_json(svc.health()), None
+        if path == "/api/sweeps":
+            return svc.list_json_etag()
+        m = _SWEEP.fullmatch(path)
+        if m:
+            return svc.sweep_json(int(m.group(1)))
+        m = _POINT.fullmatch(path)
+        if m:
+            return svc.point_json(int(m.group(1)), int(m.group(2)))
+        return None
+
+    async def _shared_revalidation(self, path: str):
+        """One revalidation of ``path`` at a time; the polls that arrive meanwhile share its answer."""
+        pending = self._inflight.get(path)
+        if pending is not None:
+            return await asyncio.shield(pending)
+        future = asyncio.get_running_loop().create_future()
+        self._inflight[path] = future
+        answer = None  # also when this poll is cancelled (its client left): the waiters go to the route
+        try:
+            answer = await anyio.to_thread.run_sync(self._revalidate, path)
+        except Exception:  # noqa: BLE001 - the route answers it (404, 503, ...), with its error mapping
+            pass
+        finally:
+            del self._inflight[path]
+            future.set_result(answer)
+        return answer
+
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or scope["method"] != "GET" or scope.get("query_string") \
                 or not scope["path"].startswith("/api/"):
@@ -104,6 +171,11 @@ class FastReads:
             hit = self._cached(scope["path"])
         except Exception:  # noqa: BLE001 - the route answers it, with its error mapping
             hit = None
+        path = scope["path"]
+        if path == "/api/health" and hit is None:
+            hit = self._recent_health()
+        if hit is None and (_SWEEP.fullmatch(path) or _POINT.fullmatch(path) or path in ("/api/health", "/api/sweeps")):
+            hit = await self._shared_revalidation(path)
         if hit is None:
             return await self.app(scope, receive, send)
         body, etag = hit

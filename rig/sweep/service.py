@@ -111,13 +111,21 @@ class RigService:
     def plc_status(self) -> dict:
         return self.rig_status()["plc"]
 
-    def fresh_health(self) -> dict | None:
-        """Health when the rig process's status is cached and fresh (no call to make), else None."""
+    def fresh_health(self, max_age_s: float | None = None) -> dict | None:
+        """Health from the cached status of the rig process when it is at most ``max_age_s``
+        old (default ``RIG_STATUS_TTL_S``; no call to make), else None."""
         with self._view_lock:
             hit = self._rig_status
-        if hit is None or time.monotonic() - hit[0] >= self.RIG_STATUS_TTL_S:
+        limit = self.RIG_STATUS_TTL_S if max_age_s is None else max_age_s
+        if hit is None or time.monotonic() - hit[0] >= limit:
             return None
         return self.health(hit[1])
+
+    def status_stale(self) -> bool:
+        """True when the cached status of the rig process is older than ``RIG_STATUS_TTL_S`` (or missing)."""
+        with self._view_lock:
+            hit = self._rig_status
+        return hit is None or time.monotonic() - hit[0] >= self.RIG_STATUS_TTL_S
 
     def health(self, rig: dict | None = None) -> dict:
         rig = rig if rig is not None else self.rig_status()
