@@ -231,6 +231,16 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         t_sweep_pc = time.perf_counter()
         tasks += [asyncio.create_task(read(k)) for k in range(readers)]
 
+        client_lag: list[float] = []  # this process's own loop lag: its share of every latency measured
+
+        async def own_lag():
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                await asyncio.sleep(0.01)
+                client_lag.append(time.perf_counter() - t0 - 0.01)
+
+        tasks.append(asyncio.create_task(own_lag()))
+
         async def until_end():
             while not all(s["end"] or s["error"] for s in streams):
                 if time.monotonic() - t_start > max_s:
@@ -283,6 +293,7 @@ async def _load(url: str, token: str, readers: int, listeners: int, pause_s: flo
         "reset_code": reset.status_code,
         "trace": trace,
         "t_sweep_pc": t_sweep_pc,
+        "client_lag_ms": {"p99": _pct(client_lag, 99) * 1e3, "max": max(client_lag, default=0) * 1e3},
     }
 
 
@@ -408,6 +419,8 @@ def report(r: dict) -> str:
          f"p50 {_pct(r['listener_ms'], 50):.1f} ms, p99 {_pct(r['listener_ms'], 99):.1f} ms, max {max(r['listener_ms']):.1f} ms, "
          f"codes {sorted(set(r['listener_codes']))}") if r["listener_ms"] else "e-stop listener: not listening",
         f"304 Not Modified: {r['codes'].get(304, 0)} of {r['requests']} requests",
+        f"the load process's own event-loop lag (in every latency above): p99 {r['client_lag_ms']['p99']:.1f} ms, "
+        f"max {r['client_lag_ms']['max']:.1f} ms",
         f"PLC: watchdog tripped {r['plc']['watchdog_ever']}, faults seen {r['plc']['faults_seen']}, "
         f"late cycles {r['plc']['late_cycles']}, heartbeat OK in every sample {r['plc']['heartbeat_ok_always']}",
     ]
