@@ -871,3 +871,35 @@ def test_a_read_only_open_creates_and_migrates_nothing(tmp_path):
     conn = sqlite3.connect(old)
     assert conn.execute("PRAGMA user_version").fetchone()[0] == 1  # left as it was
     conn.close()
+
+
+def test_a_point_version_follows_that_point_only(tmp_path):
+    """The cache key of a point's resource: it changes with the point's state, runs and metrics,
+    and not with another point's progress or the sweep's events."""
+    with Store(tmp_path / "pv.db") as store:
+        sid = store.create_sweep("s", {}, {}, "v", {})
+        p0, p1 = store.add_points(sid, [(10.0, 50.0), (20.0, 50.0)])
+        seen = [store.point_version(sid, 0)]
+
+        def changed() -> bool:
+            v = store.point_version(sid, 0)
+            new = v not in seen
+            seen.append(v)
+            return new
+
+        store.log_event(sid, "note", {"n": 1})
+        store.set_point_state(p1, "running")
+        store.add_run(p1, "single", record(1), "other.txt")
+        assert not changed()
+        store.set_point_state(p0, "running")
+        assert changed()
+        store.add_run(p0, "single", record(2), "a.txt")
+        assert changed()
+        store.set_metrics(p0, "measured", {"a": 1}, {})
+        assert changed()
+        store.set_metrics(p0, "measured", {"a": 2}, {})  # replaced: same count, a later time
+        assert changed()
+        with pytest.raises(NotFoundError, match="point 5 in sweep"):
+            store.point_version(sid, 5)
+        with pytest.raises(NotFoundError, match="sweep 99"):
+            store.point_version(99, 0)

@@ -800,6 +800,22 @@ class Store:
             )
         return "|".join(str(x) for x in row)
 
+    def point_version(self, sweep_id: int, index: int) -> str:
+        """What ``sweep_version`` is for a sweep, for one point: it changes whenever the point's
+        row, its runs or its metrics change (not with the rest of the sweep, its events included)."""
+        op = f"read version of point {index} of sweep {sweep_id}"
+        with self._read(op) as conn:
+            self._one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
+            row = self._one(
+                conn,
+                "SELECT p.updated_at,"
+                " (SELECT count(*) || '/' || ifnull(max(id), '') FROM runs WHERE point_id = p.id),"
+                " (SELECT count(*) || '/' || ifnull(max(updated_at), '') FROM metrics WHERE point_id = p.id)"
+                " FROM points p WHERE p.sweep_id = ? AND p.idx = ?",
+                (sweep_id, int(index)), op, f"point {index} in sweep {sweep_id}",
+            )
+        return "|".join(str(x) for x in row)
+
     def get_point(self, sweep_id: int, index: int) -> dict:
         """One point of the sweep with its runs (without samples) and its metrics with curves."""
         op = f"read point {index} of sweep {sweep_id}"

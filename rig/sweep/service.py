@@ -238,11 +238,16 @@ class RigService:
             raise NotFound(err.detail) from None
 
     def point_json(self, sweep_id: int, index: int) -> tuple[bytes, str]:
-        """A point's resource as JSON and its ETag, built once per stored change of the sweep
-        (decoding and checking 2 x 6 curves of 400 values costs ~8 ms of CPU; a hit ~0.2 ms)."""
+        """A point's resource as JSON and its ETag, built once per stored change of the point
+        (decoding and checking 2 x 6 curves of 400 values costs ~8 ms of CPU; a hit ~0.2 ms).
+        Keyed by the point's own version: the other points' progress and the sweep's events
+        (several a second during a sweep) leave a finished point's cached answer as it is."""
         key = (sweep_id, index)
         change = self.change_token()
-        version = self._version(sweep_id)
+        try:
+            version = self.store.point_version(sweep_id, index)
+        except NotFoundError as err:
+            raise NotFound(err.detail) from None
         with self._view_lock:
             hit = self._point_views.get(key)
             if hit is not None and hit[0] == version:
