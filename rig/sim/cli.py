@@ -53,6 +53,8 @@ def register(subparsers) -> None:
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="wall seconds per emulated second: 1 real time (default), 0 as fast as possible")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.add_argument("--config", help="config file whose [model] and [extensions] the emulated rig follows "
+                                    "(default: config/rig.toml, as rig serve)")
     p.add_argument("--wiring", default="healthy", metavar="NAME",
                    help="an installation fault for `rig commission` to find: healthy (default), "
                         "swapped_channels, valve2_inverted, sensor_inverted, sensor_misscaled, db101_missing, "
@@ -61,6 +63,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from rig.model.params import load_params
     from rig.sim.emulator import EmulatedPlc
 
     from rig.sim.wiring import FAULTS, HEALTHY
@@ -73,9 +76,10 @@ def run(args) -> int:
         raise ConfigError(f"--time-scale {args.time_scale!r} must be 0 (as fast as possible) or a positive number")
     check_seed(args.seed)
     check_port(args.port, "--port")
+    params = load_params(args.config)  # a bad file stops here, naming file and key
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
-        time_scale=args.time_scale, seed=args.seed, wiring=wiring,
+        time_scale=args.time_scale, seed=args.seed, wiring=wiring, params=params,
     )
     try:
         emu.start()

@@ -44,8 +44,11 @@ def cmd_demo(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     exports = data / "exports"
     exports.mkdir(parents=True, exist_ok=True)
+    # the emulated rig is the configured one: the model beside it and the rig it stands for
+    # share the config's [model] and [extensions] (before, the emulator took the built-in
+    # defaults whatever --config said, and every point showed the difference as a model error)
     emulator = EmulatedPlc(port=args.plc_port, export_dir=exports, effects=effects,
-                           time_scale=0.0 if args.fast else 1.0, seed=args.seed)
+                           time_scale=0.0 if args.fast else 1.0, seed=args.seed, params=params)
     try:
         emulator.start()
     except Exception as err:

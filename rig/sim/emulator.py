@@ -48,6 +48,7 @@ from snap7.type import SrvArea
 
 from rig.errors import ConfigError, SimulationError
 from rig.model import RigParams, RigStepper, load_params
+from rig.model.params import canonical_name
 from rig.plc import interface as I
 from rig.plc.interface import Fault, State
 from rig.vibxpert.record import ExportRecord
@@ -207,7 +208,9 @@ class EmulatedPlc:
         self.host = host
         self.port = int(port)
         self.time_scale = float(time_scale)
-        self.params = params if params is not None else load_params(overrides=dict(effects or {}))
+        # the rig's parameters (the config's by default), with the hidden effects on top of them
+        base = params if params is not None else load_params()
+        self.params = base.with_updates(**{canonical_name(k): v for k, v in effects.items()}) if effects else base
         if abs(self.params.plc_period - I.CYCLE_S) > 1e-12:
             raise ConfigError(f"plc_period = {self.params.plc_period:g} s, but the PLC's OB35 runs every {I.CYCLE_S:g} s")
         self.export_dir = Path(export_dir) if export_dir is not None else None
