@@ -57,7 +57,7 @@ class ServiceSettings(BaseModel):
     @field_validator("allowed_hosts")
     @classmethod
     def _hosts(cls, values: list[str]) -> list[str]:
-        from rig.api.origins import host_port
+        from rig.origins import host_port
 
         for v in values:
             if host_port(v, 80) is None:

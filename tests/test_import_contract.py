@@ -44,3 +44,24 @@ def test_the_emulator_ships_inside_the_package():
     import rig.sim.emulator
 
     assert rig.sim.emulator.__file__.startswith(rig.__path__[0])
+
+
+SAFETY_PATH = ("rig.plc", "rig.store", "rig.model", "rig.vibxpert", "rig.sweep.rig_process", "rig.sweep.core",
+               "rig.sweep.runner", "rig.sweep.estop_http", "rig.sweep.channel")
+
+
+def test_the_rig_process_never_imports_the_web_side():
+    """The rig process (PLC client, heartbeat, runner, e-stop listener) serves no HTTP reads: it
+    must not load the API's modules, nor FastAPI with them."""
+    modules = [m for m in _service_modules() if m.startswith(SAFETY_PATH)]
+    assert "rig.sweep.rig_process" in modules and "rig.sweep.estop_http" in modules
+    code = (
+        "import importlib, sys\n"
+        f"for name in {modules!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    bad = sorted(m for m in sys.modules if m.startswith(('rig.api', 'rig.dashboard', 'fastapi', 'starlette')))\n"
+        "    if bad:\n"
+        "        print(name, bad); sys.exit(1)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, f"a module of the rig process pulls in the web side: {proc.stdout}{proc.stderr}"

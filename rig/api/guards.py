@@ -26,7 +26,7 @@ import re
 from collections.abc import Callable
 
 from rig.api.errors import json_safe, safe_text
-from rig.api.origins import allowed_hosts, host_port, origin_allowed
+from rig.origins import allowed_hosts, host_port, origin_allowed
 from rig.errors import RigError
 
 log = logging.getLogger(__name__)

@@ -37,7 +37,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
-from rig.api.origins import origin_allowed
+from rig.origins import origin_allowed
 from rig.sweep import wire
 
 log = logging.getLogger(__name__)

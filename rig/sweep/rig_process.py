@@ -26,7 +26,7 @@ from pathlib import Path
 
 from rig.model.params import RigParams
 from rig.settings import Settings
-from rig.api.origins import allowed_hosts
+from rig.origins import allowed_hosts
 from rig.sweep import wire
 from rig.sweep.channel import COMMANDS, ESTOP, CommandServer, EstopServer
 from rig.sweep.core import RigCore

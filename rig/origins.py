@@ -1,7 +1,8 @@
 """The names this service answers to: the allow-list behind the Host and Origin checks (rig.api.guards).
 
 Plain functions on strings, without the web framework, so that rig.settings can validate
-``[service] allowed_hosts`` with the same parser the guard uses.
+``[service] allowed_hosts`` with the same parser the guard uses, and the rig process's e-stop
+listener (rig.sweep.estop_http) checks an Origin as the API does without importing the API.
 """
 
 from __future__ import annotations
