@@ -16,6 +16,9 @@ arrived and passed the checks.
 - **Bounds**: one thread, non-blocking sockets (``selectors``): a slow client cannot hold the
   others. A head must arrive within ``HEAD_TIMEOUT_S`` and fit in ``MAX_HEAD_BYTES``; at most
   ``MAX_CONNECTIONS`` are open. Every answer closes its connection. The body is never read.
+- **Parsing**: the request head is parsed by h11 (the HTTP/1.1 parser uvicorn uses for the
+  API), not by hand: a malformed head is a 400 naming h11's reason, and an ``Authorization`` or
+  ``Origin`` sent twice is refused as ambiguous rather than one of them picked.
 - A PLC write the client refused because both links were busy is tried again (3 tries in all).
 - After the answer is sent, ``after(result)`` (the e-stop's event in the store) runs on a
   thread of its own, so a store write never delays the next e-stop.
@@ -36,6 +39,8 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+
+import h11
 
 from rig.origins import origin_allowed
 from rig.sweep import wire
@@ -90,11 +95,17 @@ class _Auth:
         return None
 
 
+def _head_size(request: h11.Request) -> int:
+    """The bytes of a request head as sent (near enough: the request line and each header line)."""
+    return len(request.method) + len(request.target) + 12 + sum(len(k) + len(v) + 4 for k, v in request.headers)
+
+
 class _Conn:
-    __slots__ = ("sock", "buf", "deadline")
+    __slots__ = ("sock", "http", "deadline")
 
     def __init__(self, sock: socket.socket, deadline: float):
-        self.sock, self.buf, self.deadline = sock, bytearray(), deadline
+        self.sock, self.deadline = sock, deadline
+        self.http = h11.Connection(h11.SERVER, max_incomplete_event_size=MAX_HEAD_BYTES)
 
 
 class EstopListener:
@@ -185,25 +196,27 @@ class EstopListener:
         if not chunk:
             self._drop(conns, c)
             return
-        c.buf += chunk
-        end = c.buf.find(b"\r\n\r\n")
-        if end < 0:
-            if len(c.buf) > MAX_HEAD_BYTES:
-                self._finish(conns, c, 400, {"detail": f"the request head is longer than {MAX_HEAD_BYTES} bytes"})
-            return
-        self._serve(conns, c, bytes(c.buf[:end]))
+        try:
+            c.http.receive_data(chunk)
+            event = c.http.next_event()
+        except h11.RemoteProtocolError as err:
+            return self._finish(conns, c, 400, {"detail": f"not a valid HTTP/1.x request head: {err}"})
+        if isinstance(event, h11.Request) and _head_size(event) > MAX_HEAD_BYTES:
+            # h11 bounds a head still incomplete (max_incomplete_event_size); one that arrived whole is measured here
+            return self._finish(conns, c, 400, {"detail": f"the request head is longer than {MAX_HEAD_BYTES} bytes"})
+        if isinstance(event, h11.Request):
+            self._serve(conns, c, event)
+        elif event is not h11.NEED_DATA:  # the client closed before a whole head
+            self._drop(conns, c)
 
-    def _serve(self, conns: dict, c: _Conn, head: bytes) -> None:
-        lines = head.decode("latin-1").split("\r\n")
-        parts = lines[0].split(" ")
-        if len(parts) != 3 or not parts[2].startswith("HTTP/1."):
-            return self._finish(conns, c, 400, {"detail": "not an HTTP/1.x request"})
-        method, target = parts[0], parts[1]
+    def _serve(self, conns: dict, c: _Conn, request: h11.Request) -> None:
+        method, target = request.method.decode("ascii"), request.target.decode("latin-1")
         headers: dict[str, str] = {}
-        for line in lines[1:]:
-            k, sep, v = line.partition(":")
-            if sep:
-                headers[k.strip().lower()] = v.strip()
+        for name, value in request.headers:  # h11 gives the names in lower case
+            key = name.decode("ascii")
+            if key in headers and key in ("authorization", "origin"):
+                return self._finish(conns, c, 400, {"detail": f"the {key.title()} header is sent twice"})
+            headers[key] = value.decode("latin-1")
         origin = headers.get("origin")
         cors: list[tuple[str, str]] = []
         if origin is not None:
