@@ -43,6 +43,8 @@ class ServiceSettings(BaseModel):
     token_lifetime_s: float = Field(0.0, ge=0, le=366 * 86400,
                                     description="a token is refused this long after it was issued (start or rotation); 0 = never")
     max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
+    # rig serve: API worker processes (rig.api.worker); 1 = the API in rig serve's own process
+    api_workers: int = Field(1, ge=1, le=32, description="uvicorn worker processes serving the API (1 = in rig serve's process)")
     # who may call (rig.api.guards): Host names besides the bound address, localhost and 127.0.0.1
     allowed_hosts: list[Annotated[str, Field(min_length=1, max_length=260)]] = Field(
         default_factory=list, max_length=100,

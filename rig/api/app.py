@@ -106,9 +106,11 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     install_error_handlers(app, _status_of)
     app.state.service = service
     app.state.guard = guard
-    # the e-stop listener of the rig process checks the same token, as its hash (rig.sweep.estop_http)
-    service.share_estop_auth(guard.estop_auth)
-    guard.on_rotate(lambda: service.share_estop_auth(guard.estop_auth))
+    # the e-stop listener of the rig process checks the same token, as its hash (rig.sweep.estop_http):
+    # the shared token record under `rig serve` (rig.sweep.token_record), else sent over the channel
+    if guard.shared is None:
+        service.share_estop_auth(guard.estop_auth)
+        guard.on_rotate(lambda: service.share_estop_auth(guard.estop_auth))
     service.rig_status()  # its e-stop port, for the dashboard's CSP (SecurityHeaders)
     auth = Depends(guard.check)
 

@@ -14,16 +14,17 @@ from rig.errors import ConfigError
 log = logging.getLogger("rig.api")
 
 
-def build_service(settings, params, driver=None):
+def build_service(settings, params, driver=None, supervisor=None):
     """The service as ``rig serve`` runs it: the rig process (PLC client, heartbeat, e-stop, runner,
     writable store) started and supervised beside this API process, which reads the store and
     sends commands over the local channel. ``driver`` is not used here (the rig process makes its
-    own from ``settings.plc``); it is accepted for the callers of the one-process layout."""
+    own from ``settings.plc``); it is accepted for the callers of the one-process layout.
+    ``supervisor``: one made (not started) by the caller, e.g. to write the token record first."""
     from rig.sweep.channel import RigChannel
     from rig.sweep.service import RigService
     from rig.sweep.supervisor import RigSupervisor
 
-    supervisor = RigSupervisor(settings, params).start()
+    supervisor = (supervisor or RigSupervisor(settings, params)).start()
     try:
         return RigService(settings, params, RigChannel(supervisor.channel_dir), supervisor=supervisor)
     except BaseException:
@@ -68,7 +69,8 @@ def _serve(app, host: str, port: int, on_started=None) -> None:
     server.run()
 
 
-SERVE_OPTIONS = {"host": "--host", "port": "--port", "database": "--db", "export_dir": "--export-dir"}
+SERVE_OPTIONS = {"host": "--host", "port": "--port", "database": "--db", "export_dir": "--export-dir",
+                 "api_workers": "--workers"}
 
 
 def _settings(args):
@@ -77,6 +79,7 @@ def _settings(args):
     settings = load_settings(args.config)
     settings = with_overrides(settings, "service", {
         "host": args.host, "port": args.port, "database": args.db, "export_dir": args.export_dir,
+        "api_workers": getattr(args, "workers", None),
     }, SERVE_OPTIONS)
     if args.plc:
         host, _, port = args.plc.rpartition(":")
@@ -92,13 +95,15 @@ def cmd_serve(args) -> int:
     from rig.api.auth import TokenGuard
     from rig.model.params import load_params
     from rig.sweep.plc_driver import PlcDriver
+    from rig.sweep.supervisor import RigSupervisor
+    from rig.sweep.token_record import TokenRecord
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings(args)
     token = settings.token()
     if not token:
         raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")
-    guard = TokenGuard(token, settings.service.token_lifetime_s)
+    TokenGuard(token, settings.service.token_lifetime_s)  # a bad token stops here, before anything starts
     params = load_params(args.config)
     for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
         d.mkdir(parents=True, exist_ok=True)
@@ -107,7 +112,15 @@ def cmd_serve(args) -> int:
         from rig.model.overlay import load_overlay
 
         _, overlay = load_overlay(params, args.model)
-    service = build_service(settings, params)
+    s = settings.service
+    supervisor = RigSupervisor(settings, params)
+    # one token record for every API worker and the rig process's e-stop listener (rig.sweep.token_record)
+    guard = TokenGuard(token, s.token_lifetime_s, shared=TokenRecord.in_dir(supervisor.channel_dir))
+    if s.api_workers > 1:
+        from rig.api.worker import serve_workers
+
+        return serve_workers(settings, params, supervisor, overlay, args.model)
+    service = build_service(settings, params, supervisor=supervisor)
     if overlay is not None:  # issue 12: the file's values become the active model version
         try:
             vid = service.models.adopt_overlay(overlay, f"file {Path(args.model).name}", "rig serve --model")
@@ -116,7 +129,6 @@ def cmd_serve(args) -> int:
             raise
         print(f"model version {vid} ({args.model}) is active", flush=True)
     app = create_app(service, guard)
-    s = settings.service
     print(f"rig service on http://{s.host}:{s.port}/  (PLC {PlcDriver(settings.plc).address}, database {s.database}, "
           f"rig process {service.supervisor.pid})", flush=True)
     try:
@@ -134,5 +146,7 @@ def register(sub) -> None:
     p.add_argument("--db", help="SQLite database file")
     p.add_argument("--export-dir", help="the VIBXPERT export folder")
     p.add_argument("--plc", metavar="HOST:PORT", help="PLC address (default from config)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="API worker processes (default from config: [service] api_workers = 1, the API in this process)")
     p.add_argument("--model", metavar="FILE.toml", help="a model overlay (rig diagnose --save-model) to make the active version")
     p.set_defaults(func=cmd_serve)

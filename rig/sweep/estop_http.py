@@ -9,7 +9,9 @@ arrived and passed the checks.
 - **Auth**: ``Authorization: Bearer <token>``, the API's token. The token lives in the API
   process; the rig process holds only its SHA-256 and its expiry (``wire.EstopAuth``, sent over
   the channel at start, after every ``POST /api/token/rotate``, and in the configuration line of
-  a restarted rig process). No token shared yet: 503, use ``/api/estop``.
+  a restarted rig process). Under ``rig serve`` both come from the service's token record in the
+  channel directory instead (rig.sweep.token_record), which every API worker rotates and checks
+  too. No token shared yet: 503, use ``/api/estop``.
 - **Browsers**: a request with an ``Origin`` that is not the dashboard's (the API's allowed
   hosts) is refused; the dashboard's origin gets CORS headers for this one path (a preflight
   ``OPTIONS`` is answered with ``Access-Control-Allow-*``, cached 10 min).
@@ -39,6 +41,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from rig.api.origins import origin_allowed
 from rig.sweep import wire
+from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable
 
 log = logging.getLogger(__name__)
 
@@ -57,22 +60,39 @@ def token_sha256(token: str) -> str:
 
 
 class _Auth:
-    """The API token's SHA-256 and when it expires (time.monotonic; None = never)."""
+    """The API token's SHA-256 and when it expires: from the service's token record when there
+    is one (``rig serve``: rig.sweep.token_record, shared with every API worker; its expiry is
+    ``time.time()``), else as the API last sent it (``wire.EstopAuth``; time.monotonic; None = never)."""
 
     def __init__(self):
         self._lock = threading.Lock()
         self._sha: bytes | None = None
         self._expires_at: float | None = None
+        self.record: TokenRecord | None = None
 
     def set(self, auth: wire.EstopAuth) -> None:
         with self._lock:
             self._sha = bytes.fromhex(auth.sha256)
             self._expires_at = None if auth.expires_in_s is None else time.monotonic() + auth.expires_in_s
 
+    def _current(self) -> tuple[bytes | None, float | None, float] | str:
+        """(hash, expiry, now on the expiry's clock), or why there is none to check against."""
+        if self.record is not None:
+            try:
+                state = self.record.current()
+            except TokenRecordUnreadable as err:
+                return f"{err}; use POST /api/estop"
+            if state is not None:
+                return state.sha256, state.expires_at, time.time()
+        with self._lock:
+            return self._sha, self._expires_at, time.monotonic()
+
     def check(self, authorization: str | None) -> tuple[int, str] | None:
         """None when the header carries the shared token, else (status, why)."""
-        with self._lock:
-            sha, expires_at = self._sha, self._expires_at
+        current = self._current()
+        if isinstance(current, str):
+            return 503, current
+        sha, expires_at, now = current
         if sha is None:
             return 503, "the API has not shared its token with the rig process yet; use POST /api/estop"
         scheme, _, given = (authorization or "").partition(" ")
@@ -85,7 +105,7 @@ class _Auth:
             sent = b""
         if not hmac.compare_digest(sent, sha):
             return 401, "the bearer token is wrong (or was rotated)"
-        if expires_at is not None and time.monotonic() >= expires_at:
+        if expires_at is not None and now >= expires_at:
             return 401, "the bearer token has expired; restart the service with a new token"
         return None
 

@@ -31,6 +31,7 @@ from rig.sweep import wire
 from rig.sweep.channel import COMMANDS, ESTOP, CommandServer, EstopServer
 from rig.sweep.core import RigCore
 from rig.sweep.estop_http import EstopListener
+from rig.sweep.token_record import TokenRecord
 
 log = logging.getLogger("rig.rig_process")
 
@@ -80,6 +81,8 @@ class RigEndpoints:
         self.core = core
         s = core.settings.service
         self.listener = EstopListener(s.host, s.estop_port, core.estop_now, core.estop_after, allowed_hosts(s))
+        # the service's token record (rig serve: shared with every API worker), when there is one
+        self.listener.auth.record = TokenRecord.in_dir(d)
         if estop_auth is not None:
             self.listener.auth.set(wire.EstopAuth.model_validate(estop_auth))
         self.listener.start()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -30,6 +31,7 @@ READY_TIMEOUT_S = 120.0  # numba-free start-up, but the store's integrity and a 
 RESTART_DELAY_S = 0.5
 RESTART_MAX_DELAY_S = 10.0  # a rig process that cannot start is retried at most this often
 STOP_TIMEOUT_S = 20.0
+SUPERVISOR_FILE = "supervisor.json"  # info() for API workers in other processes (SupervisorView)
 
 
 class RigProcessFailed(RigError):
@@ -87,6 +89,7 @@ class RigSupervisor:
         with self._lock:
             self.proc, self.pid = proc, proc.pid
             self.estop_port = json.loads(line).get("estop_port")
+        self._publish()
         log.info("rig process %s is up", proc.pid)
         self._reshare_if_rotated(auth)
 
@@ -118,6 +121,7 @@ class RigSupervisor:
             if self._stopping.is_set():
                 return
             self.last_exit = code
+            self._publish()
             log.error("the rig process %s exited with code %s; the PLC watchdog has zeroed the outputs. "
                       "Restarting it in %g s", proc.pid, code, RESTART_DELAY_S)
             self._close_pipes(proc)
@@ -126,6 +130,7 @@ class RigSupervisor:
                 try:
                     self._spawn()
                     self.restarts += 1
+                    self._publish()
                     break
                 except (RigProcessFailed, OSError) as err:
                     delay = min(delay * 2, RESTART_MAX_DELAY_S)
@@ -139,6 +144,19 @@ class RigSupervisor:
                     f.close()
             except OSError:
                 pass
+
+    def _publish(self) -> None:
+        """What ``info()`` says, in the channel directory, for API workers in other processes
+        (``SupervisorView``); written whole with os.replace."""
+        proc = self.proc
+        info = {"pid": self.pid, "restarts": self.restarts, "last_exit": self.last_exit,
+                "estop_port": self.estop_port, "up": proc is not None and proc.poll() is None}
+        tmp = self.channel_dir / f".{SUPERVISOR_FILE}.tmp"
+        try:
+            tmp.write_text(json.dumps(info))
+            os.replace(tmp, self.channel_dir / SUPERVISOR_FILE)
+        except OSError as err:  # health in the workers shows less; nothing else depends on it
+            log.error("cannot write %s: %s", SUPERVISOR_FILE, err)
 
     def info(self) -> dict:
         proc = self.proc
@@ -170,3 +188,36 @@ class RigSupervisor:
             time.sleep(0.05)
         return False
 
+
+
+class SupervisorView:
+    """An API worker's view of the supervisor in the ``rig serve`` main process: ``info()`` and
+    ``estop_port`` as it last published them (``RigSupervisor._publish``; re-read when the file
+    changes). ``up`` is the supervisor's word at its last change; a rig process that died since
+    shows in health's ``plc`` (the channel does not answer) and here once it is restarted."""
+
+    def __init__(self, channel_dir):
+        from pathlib import Path
+
+        self.path = Path(channel_dir) / SUPERVISOR_FILE
+        self._seen: tuple | None = None
+        self._info: dict = {"pid": None, "up": False, "restarts": 0, "last_exit": None, "estop_port": None}
+
+    def _read(self) -> dict:
+        try:
+            st = os.stat(self.path)
+            key = (st.st_ino, st.st_mtime_ns, st.st_size)
+            if key != self._seen:
+                self._info, self._seen = json.loads(self.path.read_text()), key
+        except (OSError, ValueError):
+            pass  # keep the last one read
+        return self._info
+
+    @property
+    def estop_port(self) -> int | None:
+        return self._read().get("estop_port")
+
+    def info(self) -> dict:
+        i = self._read()
+        return {"pid": i.get("pid") if i.get("up") else None, "up": bool(i.get("up")),
+                "restarts": i.get("restarts", 0), "last_exit": i.get("last_exit")}

@@ -1,0 +1,134 @@
+"""The API token as every process of one service sees it (issue 14: several API workers).
+
+``rig serve`` keeps one record in its private channel directory (0700, rig.sweep.channel): the
+token's SHA-256 and its absolute expiry (``time.time()``; None = never), never the token. Every
+API worker's guard (rig.api.auth.TokenGuard) and the rig process's e-stop listener
+(rig.sweep.estop_http) check the same record, so a rotation through one worker is honoured, and
+the old token refused, by all of them from the moment the rotation answers.
+
+- **Written atomically**: a new file (0600) is written, fsynced and put in place with
+  ``os.replace``; a reader sees the old record or the new one, never a part.
+- **A rotation is compare-and-swap** on the old hash, under an ``fcntl`` lock of ``token.lock``:
+  two workers rotating at once from the same old token cannot both win (the loser gets
+  ``TokenRaced`` and the token the winner issued stays the only valid one).
+- **Re-read when its stat changes**: ``current()`` costs one ``os.stat`` while the record is
+  unchanged. Each write gives the file an mtime strictly above the previous one, so a new record
+  never looks like one already seen (not even with a reused inode within one clock tick).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.errors import RigError
+
+TOKEN_FILE = "token.json"
+LOCK_FILE = "token.lock"
+
+
+class TokenRaced(RigError):
+    """A rotation found the record changed by another rotation first; nothing was changed."""
+
+
+class TokenRecordUnreadable(RigError):
+    """The record is there but cannot be read as one (it was tampered with, or the disk failed)."""
+
+
+@dataclass(frozen=True)
+class TokenState:
+    sha256: bytes  # the digest, 32 bytes
+    expires_at: float | None  # time.time() after which the token is refused; None = never
+    lifetime_s: float | None  # the lifetime each token gets when issued (the refusal names it)
+
+
+class TokenRecord:
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.lock_path = self.path.with_name(LOCK_FILE)
+        self._mu = threading.Lock()
+        self._seen: tuple | None = None  # the stat the cached state was read at
+        self._state: TokenState | None = None
+
+    @classmethod
+    def in_dir(cls, channel_dir: str | os.PathLike) -> "TokenRecord":
+        return cls(Path(channel_dir) / TOKEN_FILE)
+
+    # ------------------------------------------------------------ reading
+
+    def current(self) -> TokenState | None:
+        """The record as it is now (None when there is none); one stat while it is unchanged."""
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return None
+        key = (st.st_ino, st.st_mtime_ns, st.st_size)
+        with self._mu:
+            if key == self._seen and self._state is not None:
+                return self._state
+        state = self._read()
+        with self._mu:
+            self._seen, self._state = key, state
+        return state
+
+    def _read(self) -> TokenState:
+        try:
+            data = json.loads(self.path.read_bytes())
+            sha = bytes.fromhex(data["sha256"])
+            if len(sha) != 32:
+                raise ValueError("not a SHA-256")
+            expires_at = None if data["expires_at"] is None else float(data["expires_at"])
+            lifetime = None if data.get("lifetime_s") is None else float(data["lifetime_s"])
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise TokenRecordUnreadable(f"the token record {self.path} cannot be read ({err}); "
+                                        "calls that need the token are refused until `rig serve` restarts") from None
+        return TokenState(sha, expires_at, lifetime)
+
+    # ------------------------------------------------------------ writing
+
+    @contextmanager
+    def _locked(self):
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
+    def _write(self, state: TokenState) -> None:
+        body = json.dumps({"sha256": state.sha256.hex(), "expires_at": state.expires_at,
+                           "lifetime_s": state.lifetime_s}).encode()
+        try:
+            previous = os.stat(self.path).st_mtime_ns
+        except FileNotFoundError:
+            previous = 0
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.write(fd, body)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        st = os.stat(tmp)
+        mtime = max(st.st_mtime_ns, previous + 1)  # strictly newer than any record seen before
+        os.utime(tmp, ns=(mtime, mtime))
+        os.replace(tmp, self.path)
+
+    def create(self, state: TokenState) -> None:
+        """The first record of a service (``rig serve`` at start-up)."""
+        with self._locked():
+            self._write(state)
+
+    def swap(self, expected_sha256: bytes, new: TokenState) -> None:
+        """Replace the record only if it still holds ``expected_sha256`` (else ``TokenRaced``)."""
+        with self._locked():
+            now = self._read() if self.path.exists() else None
+            if now is None or now.sha256 != expected_sha256:
+                raise TokenRaced("the token was rotated by another call at the same moment; this rotation "
+                                 "was not made, and the token that call issued is the valid one")
+            self._write(new)
