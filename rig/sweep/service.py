@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
+import os
 import tempfile
 import threading
 import time
@@ -132,6 +133,7 @@ class RigService:
             "estop_listener": rig.get("estop_listener"),
             "event_listeners": self.bus.listener_count,
             "rig_process": {"pid": rig["pid"], "event_log_error": self.tail.error},
+            "api_process": {"pid": os.getpid()},  # which API worker answered (rig serve --workers N)
         }
         if self.supervisor is not None:
             out["rig_process"].update(self.supervisor.info())
