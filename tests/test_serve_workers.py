@@ -216,3 +216,17 @@ def _state(pid: int) -> str:
         return line.split()[1]
     except (OSError, StopIteration):
         return "Z"
+
+
+def test_no_worker_and_no_rig_process_outlive_a_killed_rig_serve(two_workers):
+    """uvicorn's workers alone would serve on with the rig process gone; ours follow their parent."""
+    proc, url, _, emu, _ = two_workers
+    workers = workers_answering(url)
+    assert len(workers) == 2, workers
+    rig_pid = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
+    proc.kill()
+    proc.wait(10)
+    gone = lambda pid: not Path(f"/proc/{pid}").exists() or _state(pid) == "Z"  # noqa: E731
+    wait_until(lambda: all(gone(p) for p in workers | {rig_pid}), 15, 0.05, "workers and rig process exit")
+    assert _get(f"{url}/api/health") is None  # nobody answers on the port any more
+    assert emu.outputs == (0, 0)
