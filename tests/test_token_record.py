@@ -167,3 +167,12 @@ def test_without_a_record_the_listener_keeps_the_hash_it_was_sent(tmp_path):
     assert estop.check(f"Bearer {OLD}")[0] == 503
     estop.set(wire.EstopAuth(sha256=hashlib.sha256(OLD.encode()).hexdigest(), expires_in_s=None))
     assert estop.check(f"Bearer {OLD}") is None
+
+
+def test_a_worker_started_on_an_unreadable_record_refuses_token_calls_like_the_others(tmp_path):
+    TokenGuard(OLD, shared=TokenRecord.in_dir(tmp_path))
+    TokenRecord.in_dir(tmp_path).path.write_text("garbage")
+    g = TokenGuard.attach(TokenRecord.in_dir(tmp_path))  # a worker restarted now still serves the reads
+    assert "cannot be read" in refused(g, OLD)
+    TokenRecord.in_dir(tmp_path).create(TokenState(hashlib.sha256(OLD.encode()).digest(), None, None))
+    g.check(Req(OLD))  # a good record again: accepted

@@ -76,7 +76,10 @@ class TokenGuard:
     @classmethod
     def attach(cls, shared: TokenRecord, clock=time.time) -> "TokenGuard":
         """A guard of one more API worker: the token is the record's (it never sees the token itself)."""
-        state = shared.current()
+        try:
+            state = shared.current()
+        except TokenRecordUnreadable:  # start as the other workers run: refusing token calls (503, naming the file)
+            state = TokenState(b"", None, None)  # b"" matches no digest
         if state is None:
             raise ConfigError(f"there is no token record at {shared.path}; API workers are started by `rig serve`")
         guard = cls.__new__(cls)

@@ -96,6 +96,7 @@ def create_worker_app():
 
 def serve_workers(settings: Settings, params: RigParams, supervisor, overlay: dict | None, model_file: str | None) -> int:
     """The main process of ``rig serve`` with N > 1 workers: the rig process, then uvicorn's manager."""
+    from uvicorn.config import STARTUP_FAILURE
     from uvicorn.supervisors import Multiprocess
 
     from rig.api.connections import server_config
@@ -124,8 +125,12 @@ def serve_workers(settings: Settings, params: RigParams, supervisor, overlay: di
         sock = config.bind_socket()
         print(f"rig service on http://{s.host}:{s.port}/  (PLC {PlcDriver(settings.plc).address}, database {s.database}, "
               f"rig process {supervisor.pid}, {s.api_workers} API workers)", flush=True)
-        Multiprocess(config, sockets=[sock]).run()  # until SIGTERM or SIGINT; restarts a worker that dies
+        manager = Multiprocess(config, sockets=[sock])
+        manager.run()  # until SIGTERM or SIGINT; restarts a worker that dies
         sock.close()
     finally:
         supervisor.stop()  # outputs to 0 V, store closed, channel directory (and token record) removed
+    if any(p.exitcode == STARTUP_FAILURE for p in manager.processes):
+        log.error("an API worker could not start (its log above says why); rig serve stopped")
+        return STARTUP_FAILURE
     return 0
