@@ -218,12 +218,25 @@ def _state(pid: int) -> str:
         return "Z"
 
 
-def test_no_worker_and_no_rig_process_outlive_a_killed_rig_serve(two_workers):
-    """uvicorn's workers alone would serve on with the rig process gone; ours follow their parent."""
-    proc, url, _, emu, _ = two_workers
+def test_a_restarted_rig_process_and_then_a_killed_rig_serve(two_workers):
+    """The rig process SIGKILLed: every worker's health shows the restart, and the new rig
+    process's e-stop listener takes the (shared) token. Then ``rig serve`` SIGKILLed: uvicorn's
+    workers alone would serve on with the rig process gone; ours follow their parent."""
+    proc, url, estop_port, emu, _ = two_workers
     workers = workers_answering(url)
     assert len(workers) == 2, workers
+    first_rig = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
+    os.kill(first_rig, signal.SIGKILL)
+
+    def restarted(c):
+        rp = c.get("/api/health").json()["rig_process"]
+        return (rp["restarts"], rp["last_exit"], rp["pid"] not in (None, first_rig))
+
+    wait_until(lambda: set(per_worker(url, workers, restarted).values()) == {(1, -signal.SIGKILL, True)},
+               60, 0.2, "every worker sees the restarted rig process")
     rig_pid = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
+    r = httpx.post(f"http://127.0.0.1:{estop_port}/estop", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=5)
+    assert r.status_code == 200, r.text
     proc.kill()
     proc.wait(10)
     gone = lambda pid: not Path(f"/proc/{pid}").exists() or _state(pid) == "Z"  # noqa: E731
