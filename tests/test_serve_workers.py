@@ -116,7 +116,9 @@ def two_workers(tmp_path):
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=1.0).start()
     port, estop_port, db = free_port(), free_port(), tmp_path / "rig.db"
     cfg = tmp_path / "rig.toml"
-    cfg.write_text(Path("config/rig.toml").read_text().replace("estop_port = 8001", f"estop_port = {estop_port}"))
+    base = (Path(__file__).resolve().parents[1] / "config" / "rig.toml").read_text()
+    assert "estop_port = 8001" in base  # the listener gets a free port of its own here
+    cfg.write_text(base.replace("estop_port = 8001", f"estop_port = {estop_port}"))
     cmd = [sys.executable, "-m", "rig.cli", "serve", "--config", str(cfg), "--workers", "2", "--port", str(port),
            "--db", str(db), "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"]
     log = open(tmp_path / "serve.log", "wb")
