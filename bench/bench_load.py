@@ -22,6 +22,7 @@ arrived at the PLC, the PLC's watchdog flag and fault, and its late cycles.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import multiprocessing
 import os
@@ -304,6 +305,65 @@ def _load_main(conn, *args) -> None:
 # ------------------------------------------------------------------ one run
 
 
+class ServedStack:
+    """The service as ``rig serve --workers N`` runs it, in a process tree of its own (the rig
+    process and N API workers; with N = 1 the API is in rig serve's own process), against the
+    emulated PLC of the bench. What run_load needs of a stack: ``url``, the database's path, and
+    a sweep's resource."""
+
+    def __init__(self, tmp: Path, emulator: "RemoteEmulator", workers: int, token: str):
+        import socket
+        import subprocess
+        import sys
+
+        import httpx
+
+        def free_port() -> int:
+            with socket.socket() as sk:
+                sk.bind(("127.0.0.1", 0))
+                return sk.getsockname()[1]
+
+        port = free_port()
+        self.emulator = emulator
+        self.database = tmp / "rig.db"
+        config = tmp / "serve.toml"
+        config.write_text(f"[service]\nestop_port = 0\napi_workers = {workers}\nexport_root = \"{tmp / 'sweeps'}\"\n")
+        self.url = f"http://127.0.0.1:{port}"
+        self.log = open(tmp / "serve.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main(sys.argv[1:]))", "serve", "--config", str(config), "--port", str(port), "--db", str(self.database),
+             "--export-dir", str(tmp / "exports"), "--plc", f"127.0.0.1:{emulator.port}"],
+            env={**os.environ, "RIG_API_TOKEN": token}, stdout=self.log, stderr=subprocess.STDOUT)
+        self.http = httpx.Client(base_url=self.url, timeout=30)
+        deadline = time.monotonic() + 120
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"rig serve exited with {self.proc.returncode}: {(tmp / 'serve.log').read_text()[-2000:]}")
+            try:
+                if self.http.get("/api/health").json()["plc"]["connected"]:
+                    break
+            except (httpx.HTTPError, KeyError, ValueError):
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("rig serve did not come up within 120 s")
+            time.sleep(0.2)
+
+    def sweep(self, sid: int) -> dict:
+        return self.http.get(f"/api/sweeps/{sid}").json()
+
+    def close(self) -> None:
+        import signal
+
+        self.http.close()
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(30)
+        except Exception:  # noqa: BLE001 - a bench: make sure nothing is left
+            self.proc.kill()
+        self.log.close()
+        self.emulator.stop()
+
+
 class _Published:
     def __init__(self, id_: int, kind: str, data: dict):
         self.id, self.kind, self.data = id_, kind, data
@@ -315,8 +375,15 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
     from tests.stack import TOKEN, rig_stack
 
     emu = RemoteEmulator(tmp / "exports")
-    # the layout of `rig serve`: the rig process (PLC client, heartbeat, runner) apart from this API process
-    with rig_stack(tmp, emulator=emu, rig_process=True) as st:
+    # the layout of `rig serve`: the rig process (PLC client, heartbeat, runner) apart from this API
+    # process; BENCH_LOAD_WORKERS=N runs `rig serve --workers N` itself in processes of its own
+    workers = int(os.environ.get("BENCH_LOAD_WORKERS", "0"))
+    if workers:
+        served = ServedStack(tmp, emu, workers, TOKEN)
+        stack = contextlib.closing(served)
+    else:
+        stack = rig_stack(tmp, emulator=emu, rig_process=True)
+    with stack as st:
         plc_before = emu.status()
         beats: list[float] = list(plc_before["heartbeats"])  # heartbeat arrivals at the PLC
         plc_samples: list[dict] = []
@@ -353,7 +420,7 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         beats.extend(plc_after["heartbeats"])
         sweep = st.sweep(load["sid"])
         # the store's live event log: what the rig process published (independent of the API's tail)
-        log_store = Store(st.settings.service.database, readonly=True)
+        log_store = Store(st.database if workers else st.settings.service.database, readonly=True)
         try:
             published = [_Published(i, k, d) for i, _ts, k, d in log_store.stream_after(0, 10**6)]
         finally:

@@ -903,3 +903,27 @@ def test_a_point_version_follows_that_point_only(tmp_path):
             store.point_version(sid, 5)
         with pytest.raises(NotFoundError, match="sweep 99"):
             store.point_version(99, 0)
+
+
+def test_the_lean_outline_shows_what_the_full_read_shows(tmp_path):
+    """The sweep resource is built from ``sweep_outline`` (columns before the BLOBs only): the view
+    made from it equals the one made from the full ``get_sweep``, and the versions read the
+    metrics' times from the v6 index, not from the rows behind the curves."""
+    from rig.sweep.views import sweep_view
+
+    with Store(tmp_path / "outline.db") as store:
+        sid = store.create_sweep("s", {"periods": 8}, {}, "v", {})
+        p0, p1, _ = store.add_points(sid, [(10.0, 50.0), (20.0, 50.0), (30.0, 60.0)])
+        store.set_sweep_state(sid, "running")
+        for pid in (p0, p1):
+            store.set_point_state(pid, "running")
+            store.add_run(pid, "single", record(pid), f"s{pid}.txt", np.arange(8, dtype=np.int16))
+            store.set_metrics(pid, "measured", {"amp_single_mm": 0.1 * pid, "improvement": 1.5}, {"t_s": [0.0] * 400})
+        store.add_run(p0, "dual", record(9), "d.txt")
+        store.set_point_state(p0, "done")
+        full, lean = store.get_sweep(sid, curves=False), store.sweep_outline(sid)
+        assert sweep_view(lean, 0.001, None) == sweep_view(full, 0.001, None)
+        assert [[r["valves"] for r in p["runs"]] for p in lean["points"]] == [["single", "dual"], ["single"], []]
+        plan = " ".join(str(r) for r in store._connection("plan").execute(
+            "EXPLAIN QUERY PLAN SELECT max(updated_at) FROM metrics WHERE point_id = ?", (p0,)).fetchall())
+        assert "COVERING INDEX metrics_by_point_time" in plan

@@ -213,7 +213,15 @@ CREATE TABLE commissioning (
 );
 """
 
-MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4, _V5]
+# v6: an index that answers "when did this point's metrics last change" without reading the rows.
+# metrics.updated_at comes after curves_json (~90 KB a point) in the row, so max(updated_at) read
+# every curve's overflow pages: Store.sweep_version cost ~2 ms of CPU for 20 points, and the API
+# revalidates it after every commit of a sweep.
+_V6 = """
+CREATE INDEX metrics_by_point_time ON metrics (point_id, updated_at);
+"""
+
+MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4, _V5, _V6]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

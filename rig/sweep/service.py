@@ -212,7 +212,7 @@ class RigService:
                 self._views[sweep_id] = (*hit[:4], change)
                 return hit[1], hit[2], hit[3]
         try:
-            raw = self.store.get_sweep(sweep_id, curves=False)
+            raw = self.store.sweep_outline(sweep_id)
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
         view = sweep_view(raw, self.params.plc_period, self.stored_diagnosis(sweep_id), overlay)
