@@ -328,3 +328,51 @@ def test_with_one_cycle_of_a_checksum_pass_left_the_fast_path_plays_one_cycle():
     assert b.prog.verify_busy and b.prog.engine.cycles_left() == 1
     assert b.prog.cycles_available(1000) == 1
 
+
+
+def _homing_cycles_in_chunks(chunk: int, position_before: int, cycles_before: int) -> tuple[int, list[int]]:
+    """Homing with the transducer at ``position_before`` for its first ``cycles_before`` cycles, then
+    at the centre, played as the emulator plays it in real time: ``cycles_available(chunk)`` cycles at
+    once (its ``todo`` can be any number up to 50), no chunk across a change of the position.
+    Returns the number of homing cycles and the homing output of each."""
+    b = Bench()
+    b.inputs = Inputs(position=position_before if cycles_before else 0)
+    b.start()  # the START cycle is the first homing cycle
+    outputs = [b.prog.homing_output]
+    while len(outputs) < 1000:
+        b.inputs = Inputs(position=position_before if len(outputs) < cycles_before else 0)
+        b.beat()
+        b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+        if b.prog.state != State.HOMING:
+            assert b.prog.state == State.RUNNING
+            return len(outputs), outputs
+        k = b.prog.cycles_available(chunk, inputs_constant=True)
+        if len(outputs) < cycles_before:
+            k = min(k, cycles_before - len(outputs))
+        b.prog.end_cycles(k, b.prog.homing_output, 0, tables)
+        outputs += [b.prog.homing_output] * k
+        b.tick += k
+    raise AssertionError("homing did not end")
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 49, 50])
+def test_homing_played_in_chunks_of_any_size_lasts_its_minimum_like_the_scl(chunk):
+    """Centred throughout, with a checksum done in the first cycle: the SCL homes for exactly
+    HOMING_MIN_CYCLES cycles and the run starts in the next. The fast path dropped its stop at the
+    minimum when a chunk ended one cycle before it (HomingLeft = 0 after step 6): in chunks of 2 the
+    run started at cycle 101, in chunks of 7 at cycle 106 (fixed in cycles_available)."""
+    assert _homing_cycles_in_chunks(chunk, 0, 0) == (I.HOMING_MIN_CYCLES, [0] * I.HOMING_MIN_CYCLES)
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 7, 49, 50])
+def test_homing_played_in_chunks_ends_at_the_50th_centred_cycle_like_the_scl(chunk):
+    """Off centre (400 counts, outside the 277 tolerance) for 120 cycles, past the minimum, then
+    centred: the SCL's 50th centred cycle is cycle 170, and the run starts in the next. The fast path
+    dropped its stop at the centred count when a chunk began on exactly the 50th (chunks of 7: centred
+    1, 8, ..., 50; of 49: 1, 50) and the run started up to a chunk late."""
+    off = 120
+    assert off > I.HOMING_MIN_CYCLES
+    # step 6 outside the band: -4 * 400 - 2212 counts, clamped to -1 V
+    expected_out = max(-I.HOMING_CLAMP_COUNTS, -I.HOMING_GAIN * 400 - I.HOMING_DEADBAND_COUNTS)
+    assert _homing_cycles_in_chunks(chunk, 400, off) == (
+        off + I.HOMING_CENTRED_CYCLES, [expected_out] * off + [0] * I.HOMING_CENTRED_CYCLES)

@@ -294,10 +294,12 @@ class PlcProgram:
         elif self.state == State.HOMING:
             if not inputs_constant:
                 return 1
+            # each horizon: the further cycles after this one until the next cycle's step 4 sees the
+            # condition change; 0 (the condition changes at the very next cycle) plays this cycle only
             horizons = [I.HOMING_MAX_CYCLES - self._homing_time]
-            if self._homing_left > 0:
+            if self._homing_left >= 0:  # HomingLeft <= 0 turns true after that many cycles
                 horizons.append(self._homing_left)
-            if self._homing_centred_now and self._homing_centred < I.HOMING_CENTRED_CYCLES:
+            if self._homing_centred_now and self._homing_centred <= I.HOMING_CENTRED_CYCLES:
                 horizons.append(I.HOMING_CENTRED_CYCLES - self._homing_centred)
             if self._job != JOB_NONE and self.engine.cycles_left() > 0:
                 horizons.append(self.engine.cycles_left() - 1)
