@@ -496,12 +496,14 @@ def test_an_abort_without_a_reason_says_the_operator_did_it():
 
 
 def test_a_resumed_sweep_is_reported_running_again_not_paused():
-    gate = threading.Event()
+    gate, pause_asked = threading.Event(), threading.Event()
     runner, store, driver, calls, _ = make()
     original = driver.run
 
     def run(valves, n, timeout_s, cancelled):
         rid = original(valves, n, timeout_s, cancelled)
+        if driver.point == 0 and valves == "single":
+            assert pause_asked.wait(BOUND_S)  # the pause is asked for while point 0 is measured
         if driver.point == 1 and valves == "single":
             driver.in_run.set()
             assert gate.wait(BOUND_S)
@@ -509,7 +511,8 @@ def test_a_resumed_sweep_is_reported_running_again_not_paused():
 
     driver.run = run
     sid = runner.start(REQUEST, {}, "test")
-    runner.pause(sid)  # before the first boundary
+    runner.pause(sid)  # before the boundary after point 0, which the worker cannot pass before this
+    pause_asked.set()
     for _ in range(1000):
         if ("paused", None) in store.sweep_states:
             break
