@@ -149,3 +149,43 @@ def test_chain_bias_like_takes_one_run_and_whole_numbers():
     assert rules.chain_bias_like([[2, 0, 0, 0, 0, 0], [2, 0, 0, 0, 0, 0]], [8, 20]) == rules.Decision(
         False, "its effect is a gain of +1.00 % and a timing phase up to 0.00° with 0.00 tolerance units left: "
                "more than a bias of the chain")
+
+
+# ---------------------------------------------------------------- chain_bias_like: each limit is inclusive, to the last bit
+def _phase_deg_of(p: float, f: float) -> float:
+    """The rule's phase figure for one run at ``f`` with a phase effect of ``p`` units, computed the
+    rule's way (least squares c + b f), to check that the input lands on the limit bit for bit."""
+    A = np.column_stack([np.ones(1), np.array([f])])
+    coef, *_ = np.linalg.lstsq(A, np.array([p]), rcond=None)
+    return float(np.max(np.abs(A @ coef))) * rules.ACCURACY_PHASE_DEG
+
+
+def test_chain_bias_like_takes_a_gain_of_exactly_its_limit_and_not_one_bit_more():
+    # 0.9 units x 100 x 0.005 is the float 0.45 exactly; the next float above 0.9 is not
+    at, above = 0.9, math.nextafter(0.9, 1.0)
+    assert at * 100 * rules.TOL_AMPLITUDE_FRACTION == rules.CHAIN_BIAS_GAIN_PCT
+    assert above * 100 * rules.TOL_AMPLITUDE_FRACTION > rules.CHAIN_BIAS_GAIN_PCT
+    assert rules.chain_bias_like([[at, 0, 0, 0, 0, 0]], [20.0]).ok
+    assert rules.chain_bias_like([[-at, 0, 0, 0, 0, 0]], [20.0]).ok  # |gain|: a loss as much as a gain
+    assert not rules.chain_bias_like([[above, 0, 0, 0, 0, 0]], [20.0]).ok
+
+
+def test_chain_bias_like_takes_a_phase_of_exactly_its_limit_and_not_one_bit_more():
+    # one run at 0 Hz: the fit c + b f is c = the effect itself, so 1 unit x 0.5° is 0.5° exactly
+    at, above = 1.0, math.nextafter(1.0, 2.0)
+    assert _phase_deg_of(at, 0.0) == rules.CHAIN_BIAS_PHASE_DEG
+    assert _phase_deg_of(above, 0.0) > rules.CHAIN_BIAS_PHASE_DEG
+    assert rules.chain_bias_like([[0, at, 0, 0, 0, 0]], [0.0]).ok
+    assert not rules.chain_bias_like([[0, above, 0, 0, 0, 0]], [0.0]).ok
+
+
+@pytest.mark.parametrize("column", [2, 3, 4, 5])
+def test_chain_bias_like_takes_a_harmonic_left_of_exactly_its_limit_and_not_one_bit_more(column):
+    # the harmonics' columns are left as they are: 0.5 units left is the limit itself
+    def effect(x: float) -> list[list[float]]:
+        row = [0.0] * 6
+        row[column] = x
+        return [row]
+    assert rules.chain_bias_like(effect(rules.CHAIN_BIAS_SHAPE), [20.0]).ok
+    assert rules.chain_bias_like(effect(-rules.CHAIN_BIAS_SHAPE), [20.0]).ok
+    assert not rules.chain_bias_like(effect(math.nextafter(rules.CHAIN_BIAS_SHAPE, 1.0)), [20.0]).ok
