@@ -376,3 +376,14 @@ def test_homing_played_in_chunks_ends_at_the_50th_centred_cycle_like_the_scl(chu
     expected_out = max(-I.HOMING_CLAMP_COUNTS, -I.HOMING_GAIN * 400 - I.HOMING_DEADBAND_COUNTS)
     assert _homing_cycles_in_chunks(chunk, 400, off) == (
         off + I.HOMING_CENTRED_CYCLES, [expected_out] * off + [0] * I.HOMING_CENTRED_CYCLES)
+
+
+def test_homing_is_played_cycle_by_cycle_unless_the_caller_says_the_inputs_hold():
+    """The default of cycles_available is the safe one: the homing output follows the position, so a
+    caller that does not say the position holds gets one cycle, however many it asks for."""
+    b = Bench()
+    b.start()
+    b.prog.begin_cycle(b.ctrl, b.tick, tables, b.inputs)
+    assert b.prog.state == State.HOMING
+    assert b.prog.cycles_available(50) == 1
+    assert b.prog.cycles_available(50, inputs_constant=True) > 1  # the same cycle, with the position held

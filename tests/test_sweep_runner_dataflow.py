@@ -479,3 +479,93 @@ def test_a_model_that_comes_up_after_several_waits_is_still_waited_for(maths):
     runner.on_tick = tick
     run_to_end(runner)
     assert len(ticks) >= 3 and rec.calls[-1] == ("set_sweep_state", 7, "done", None)
+
+
+# ---------------------------------------------------------------- _result's polls, on a scripted clock
+class PolledFuture:
+    """A future that is not done for its first ``polls`` waits: each wait moves the runner's stepped
+    clock on by exactly the timeout it was given (as a real wait would), and is recorded."""
+
+    def __init__(self, clock: SteppedClock, polls: int, result=None):
+        self.clock, self.polls, self.result_value = clock, polls, result
+        self.waits: list[float | None] = []
+
+    def result(self, timeout=None):
+        self.waits.append(timeout)
+        assert len(self.waits) <= 20, "polled on and on"  # a deadline missed would poll forever
+        if len(self.waits) > self.polls:
+            return self.result_value
+        self.clock.t += timeout
+        raise runner_mod.FutureTimeout()
+
+
+def held_runner(monkeypatch, t0: float):
+    """A runner whose lease the test thread holds (so its proofs of life count), on a stepped clock."""
+    clock = SteppedClock(t0)
+    monkeypatch.setattr(runner_mod, "time", clock)
+    runner, _ = make(Recorder())
+    runner.lease.hold()
+    ticks: list[float] = []
+    runner.on_tick = lambda: ticks.append(clock.t)
+    return runner, clock, ticks
+
+
+def test_a_result_with_a_timeout_is_polled_in_100_ms_steps_and_the_last_only_up_to_the_deadline(monkeypatch):
+    """0.25 s from t = 0: waits of 0.1 s, 0.1 s, then the 0.05 s left (0.25 - 0.2 is exact in
+    binary), the deadline reached exactly and the model's process named; a proof of life before
+    each wait, and no wait past the deadline."""
+    runner, clock, ticks = held_runner(monkeypatch, 0.0)
+    fut = PolledFuture(clock, polls=99)
+    with pytest.raises(runner_mod.FutureTimeout) as err:
+        runner._result(fut, 0.25, "the model's process (start-up)")
+    assert str(err.value) == ("the model's process (start-up) gave no result within 0.25 s "
+                              "([sweep] simulation_timeout_s)")
+    assert fut.waits == [0.1, 0.1, 0.25 - 0.2] and clock.t == 0.25
+    assert ticks == [0.0, 0.1, 0.2]
+
+
+def test_a_result_that_comes_in_time_is_returned_after_the_polls_it_took(monkeypatch):
+    runner, clock, ticks = held_runner(monkeypatch, 500.0)
+    fut = PolledFuture(clock, polls=2, result={"summary": {}})
+    assert runner._result(fut, 10.0, "the model") == {"summary": {}}
+    assert fut.waits == [0.1, 0.1, 0.1] and len(ticks) == 3
+
+
+def test_a_result_without_a_timeout_is_waited_for_in_100_ms_steps_however_long(monkeypatch):
+    """timeout=None: no deadline, a proof of life every 100 ms until the result is in."""
+    runner, clock, ticks = held_runner(monkeypatch, 0.0)
+    fut = PolledFuture(clock, polls=15, result="ready")
+    assert runner._result(fut, None, "the model") == "ready"
+    assert fut.waits == [0.1] * 16 and len(ticks) == 16
+
+
+class ScriptedResume:
+    """The runner's resume event: cleared (paused), and set after ``waits`` waits time out; records
+    each wait's timeout."""
+
+    def __init__(self, waits: int):
+        self.left = waits
+        self.timeouts: list[float | None] = []
+
+    def is_set(self) -> bool:
+        return False
+
+    def wait(self, timeout=None) -> bool:
+        self.timeouts.append(timeout)
+        assert len(self.timeouts) <= 20, "waited on and on"
+        self.left -= 1
+        return self.left < 0
+
+
+def test_a_paused_boundary_waits_in_100_ms_steps_with_a_proof_of_life_after_each(monkeypatch):
+    """Paused for three waits: each is 100 ms (the lease's 1.5 s bound needs a stamp well within
+    it), with a proof of life after each that timed out; then the sweep is running again."""
+    runner, clock, ticks = held_runner(monkeypatch, 0.0)
+    rec = runner.store
+    runner._progress = runner_mod.Progress(sweep_id=7, total=2)
+    runner._resume = ScriptedResume(waits=3)
+    runner._checkpoint(7)
+    assert runner._resume.timeouts == [0.1] * 4
+    assert len(ticks) == 1 + 3  # the boundary's own, then one per wait that timed out
+    assert rec.of("set_sweep_state") == [(7, "paused", None), (7, "running", None)]
+    assert runner._progress.paused is False
