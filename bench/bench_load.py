@@ -57,6 +57,11 @@ def _emulator_main(conn, export_dir: str) -> None:
     from rig.sim.emulator import EmulatedPlc
 
     _nice(-10)  # the PLC is hardware of its own: the load on the host's cores must not starve it
+    import sys
+
+    from rig.sim.emulator import S7_SWITCH_INTERVAL_S
+
+    sys.setswitchinterval(S7_SWITCH_INTERVAL_S)  # as `rig emulator` runs it: see rig.sim.emulator
 
     from rig.plc import interface as I
 
@@ -378,6 +383,9 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
     # the layout of `rig serve`: the rig process (PLC client, heartbeat, runner) apart from this API
     # process; BENCH_LOAD_WORKERS=N runs `rig serve --workers N` itself in processes of its own
     workers = int(os.environ.get("BENCH_LOAD_WORKERS", "0"))
+    # the rig process's own record of each beat (rig.plc.client.HEARTBEAT_TRACE_ENV), written when it stops
+    beat_trace = tmp / "beats"
+    os.environ["RIG_HEARTBEAT_TRACE"] = str(beat_trace)
     if workers:
         served = ServedStack(tmp, emu, workers, TOKEN)
         stack = contextlib.closing(served)
@@ -436,8 +444,13 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         del s["ids"], s["kinds"]
     final_ids = [e.id for e in published if e.kind == "sweep_state" and e.data.get("sweep_id") == load["sid"]
                  and e.data.get("state") in FINAL]
+    os.environ.pop("RIG_HEARTBEAT_TRACE", None)
     times = sorted(t for t in beats if t0 <= t <= t1)
     gaps = [b - a for a, b in zip(times, times[1:])]
+    sent = sorted((float(a), float(b)) for f in tmp.glob("beats.*") for line in f.read_text().split("\n") if line
+                  for a, b in [line.split()] if t0 <= float(a) <= t1)
+    sent_gaps = [b[0] - a[0] for a, b in zip(sent, sent[1:])]
+    beat_ms = [(b - a) * 1e3 for a, b in sent]
     return {
         **load,
         "readers": readers,
@@ -452,7 +465,11 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         "heartbeats": {"sent": len(times), "window_s": t1 - t0,
                        "rate_hz": (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0,
                        "max_gap_ms": max(gaps, default=float("inf")) * 1e3,
-                       "p99_gap_ms": _pct(gaps, 99) * 1e3},
+                       "p99_gap_ms": _pct(gaps, 99) * 1e3,
+                       # where a late beat waited: before it went out (the rig process) or after (the PLC)
+                       "sent_max_gap_ms": max(sent_gaps, default=float("nan")) * 1e3,
+                       "sent_p99_gap_ms": _pct(sent_gaps, 99) * 1e3,
+                       "beat_p99_ms": _pct(beat_ms, 99), "beat_max_ms": max(beat_ms, default=float("nan"))},
         "plc": {"late_cycles": plc_after["late_cycles"] - plc_before["late_cycles"],
                 "watchdog_ever": any(p["flags"] & 1 for p in plc_samples + [plc_after]),
                 "faults_seen": sorted({p["fault"] for p in plc_samples + [plc_after]}),
@@ -478,7 +495,9 @@ def report(r: dict) -> str:
         f"max {max(dropped, default=0)}, total {sum(dropped)}; every listener saw the end: "
         f"{all(s['end'] for s in r['streams'])}",
         f"heartbeat: {r['heartbeats']['rate_hz']:.2f} /s, largest gap {r['heartbeats']['max_gap_ms']:.0f} ms "
-        f"(p99 {r['heartbeats']['p99_gap_ms']:.0f} ms; the watchdog trips at 500 ms)",
+        f"(p99 {r['heartbeats']['p99_gap_ms']:.0f} ms; the watchdog trips at 500 ms); as the rig process started them: "
+        f"largest gap {r['heartbeats']['sent_max_gap_ms']:.0f} ms (p99 {r['heartbeats']['sent_p99_gap_ms']:.0f} ms), "
+        f"a beat's two round trips p99 {r['heartbeats']['beat_p99_ms']:.1f} ms, max {r['heartbeats']['beat_max_ms']:.1f} ms",
         f"e-stop through /api/estop under that load, request to PLC acknowledgement (HTTP round trip), {len(r['estop_ms'])} presses: "
         f"p50 {_pct(r['estop_ms'], 50):.1f} ms, p99 {_pct(r['estop_ms'], 99):.1f} ms, max {max(r['estop_ms']):.1f} ms, "
         f"codes {sorted(set(r['estop_codes']))}",

@@ -32,6 +32,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -58,6 +59,7 @@ from rig.plc.errors import (
 )
 from rig.plc.interface import Command, CommandResult, CpuMode, State, StatusBlock, StatusFlags
 
+HEARTBEAT_TRACE_ENV = "RIG_HEARTBEAT_TRACE"
 log = logging.getLogger(__name__)
 
 # Budget of the library's own chunking (client_base.py: PDU - 35 for writes,
@@ -174,6 +176,11 @@ class PlcClient:
         self._hb_value = 0
         self._hb_last_ok = 0.0
         self.heartbeats_sent = 0
+        # RIG_HEARTBEAT_TRACE=PATH (the load bench): each delivered beat's start and end
+        # (time.monotonic), kept in memory and written to PATH.<pid> on close(), to tell where a
+        # late beat waited: here (before the beat went out) or at the PLC (after)
+        self._beat_trace = os.environ.get(HEARTBEAT_TRACE_ENV)
+        self.beat_times: deque[tuple[float, float]] | None = deque(maxlen=100_000) if self._beat_trace else None
         self.reconnects = 0
         self._verified: tuple[int, int] | None = None  # (checksum, length)
         self._run_in_flight: int | None = None
@@ -218,6 +225,12 @@ class PlcClient:
         self._close_links()
         self._up = False
         self._down_reason = "closed"
+        if self.beat_times is not None and self._beat_trace:
+            try:
+                with open(f"{self._beat_trace}.{os.getpid()}", "w") as f:
+                    f.write("\n".join(f"{a:.6f} {b:.6f}" for a, b in self.beat_times))
+            except OSError as err:
+                log.warning("heartbeat trace not written: %s", err)
 
     def __enter__(self) -> "PlcClient":
         return self
@@ -424,6 +437,7 @@ class PlcClient:
                 c.db_write(I.DB_CONTROL, I.CTL_HEARTBEAT, data)
             return problem
 
+        started = time.monotonic()
         try:
             problem = self._io(self._safety, "heartbeat", beat)
         except PlcError as err:
@@ -435,6 +449,8 @@ class PlcClient:
         self._hb_value = value
         self._hb_last_ok = time.monotonic()
         self.heartbeats_sent += 1
+        if self.beat_times is not None:
+            self.beat_times.append((started, self._hb_last_ok))
 
     def stop_heartbeat(self) -> None:
         """Stop beating on purpose: the PLC's watchdog then zeroes the outputs within 500 ms."""

@@ -7,6 +7,7 @@ The emulator is test equipment, not part of the service; it ships in the package
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -64,7 +65,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from rig.model.params import load_params
-    from rig.sim.emulator import EmulatedPlc
+    from rig.sim.emulator import S7_SWITCH_INTERVAL_S, EmulatedPlc
 
     from rig.sim.wiring import FAULTS, HEALTHY
 
@@ -77,6 +78,7 @@ def run(args) -> int:
     check_seed(args.seed)
     check_port(args.port, "--port")
     params = load_params(args.config)  # a bad file stops here, naming file and key
+    sys.setswitchinterval(S7_SWITCH_INTERVAL_S)  # this process is the emulated CPU alone (rig.sim.emulator)
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
         time_scale=args.time_scale, seed=args.seed, wiring=wiring, params=params,

@@ -63,6 +63,14 @@ NOISE_RELATIVE = 0.005  # of the signal's standard deviation
 NOISE_FLOOR = 0.003  # m/s²
 
 
+# A process that runs only the emulator (`rig emulator`, the load bench's PLC) sets its
+# interpreter's switch interval to this: the S7 server thread then waits at most ~1 ms for the
+# cycle thread's interpreter lock per hand-over instead of Python's default 5 ms. With the
+# default, a heartbeat's two round trips took up to 35 ms (p99 16 ms) in the load bench, where
+# a CPU 314 answers in about a millisecond, and the heartbeat's gaps at the PLC were up to
+# 70 ms longer than the rig process's own (which stayed within 100-114 ms).
+S7_SWITCH_INTERVAL_S = 0.001
+
 class Cpu314Server(Server):
     """python-snap7's pure-Python Server, made to answer like a CPU 314.
 
