@@ -25,19 +25,27 @@ def _service_modules() -> list[str]:
     return names
 
 
-def test_the_service_packages_never_import_the_emulator():
-    modules = _service_modules()
-    assert "rig.api.app" in modules and "rig.plc.client" in modules and "rig.sweep.runner" in modules
+def _pulled_in(modules: list[str], forbidden: tuple[str, ...]) -> str:
+    """Imports ``modules`` one by one in a fresh interpreter; the first that loads a module of the
+    ``forbidden`` packages, with what it loaded ('' when none does)."""
     code = (
         "import importlib, sys\n"
+        f"forbidden = {forbidden!r}\n"
         f"for name in {modules!r}:\n"
         "    importlib.import_module(name)\n"
-        "    bad = sorted(m for m in sys.modules if m == 'rig.sim' or m.startswith('rig.sim.'))\n"
+        "    bad = sorted(m for m in sys.modules if any(m == f or m.startswith(f + '.') for f in forbidden))\n"
         "    if bad:\n"
         "        print(name, bad); sys.exit(1)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, f"a service module pulls in the emulator: {proc.stdout}{proc.stderr}"
+    return "" if proc.returncode == 0 else f"{proc.stdout}{proc.stderr}"
+
+
+def test_the_service_packages_never_import_the_emulator():
+    modules = _service_modules()
+    assert "rig.api.app" in modules and "rig.plc.client" in modules and "rig.sweep.runner" in modules
+    bad = _pulled_in(modules, ("rig.sim",))
+    assert not bad, f"a service module pulls in the emulator: {bad}"
 
 
 def test_the_emulator_ships_inside_the_package():
@@ -55,13 +63,5 @@ def test_the_rig_process_never_imports_the_web_side():
     must not load the API's modules, nor FastAPI with them."""
     modules = [m for m in _service_modules() if m.startswith(SAFETY_PATH)]
     assert "rig.sweep.rig_process" in modules and "rig.sweep.estop_http" in modules
-    code = (
-        "import importlib, sys\n"
-        f"for name in {modules!r}:\n"
-        "    importlib.import_module(name)\n"
-        "    bad = sorted(m for m in sys.modules if m.startswith(('rig.api', 'rig.dashboard', 'fastapi', 'starlette')))\n"
-        "    if bad:\n"
-        "        print(name, bad); sys.exit(1)\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, f"a module of the rig process pulls in the web side: {proc.stdout}{proc.stderr}"
+    bad = _pulled_in(modules, ("rig.api", "rig.dashboard", "fastapi", "starlette"))
+    assert not bad, f"a module of the rig process pulls in the web side: {bad}"

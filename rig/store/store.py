@@ -707,18 +707,7 @@ class Store:
         """The sweep with its snapshots, points (index order), their runs (without samples) and metrics."""
         op = f"read sweep {sweep_id}"
         with self._read(op) as conn:
-            row = self._one(
-                conn,
-                f"SELECT {self._SWEEP_COLS}, request_json, config_json, plc_identity_json FROM sweeps WHERE id = ?",
-                (sweep_id,),
-                op,
-                f"sweep {sweep_id}",
-            )
-            points = conn.execute(
-                "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at"
-                " FROM points WHERE sweep_id = ? ORDER BY idx",
-                (sweep_id,),
-            ).fetchall()
+            sweep, by_id = self._sweep_and_points(conn, sweep_id, op)
             runs = conn.execute(
                 "SELECT r.id, r.point_id, r.valves, r.file_name, r.quantity, r.unit, r.sample_rate_hz,"
                 " r.trigger_delay_s, r.n_samples, r.periods, r.table_counts IS NOT NULL, r.created_at"
@@ -730,14 +719,6 @@ class Store:
                 " FROM metrics m JOIN points p ON p.id = m.point_id WHERE p.sweep_id = ?",
                 (sweep_id,),
             ).fetchall()
-        sweep = self._sweep_dict(row[:9])
-        sweep["request"], sweep["config"], sweep["plc_identity"] = (json.loads(x) for x in row[9:])
-        by_id = {}
-        for pid, idx, f, c, state, reason, created, updated in points:
-            by_id[pid] = {
-                "id": pid, "index": idx, "frequency_hz": f, "command_pct": c, "state": state, "reason": reason,
-                "created_at": created, "updated_at": updated, "runs": [], "metrics": {},
-            }
         for rid, pid, valves, name, q, unit, rate, delay, n, periods, has_table, created in runs:
             by_id[pid]["runs"].append({
                 "id": rid, "valves": valves, "file_name": name, "quantity": q, "unit": unit,
@@ -752,6 +733,28 @@ class Store:
         sweep["points"] = list(by_id.values())
         return sweep
 
+    def _sweep_and_points(self, conn, sweep_id: int, op: str) -> tuple[dict, dict[int, dict]]:
+        """The sweep's row as a dict and its points by id (index order; runs and metrics empty)."""
+        row = self._one(
+            conn,
+            f"SELECT {self._SWEEP_COLS}, request_json, config_json, plc_identity_json FROM sweeps WHERE id = ?",
+            (sweep_id,), op, f"sweep {sweep_id}",
+        )
+        points = conn.execute(
+            "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at"
+            " FROM points WHERE sweep_id = ? ORDER BY idx",
+            (sweep_id,),
+        ).fetchall()
+        sweep = self._sweep_dict(row[:9])
+        sweep["request"], sweep["config"], sweep["plc_identity"] = (json.loads(x) for x in row[9:])
+        by_id = {}
+        for pid, idx, f, c, state, reason, created, updated in points:
+            by_id[pid] = {
+                "id": pid, "index": idx, "frequency_hz": f, "command_pct": c, "state": state, "reason": reason,
+                "created_at": created, "updated_at": updated, "runs": [], "metrics": {},
+            }
+        return sweep, by_id
+
     def sweep_outline(self, sweep_id: int) -> dict:
         """What the sweep resource shows (rig.sweep.views.sweep_view), read lean: get_sweep's dict
         with each run's columns up to ``n_samples`` only and each metric's ``summary`` only. The
@@ -760,16 +763,7 @@ class Store:
         pages each, and the API rebuilds this after every commit of a live sweep."""
         op = f"read sweep {sweep_id}"
         with self._read(op) as conn:
-            row = self._one(
-                conn,
-                f"SELECT {self._SWEEP_COLS}, request_json, config_json, plc_identity_json FROM sweeps WHERE id = ?",
-                (sweep_id,), op, f"sweep {sweep_id}",
-            )
-            points = conn.execute(
-                "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at"
-                " FROM points WHERE sweep_id = ? ORDER BY idx",
-                (sweep_id,),
-            ).fetchall()
+            sweep, by_id = self._sweep_and_points(conn, sweep_id, op)
             runs = conn.execute(
                 "SELECT r.id, r.point_id, r.valves, r.file_name, r.quantity, r.unit, r.sample_rate_hz,"
                 " r.trigger_delay_s, r.n_samples"
@@ -781,14 +775,6 @@ class Store:
                 " WHERE p.sweep_id = ?",
                 (sweep_id,),
             ).fetchall()
-        sweep = self._sweep_dict(row[:9])
-        sweep["request"], sweep["config"], sweep["plc_identity"] = (json.loads(x) for x in row[9:])
-        by_id = {}
-        for pid, idx, f, c, state, reason, created, updated in points:
-            by_id[pid] = {
-                "id": pid, "index": idx, "frequency_hz": f, "command_pct": c, "state": state, "reason": reason,
-                "created_at": created, "updated_at": updated, "runs": [], "metrics": {},
-            }
         for rid, pid, valves, name, q, unit, rate, delay, n in runs:
             by_id[pid]["runs"].append({"id": rid, "valves": valves, "file_name": name, "quantity": q, "unit": unit,
                                        "sample_rate_hz": rate, "trigger_delay_s": delay, "n_samples": n})
