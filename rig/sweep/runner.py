@@ -268,10 +268,6 @@ class SweepRunner:
     def _publish(self, kind: str, data: dict) -> None:
         self.bus.publish(kind, data)
 
-    def _log(self, sweep_id: int, kind: str, payload: dict) -> None:
-        self.store.log_event(sweep_id, kind, payload)
-        self._publish(kind, {"sweep_id": sweep_id, **payload})
-
     def _set_sweep(self, sweep_id: int, state: str, reason: str | None = None) -> None:
         self.store.set_sweep_state(sweep_id, state, reason)
         self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason})
