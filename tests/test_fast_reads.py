@@ -109,8 +109,9 @@ def test_a_crowd_polling_after_a_commit_costs_one_rebuild(finished, monkeypatch)
 
 
 def test_health_answers_from_the_last_status_while_the_rig_process_is_busy(finished, monkeypatch):
-    """A poll of health does not queue behind a slow status query of the rig process: it gets
-    the last status (at most RIG_STATUS_STALE_S old) while one query, shared, is under way."""
+    """A crowd polling health does not queue behind a slow status query of the rig process: the
+    first poll after the status expired asks (and waits), the others get the last status (at
+    most RIG_STATUS_STALE_S old) while it asks, and only one query is made."""
     import threading
     import time
 
@@ -130,10 +131,39 @@ def test_health_answers_from_the_last_status_while_the_rig_process_is_busy(finis
 
     monkeypatch.setattr(svc.channel, "call", busy_rig)
     time.sleep(svc.RIG_STATUS_TTL_S * 1.5)  # the status is past its TTL, well within the stale bound
+    first: list = []
+    asking = threading.Thread(target=lambda: first.append(st.http.get("/api/health", timeout=15)))
+    asking.start()
     try:
-        answers = [st.http.get("/api/health", timeout=5) for _ in range(10)]  # would time out if they waited
+        deadline = time.monotonic() + 10
+        while not asked and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert asked, "the first poll did not ask the rig process"
+        others = [st.http.get("/api/health", timeout=5) for _ in range(10)]  # would time out if they waited
+        assert not first, "the first poll did not wait for the rig process's answer"
     finally:
         released.set()
-    assert {r.status_code for r in answers} == {200}
-    assert all(r.json()["plc"] == answers[0].json()["plc"] for r in answers)
-    assert len(asked) == 1  # one query for the ten polls
+        asking.join(15)
+    assert {r.status_code for r in others} == {200} and first[0].status_code == 200
+    assert len(asked) == 1  # one query for the eleven polls
+
+
+def test_after_an_estop_health_shows_the_new_state_not_the_cached_one(finished, monkeypatch):
+    """A command of this process (here the e-stop) expires the cached status: the next health
+    poll asks the rig process instead of answering from the status before the command."""
+    from rig.sweep import wire
+
+    st, _ = finished
+    svc = st.service
+    svc.rig_status()
+    asked = []
+    original = svc.channel.call
+    monkeypatch.setattr(svc.channel, "call",
+                        lambda call, *a, **kw: (asked.append(1) if isinstance(call, wire.StatusQuery) else None) or original(call, *a, **kw))
+    try:
+        assert st.http.post("/api/estop").status_code == 200
+        h = st.http.get("/api/health").json()
+        assert asked, "health answered from the status cached before the e-stop"
+        assert h["plc"]["estop_active"] or h["plc"]["state"] == "fault"
+    finally:
+        assert st.post("/api/reset").status_code == 200

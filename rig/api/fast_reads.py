@@ -13,11 +13,11 @@ rebuilding it too: one rebuild per change, not one per reader. (Without it, each
 went on to the routes and queued for the 8 worker threads; in the load bench's dashboard
 profile, two runs each alternated at load average 4.5-8.8, the GET p99 was 935 and 989 ms
 without it, 499 and 644 ms with it.)
-Health is answered at once from the rig process's last status while a newer one is asked
-for in the background (stale while revalidating, as ``RigService.rig_status`` does for its
-callers): the rig process answers a status query within milliseconds, but at a point's end it
-is busy, and the polls should not queue behind it. The answer is at most
-``RigService.RIG_STATUS_STALE_S`` (2 s) old; older than that, the poll waits for the new one.
+Health: the first poll after the status expired (100 ms, or at once after a command of this
+process: an e-stop, an abort) asks the rig process and waits for its answer; the polls that
+arrive while it is asking get the last status at once (at most ``RigService.RIG_STATUS_STALE_S``,
+2 s, old), as ``RigService.rig_status`` does for its callers: the rig process answers within
+milliseconds, but at a point's end it is busy, and a crowd of polls should not queue behind it.
 Everything else (a query string, an id that is not a plain number, an unknown sweep, a
 revalidation that failed) goes on to the routes in rig.api.app, which answer it, errors
 included, as before. The routes stay the documented API.
@@ -98,7 +98,6 @@ class FastReads:
         self.gz = gz
         # path -> the revalidation under way (its answer: (body, ETag), or None to go to the route)
         self._inflight: dict[str, asyncio.Future] = {}
-        self._background: set[asyncio.Task] = set()
 
     def _cached(self, path: str):
         svc = self.service
@@ -116,19 +115,17 @@ class FastReads:
         return None
 
     def _recent_health(self):
-        """Health from a status up to RIG_STATUS_STALE_S old, a newer one asked for meanwhile; None if older."""
+        """While one poll asks the rig process for its status, the others get health from the last
+        status (at most RIG_STATUS_STALE_S old); None when no poll is asking (this one asks) or the
+        last status is older."""
+        if "/api/health" not in self._inflight:  # nobody is asking: this poll asks, and waits for it
+            return None
         svc = self.service
         try:
             h = svc.fresh_health(svc.RIG_STATUS_STALE_S)
         except Exception:  # noqa: BLE001 - the route answers it
             return None
-        if h is None:
-            return None
-        if svc.status_stale() and "/api/health" not in self._inflight:
-            task = asyncio.get_running_loop().create_task(self._shared_revalidation("/api/health"))
-            self._background.add(task)  # held until done: the loop keeps only weak references
-            task.add_done_callback(self._background.discard)
-        return pydantic_core.to_json(h), None
+        return None if h is None else (pydantic_core.to_json(h), None)
 
     def _revalidate(self, path: str):
         """The resource of ``path`` checked against the store and rebuilt if it changed (the

@@ -122,12 +122,6 @@ class RigService:
             return None
         return self.health(hit[1])
 
-    def status_stale(self) -> bool:
-        """True when the cached status of the rig process is older than ``RIG_STATUS_TTL_S`` (or missing)."""
-        with self._view_lock:
-            hit = self._rig_status
-        return hit is None or time.monotonic() - hit[0] >= self.RIG_STATUS_TTL_S
-
     def health(self, rig: dict | None = None) -> dict:
         rig = rig if rig is not None else self.rig_status()
         out = {
@@ -271,19 +265,31 @@ class RigService:
 
     def start_sweep(self, request: SweepRequest, confirms: int | None = None) -> int:
         call = wire.StartSweep(request=request, confirms=confirms)  # confirms: a model version (issue 12)
-        return wire.StartResult.model_validate(self.channel.call(call, timeout=30.0)).id
+        try:
+            return wire.StartResult.model_validate(self.channel.call(call, timeout=30.0)).id
+        finally:
+            self._expire_status()
 
     def pause(self, sweep_id: int) -> None:
-        self.channel.call(wire.SweepCommand(op="pause", sweep_id=sweep_id))
+        try:
+            self.channel.call(wire.SweepCommand(op="pause", sweep_id=sweep_id))
+        finally:
+            self._expire_status()
 
     def resume(self, sweep_id: int) -> None:
-        self.channel.call(wire.SweepCommand(op="resume", sweep_id=sweep_id))
+        try:
+            self.channel.call(wire.SweepCommand(op="resume", sweep_id=sweep_id))
+        finally:
+            self._expire_status()
 
     def abort(self, sweep_id: int) -> dict:
         """Outputs to 0 V at once, then wait (up to ``ABORT_WAIT_S``, in the rig process) until the
         sweep has ended and its end is stored; the state comes from the store."""
-        r = wire.AbortResult.model_validate(
-            self.channel.call(wire.SweepCommand(op="abort", sweep_id=sweep_id), timeout=self.ABORT_WAIT_S + 10))
+        try:
+            r = wire.AbortResult.model_validate(
+                self.channel.call(wire.SweepCommand(op="abort", sweep_id=sweep_id), timeout=self.ABORT_WAIT_S + 10))
+        finally:
+            self._expire_status()
         return {**r.model_dump(), "state": self._cached_view(sweep_id)[0].state}
 
     def share_estop_auth(self, provider) -> None:
@@ -310,10 +316,24 @@ class RigService:
 
     def estop(self) -> dict:
         """Over the e-stop's own socket to its own thread in the rig process (rig.sweep.channel)."""
-        return self.channel.estop().model_dump()
+        try:
+            return self.channel.estop().model_dump()
+        finally:
+            self._expire_status()
 
     def reset(self) -> None:
-        self.channel.call(wire.ResetPlc())
+        try:
+            self.channel.call(wire.ResetPlc())
+        finally:
+            self._expire_status()
+
+    def _expire_status(self) -> None:
+        """After a command of this process the cached status of the rig process is out of date:
+        the next health poll asks for a new one rather than showing the state before the command
+        (the stale answer is only for the polls that arrive while another one is asking)."""
+        with self._view_lock:
+            if self._rig_status is not None:
+                self._rig_status = (float("-inf"), self._rig_status[1])
 
     # ------------------------------------------------------------ diagnosis
 
