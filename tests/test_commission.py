@@ -26,7 +26,8 @@ pytestmark = pytest.mark.timeout(180)
 # show an e-stop. The rig's own limits are the defaults of CommissionLimits; the latency figures are
 # measured by `python -m bench` and the limit checks themselves by the tests at the end of this file.
 HARNESS_LIMITS = CommissionLimits(estop_write_s=5.0, estop_seen_s=5.0, estop_wait_s=5.0,
-                                  watchdog_window_s=(0.0, I.WATCHDOG_TIMEOUT_S + 5.0), watchdog_wait_s=8.0)
+                                  watchdog_window_s=(0.0, I.WATCHDOG_TIMEOUT_S + 5.0), watchdog_wait_s=8.0,
+                                  estop_budget_s=0.5)  # the emulator shares this interpreter (CI: one e-stop timed out at 40 ms)
 
 
 def commission(tmp_path, wiring=None, effects=None, params=None, confirm=lambda prompt: True, limits=HARNESS_LIMITS):

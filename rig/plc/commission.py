@@ -68,11 +68,15 @@ class CommissionLimits:
     estop_wait_s: float = 1.0  # how long to wait for an e-stop to show before calling it missing
     watchdog_window_s: tuple[float, float] = WATCHDOG_WINDOW_S
     watchdog_wait_s: float = 2.0  # how long to wait for the watchdog to trip before calling it dead
+    # the PLC client's socket budget for an e-stop write ([plc] estop_budget_s, PlcClient's default):
+    # past it the link is taken for lost. A harness whose emulator shares the test's interpreter
+    # passes more, as the service's test stack does (tests/stack.py)
+    estop_budget_s: float = 0.040
 
     def __post_init__(self) -> None:
         lo, hi = self.watchdog_window_s
         if not (0 < self.estop_write_s and 0 < self.estop_seen_s and 0 < self.estop_wait_s and 0 <= lo <= hi
-                and 0 < self.watchdog_wait_s):
+                and 0 < self.watchdog_wait_s and 0 < self.estop_budget_s):
             raise ValueError(f"commissioning limits must be positive and the watchdog window ordered: {self}")
 
 
@@ -209,7 +213,7 @@ class Commissioning:
 
     def _connected_client(self) -> PlcClient:
         if self.client is None:
-            self.client = PlcClient().connect(self.host, self.port, self.rack, self.slot)
+            self.client = PlcClient(estop_budget=self.limits.estop_budget_s).connect(self.host, self.port, self.rack, self.slot)
             deadline = time.monotonic() + 2.0
             while not self.client.heartbeat_running and time.monotonic() < deadline:
                 time.sleep(0.01)

@@ -25,6 +25,9 @@ def wait_until(predicate, timeout: float = 5.0, interval: float = 0.002, what: s
         time.sleep(interval)
 
 
+HARNESS_ESTOP_BUDGET_S = 0.5
+
+
 @contextlib.contextmanager
 def rig_session(tmp_path=None, client: bool = True, **emu_kwargs):
     """An emulator on a free port of 127.0.0.1 and (optionally) a connected client."""
@@ -32,7 +35,9 @@ def rig_session(tmp_path=None, client: bool = True, **emu_kwargs):
     cli = None
     try:
         if client:
-            cli = PlcClient().connect("127.0.0.1", emu.port)
+            # the e-stop's socket budget of the test stack (tests/stack.py): the emulator shares this
+            # interpreter, and on a busy box it can take longer than a CPU 314's 40 ms budget to answer
+            cli = PlcClient(estop_budget=HARNESS_ESTOP_BUDGET_S).connect("127.0.0.1", emu.port)
             wait_until(lambda: cli.heartbeat_running, 2.0, what="first heartbeat")
         yield emu, cli
     finally:
