@@ -6,13 +6,13 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint mutate bench clean
+.PHONY: demo test test-fast lint mutate bench clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
-	# python-snap7 2.x (native snap7) as a foreign S7 server/client for tests/test_plc_identify.py;
+	# python-snap7 2.x (native snap7) as a foreign S7 server/client for tests/integration/test_plc_identify.py;
 	# it cannot share an environment with 3.x, so it lives in a folder of its own (PYTHONPATH)
 	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/snap7v2 'python-snap7>=2,<3'
 	touch $(STAMP)
@@ -21,8 +21,18 @@ $(STAMP): pyproject.toml Makefile
 demo: $(STAMP)
 	$(VENV)/bin/rig demo
 
+# Every tier (tests/README.md): in parallel on TEST_WORKERS pytest-xdist workers (the tests of a
+# module that share a module-scoped fixture stay on one worker), then the `serial` tests alone:
+# those hold the product's wall-clock bounds (heartbeat, watchdog, e-stop), which the suite's own
+# parallel load must not be what decides.
+TEST_WORKERS ?= 3
 test: $(STAMP) lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
+	$(PY) -m pytest -q -m serial
+
+# The unit tier only (tests/unit: no sockets, no processes, no sleeps), on both cores.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -n 2 -m unit tests/unit
 
 # Lint (ruff: pyflakes, statement errors, bugbear) and type-check rig/ (mypy); config in pyproject.toml.
 lint: $(STAMP)

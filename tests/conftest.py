@@ -44,3 +44,36 @@ def practice_dir(tmp_path_factory):
         return cache[name]
 
     return get
+
+
+# ------------------------------------------------------------------ tiers (tests/README.md)
+# Each test is marked with its tier, from the folder it is in: tests/unit, tests/integration,
+# tests/browser, tests/perf. The markers are registered in pyproject.toml (--strict-markers).
+TIERS = ("unit", "integration", "browser", "perf")
+TESTS_DIR = Path(__file__).parent
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m selects on the markers set here
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        parts = Path(item.path).resolve().relative_to(TESTS_DIR.resolve()).parts
+        tier = parts[0] if len(parts) > 1 and parts[0] in TIERS else None
+        if tier is None:
+            raise pytest.UsageError(f"{item.nodeid}: a test file belongs in one of tests/{{{','.join(TIERS)}}}/")
+        item.add_marker(getattr(pytest.mark, tier))
+        if tier == "perf":  # timing under load: alone, after the parallel run (make test)
+            item.add_marker(pytest.mark.serial)
+        # Under `pytest -n N --dist loadgroup` (make test) the tests of one module that share a
+        # module- or class-scoped fixture (an emulated PLC, a browser, a cluster, a whole load run)
+        # stay on one worker, so that fixture is built once, not once per worker. Tests that name
+        # their own group keep it.
+        if item.get_closest_marker("xdist_group") is None and _shares_a_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
+def _shares_a_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(fd.scope in ("module", "class", "package")
+               for defs in info.name2fixturedefs.values() for fd in defs)

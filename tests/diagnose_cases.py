@@ -1,6 +1,6 @@
 """Hidden-effect cases for the diagnosis: the truth, how the sweep is made, what must come out.
 
-Shared by tests/test_diagnose_hidden.py (a small grid, in ``make test``) and
+Shared by tests/integration/test_diagnose_hidden.py (a small grid, in ``make test``) and
 ``python -m bench diagnose --rates`` (every case over several seeds, the
 paper's grid). Each case hides its effects in a sweep measured on the emulated
 PLC + rig + VIBXPERT over S7 (tests/sweep_factory.py) at seeded random
@@ -67,7 +67,7 @@ def all_cases() -> list[Case]:
 
 
 # The cases ``make test`` runs: 5 single causes, every pair and triple, the three special cases
-# (3-20 s of CPU each on a quiet machine); RIG_DIAGNOSE_ALL=1 runs all.
+# (3-20 s of CPU each on a quiet machine); the others are marked `slow`, and `make test` runs them too.
 CI_CASES = ["single_external_load", "single_measurement_delay", "single_tank_pressure", "single_supply_pressure",
             "single_junction_loss",
             *("pair_" + "+".join(p) for p in PAIRS), *("triple_" + "+".join(t) for t in TRIPLES),

@@ -23,13 +23,14 @@ from snap7.type import SrvArea
 assert snap7.__version__.startswith("2."), snap7.__version__
 
 MAGIC = 0x45484553
+PROGRAM_VERSION = 3  # rig.plc.interface.PROGRAM_VERSION (this script runs without rig; test_plc_identify checks they agree)
 
 
 def layout(kind: str) -> dict[int, bytearray]:
     if kind == "foreign":  # the server of issue 19: a 10-byte DB100, an 8-byte DB102, no DB101
         return {100: bytearray(range(1, 11)), 102: bytearray(range(101, 109))}
     dbs = {100: bytearray(range(32)), 101: bytearray(8000), 102: bytearray(56)}
-    struct.pack_into(">hI", dbs[102], 50, 2, MAGIC)  # the right signature ...
+    struct.pack_into(">hI", dbs[102], 50, PROGRAM_VERSION, MAGIC)  # the right signature ...
     if kind == "wrong-magic":
         struct.pack_into(">I", dbs[102], 52, 0x12345678)
     elif kind == "wrong-version":

@@ -18,10 +18,10 @@ import subprocess
 import sys
 from collections import Counter, defaultdict
 
-MODULES = ["rig.plc.client", "rig.sim.program", "rig.sweep.runner", "rig.diagnose.rules"]
+MODULES = ["rig.plc.client", "rig.sim.program", "rig.sim.program_io", "rig.sweep.runner", "rig.diagnose.rules"]
 # What `make mutate` runs: the client's upload and start path, the whole emulated PLC program, the
 # diagnosis' decision rules, and every SweepRunner method (its control and failure paths, tested in
-# milliseconds by tests/test_sweep_runner_safety.py). The rest of the client (reconnect, heartbeat
+# milliseconds by tests/unit/test_sweep_runner_safety.py). The rest of the client (reconnect, heartbeat
 # supervisor) and the runner's Progress need the slow stack tests; name them to run them too,
 # e.g. `python -m tests.mutation rig.sweep.runner` (docs/reliability.md).
 FOCUS = [
@@ -30,6 +30,7 @@ FOCUS = [
     "rig.plc.client.x_validate_counts__mutmut_*",
     "rig.plc.client.x__valve_mask__mutmut_*",
     "rig.sim.program.*",
+    "rig.sim.program_io.*",  # OB35's inputs and the OB1 checksum engine, split from program.py (issue 26)
     "rig.diagnose.rules.*",
     "rig.sweep.runner.xǁSweepRunnerǁ*",
 ]

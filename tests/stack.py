@@ -9,6 +9,8 @@ this process, so a test can reach into it (``st.rig.store``, ``st.rig.runner``);
 
 from __future__ import annotations
 
+import itertools
+import os
 import shutil
 import socket
 import threading
@@ -33,10 +35,33 @@ from rig.sim.emulator import EmulatedPlc
 TOKEN = "test-token-0123456789"
 
 
+_PORT_BLOCK = 400
+_ports = itertools.count()
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback port that is free now, for a server the test starts a moment later.
+
+    Under pytest-xdist (``make test``) each worker takes its ports from a block of its own, below
+    the kernel's ephemeral range (where every bind to port 0 lands, an emulated PLC's among them),
+    so no other worker or server can take the port between this call and the server's bind.
+    Alone, the kernel picks it (port 0)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker.startswith("gw"):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+    base = 20000 + int(worker[2:]) * _PORT_BLOCK
+    for _ in range(_PORT_BLOCK):
+        port = base + next(_ports) % _PORT_BLOCK
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds it
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free port in {base}..{base + _PORT_BLOCK - 1} for xdist worker {worker}")
 
 
 class LinkProxy:
