@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.store.errors import NotFoundError, StoreError
 from rig.store.store import Store, _dumps, decode_array, utc_now
 
@@ -141,9 +142,11 @@ def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict] | None:
 
 
 def live_sweep(store: Store) -> int | None:
-    """The sweep the store shows queued, running or paused (the rig's CPU is busy with it), or None."""
+    """The sweep the store shows in a live state (queued, running, paused: the rig's CPU is busy
+    with it), or None."""
     with store._read("read the live sweep") as conn:
-        row = conn.execute("SELECT id FROM sweeps WHERE state IN ('queued', 'running', 'paused') ORDER BY id DESC LIMIT 1").fetchone()
+        row = conn.execute(f"SELECT id FROM sweeps WHERE state IN ({', '.join('?' * len(LIVE_SWEEP_STATES))})"
+                           " ORDER BY id DESC LIMIT 1", LIVE_SWEEP_STATES).fetchone()
     return None if row is None else int(row[0])
 
 

@@ -17,29 +17,16 @@ import os
 import sqlite3
 from enum import StrEnum
 
+# The states are rig.protocol.states' (one table with their transitions); re-exported here.
+from rig.protocol.states import POINT_STATES as POINT_STATES
+from rig.protocol.states import SWEEP_STATES as SWEEP_STATES
+from rig.protocol.states import PointState as PointState
+from rig.protocol.states import SweepState as SweepState
 from rig.store.errors import StoreError
 
 # "RIG1": marks the file as a rig store (PRAGMA application_id).
 APPLICATION_ID = 0x52494731
 
-
-
-class SweepState(StrEnum):
-    queued = "queued"
-    running = "running"
-    paused = "paused"
-    done = "done"
-    aborted = "aborted"
-    interrupted = "interrupted"
-    failed = "failed"
-
-
-class PointState(StrEnum):
-    pending = "pending"
-    running = "running"
-    done = "done"
-    failed = "failed"
-    incomplete = "incomplete"
 
 
 class Valves(StrEnum):
@@ -52,8 +39,6 @@ class MetricKind(StrEnum):
     simulated = "simulated"
 
 
-SWEEP_STATES = tuple(s.value for s in SweepState)
-POINT_STATES = tuple(s.value for s in PointState)
 VALVES = tuple(v.value for v in Valves)
 METRIC_KINDS = tuple(k.value for k in MetricKind)
 
@@ -221,7 +206,13 @@ _V6 = """
 CREATE INDEX metrics_by_point_time ON metrics (point_id, updated_at);
 """
 
-MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4, _V5, _V6]
+# v7 (issue 29): a point of a target-amplitude sweep keeps its target and how far its run got
+# (JSON: target amplitude, valves, attempt, achieved, error, outcome); NULL for a command sweep's.
+_V7 = """
+ALTER TABLE points ADD COLUMN target_json TEXT CHECK (target_json IS NULL OR json_valid(target_json));
+"""
+
+MIGRATIONS: list[str] = [_V1, _V2, _V3, _V4, _V5, _V6, _V7]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

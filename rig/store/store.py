@@ -18,6 +18,7 @@ import io
 import json
 import math
 import os
+import stat
 import sqlite3
 import threading
 import time
@@ -32,18 +33,16 @@ import numpy as np
 
 from rig.model.metrics import QUANTITIES
 from rig.model.table import DEFAULT_PERIODS, SETTLING_PERIODS
+# The states and their transitions are one table (rig.protocol.states): a sweep in a terminal
+# state is finished for good; one in a live state when the service stopped is interrupted.
+from rig.protocol import states
+from rig.protocol.states import TERMINAL_SWEEP_STATES as TERMINAL_SWEEP_STATES
 from rig.store import schema
 from rig.store.errors import NotFoundError, StoreError
 from rig.store.schema import METRIC_KINDS, POINT_STATES, SWEEP_STATES, VALVES
 from rig.vibxpert.record import ExportRecord
 from rig.vibxpert.sweep_folder import SweepRun
 
-# A sweep in one of these states is finished for good; its state no longer changes.
-TERMINAL_SWEEP_STATES = ("done", "aborted", "failed")
-# Sweeps whose process was lost when the service stopped.
-_LIVE_SWEEP_STATES = ("running", "paused")
-# Point states that must say why.
-_REASON_REQUIRED = ("failed", "incomplete")
 # The manifest of a sweep folder; no run may take its name.
 MANIFEST_NAME = "sweep.csv"
 BUSY_TIMEOUT_S = 10.0
@@ -54,6 +53,12 @@ _COMPRESSION_LEVEL = 6
 # (file, frequency, command, valves, periods) and its export record. ``FolderRun`` is its
 # old name here.
 FolderRun = SweepRun
+
+
+def _refused(what: str, ident: int, previous: str, state: str, table) -> str:
+    """Why the table refuses ``previous`` -> ``state`` (rig.protocol.states)."""
+    allowed = ", ".join(table[previous]) or "none: it is finished"
+    return f"{what} {ident} is {previous} and cannot become {state} (from {previous} it may become: {allowed})"
 
 
 def utc_now() -> str:
@@ -177,6 +182,35 @@ def _wrap(path: Path, operation: str, err: sqlite3.Error, wrote: bool) -> StoreE
 # ---------------------------------------------------------------- store
 
 
+# The live event log's retention (``stream``, docs/store.md): the last STREAM_KEEP_EVENTS events,
+# none older than STREAM_KEEP_S, pruned every STREAM_PRUNE_EVERY appends. Each sweep's own
+# record (``events``) is kept for good; ``stream`` only carries events to the API processes, whose
+# SSE clients resume from at most the last 10,000 (rig.sweep.events.EventBus history).
+STREAM_KEEP_EVENTS = 50_000
+STREAM_KEEP_S = 30 * 86400.0
+STREAM_PRUNE_EVERY = 1000
+
+
+def _private_file(path: Path) -> None:
+    """Create the database file 0600 when missing (SQLite gives its -wal and -shm files the same
+    mode), and take the group's write and everyone else's access away from an existing one this
+    user owns (an older store was made 0644)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    except FileExistsError:
+        for p in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+            try:
+                st = os.stat(p)
+                if st.st_uid == os.geteuid() and st.st_mode & 0o027:
+                    os.chmod(p, stat.S_IMODE(st.st_mode) & ~0o027)
+            except OSError:
+                pass  # not there, or not ours: SQLite's own open says what is wrong
+        return
+    except OSError:
+        return  # a missing folder, a read-only disk: SQLite's open reports it with the path
+    os.close(fd)
+
+
 class Store:
     """The sweep database at ``path`` (created if missing, migrated on open).
 
@@ -198,6 +232,7 @@ class Store:
             raise StoreError(
                 self.path, "open for writing", "the database file is read-only; copy it to a writable place to use it"
             )
+        _private_file(self.path)  # 0600: the sweeps, the diagnoses and the event log are nobody else's (issue 25)
         try:
             conn = sqlite3.connect(
                 self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None, check_same_thread=False
@@ -366,29 +401,34 @@ class Store:
         op = f"set sweep {sweep_id} state to {state}"
         with self._write(op) as conn:
             (previous,) = self._one(conn, "SELECT state FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
-            if previous in TERMINAL_SWEEP_STATES and state != previous:
+            if previous in TERMINAL_SWEEP_STATES:
                 raise StoreError(self.path, op, f"sweep {sweep_id} is {previous}; a finished sweep cannot change state")
+            if not states.sweep_may_go(previous, state):
+                raise StoreError(self.path, op, _refused("sweep", sweep_id, previous, state, states.SWEEP_TRANSITIONS))
             now = utc_now()
+            terminal = ", ".join("?" * len(TERMINAL_SWEEP_STATES))
             conn.execute(
                 "UPDATE sweeps SET state = ?, state_reason = ?, updated_at = ?,"
                 " started_at = CASE WHEN ? = 'running' AND started_at IS NULL THEN ? ELSE started_at END,"
-                " finished_at = CASE WHEN ? IN ('done', 'aborted', 'failed') AND finished_at IS NULL"
+                f" finished_at = CASE WHEN ? IN ({terminal}) AND finished_at IS NULL"
                 "   THEN ? ELSE finished_at END"
                 " WHERE id = ?",
-                (state, reason, now, state, now, state, now, sweep_id),
+                (state, reason, now, state, now, state, *TERMINAL_SWEEP_STATES, now, sweep_id),
             )
             self._event(conn, sweep_id, "sweep_state", {"state": state, "previous": previous, "reason": reason}, now)
 
     def mark_interrupted_on_startup(self) -> list[int]:
-        """Call once when the service starts: every sweep left ``running`` or ``paused`` by a
-        stopped process becomes ``interrupted``, and its ``running`` points ``incomplete``.
+        """Call once when the service starts: every sweep left in a live state (``queued``,
+        ``running``, ``paused``: rig.protocol.states) by a stopped process becomes ``interrupted``,
+        and its ``running`` points ``incomplete``; each with the reason.
 
         Returns the ids of the sweeps marked. Stored runs and metrics are kept as they are.
         """
         with self._write("mark interrupted sweeps") as conn:
             now = utc_now()
+            live = states.LIVE_SWEEP_STATES
             rows = conn.execute(
-                "SELECT id, state FROM sweeps WHERE state IN (?, ?) ORDER BY id", _LIVE_SWEEP_STATES
+                f"SELECT id, state FROM sweeps WHERE state IN ({', '.join('?' * len(live))}) ORDER BY id", live
             ).fetchall()
             for sweep_id, previous in rows:
                 reason = f"the service stopped while the sweep was {previous}"
@@ -480,13 +520,15 @@ class Store:
         ``incomplete`` need a reason."""
         if state not in POINT_STATES:
             raise ValueError(f"point state {state!r} is not one of {', '.join(POINT_STATES)}")
-        if state in _REASON_REQUIRED and not (reason and str(reason).strip()):
+        if state in states.POINT_REASON_REQUIRED and not (reason and str(reason).strip()):
             raise ValueError(f"a point that is {state} needs a reason")
         op = f"set point {point_id} state to {state}"
         with self._write(op) as conn:
             sweep_id, idx, previous = self._one(
                 conn, "SELECT sweep_id, idx, state FROM points WHERE id = ?", (point_id,), op, f"point {point_id}"
             )
+            if not states.point_may_go(previous, state):
+                raise StoreError(self.path, op, _refused("point", point_id, previous, state, states.POINT_TRANSITIONS))
             now = utc_now()
             conn.execute(
                 "UPDATE points SET state = ?, state_reason = ?, updated_at = ? WHERE id = ?",
@@ -624,6 +666,15 @@ class Store:
 
     # ------------------------------------------------------------ metrics and events
 
+    def set_point_target(self, point_id: int, target: dict) -> None:
+        """A target-amplitude sweep's record of this point (rig.sweep.targets): its target, and once
+        measured what it achieved. Replaces the previous record."""
+        t = _dumps(target, "point target")
+        op = f"set the target of point {point_id}"
+        with self._write(op) as conn:
+            self._one(conn, "SELECT 1 FROM points WHERE id = ?", (point_id,), op, f"point {point_id}")
+            conn.execute("UPDATE points SET target_json = ?, updated_at = ? WHERE id = ?", (t, utc_now(), point_id))
+
     def set_metrics(self, point_id: int, kind: str, summary: dict, curves: dict) -> None:
         """Store (or replace) a point's measured or simulated metrics, e.g.
         ``PointMetrics.summary()`` and ``.curves()``."""
@@ -684,7 +735,11 @@ class Store:
         with self._write(f"log the live {kind} event") as conn:
             cur = conn.execute("INSERT INTO stream (ts, kind, sweep_id, payload_json) VALUES (?, ?, ?, ?)",
                                (ts, kind, sweep_id, text))
-            return int(cur.lastrowid), ts
+            ev_id = int(cur.lastrowid)
+            if ev_id % STREAM_PRUNE_EVERY == 0:  # the retention (docs/store.md), in the same transaction
+                conn.execute("DELETE FROM stream WHERE id <= ? OR ts < ?",
+                             (ev_id - STREAM_KEEP_EVENTS, ts - STREAM_KEEP_S))
+            return ev_id, ts
 
     def stream_after(self, after_id: int = 0, limit: int = 1000) -> list[tuple[int, float, str, dict]]:
         """The live events with id > ``after_id``, oldest first: (id, ts, kind, payload)."""
@@ -741,17 +796,18 @@ class Store:
             (sweep_id,), op, f"sweep {sweep_id}",
         )
         points = conn.execute(
-            "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at"
+            "SELECT id, idx, frequency_hz, command_pct, state, state_reason, created_at, updated_at, target_json"
             " FROM points WHERE sweep_id = ? ORDER BY idx",
             (sweep_id,),
         ).fetchall()
         sweep = self._sweep_dict(row[:9])
         sweep["request"], sweep["config"], sweep["plc_identity"] = (json.loads(x) for x in row[9:])
         by_id = {}
-        for pid, idx, f, c, state, reason, created, updated in points:
+        for pid, idx, f, c, state, reason, created, updated, target in points:
             by_id[pid] = {
                 "id": pid, "index": idx, "frequency_hz": f, "command_pct": c, "state": state, "reason": reason,
                 "created_at": created, "updated_at": updated, "runs": [], "metrics": {},
+                "target": None if target is None else json.loads(target),
             }
         return sweep, by_id
 
