@@ -42,7 +42,7 @@ def _estop_trials(n: int = 20) -> None:
             print(f"e-stop client call over {n} runs at real time: median {statistics.median(times) * 1e3:.2f} ms, "
                   f"max {max(times) * 1e3:.2f} ms (requirement < 50 ms)")
             print(f"PLC cycles after the acknowledged write until both outputs were 0: median {statistics.median(cycles):g}, "
-                  f"max {max(cycles)} (requirement <= 2; tests/test_emulator.py checks the stamped cycle itself)")
+                  f"max {max(cycles)} (requirement <= 2; tests/integration/test_emulator.py checks the stamped cycle itself)")
         finally:
             client.close()
 

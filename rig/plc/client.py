@@ -19,6 +19,10 @@ Safety rules this client keeps (docs/plc-interface.md, "Host side"):
   signature again before every heartbeat and every command. On a mismatch
   the client writes nothing, drops the link with the reason
   (``program_problem``) and keeps checking, reading only.
+- An e-stop and every fault a person must look at are cleared only by a person's
+  ``reset()``. ``recover_reset()`` (the runner's recovery after a failed point) clears only
+  what ``rig.plc.holds`` allows it: an e-stop this client wrote itself on its safety path, and
+  ``interface.HOST_CLEARABLE_FAULTS``; ``hold()`` says what keeps a run from starting.
 
 The library's own auto-reconnect and heartbeat are not used: they retry
 inside the caller's call (sleeping up to 30 s) and would resume silently.
@@ -42,6 +46,7 @@ from snap7.error import S7ConnectionError, S7Error, S7TimeoutError
 from rig.errors import TableError
 from rig.model.table import MAX_TABLE_SAMPLES, volts_to_counts
 from rig.plc import identify
+from rig.plc.holds import PERSON_RESET, Hold, hold_of
 from rig.plc import interface as I
 from rig.plc.errors import (
     PlcCommandRejected,
@@ -50,6 +55,7 @@ from rig.plc.errors import (
     PlcFault,
     PlcProgramMismatch,
     PlcProtocolError,
+    PlcResetRequired,
     PlcRunAborted,
     PlcStateError,
     PlcStopMode,
@@ -185,6 +191,11 @@ class PlcClient:
         self._verified: tuple[int, int] | None = None  # (checksum, length)
         self._run_in_flight: int | None = None
         self.last_safety_reason: str | None = None
+        # Who wrote the e-stop (rig.plc.holds): the reason of this client's own (outputs_zero, the
+        # supervisor's after a broken link) and whether a person's came since the last reset().
+        self._own_estop: str | None = None
+        self._person_estop = False
+        self._person_estops = 0  # counts every person's e-stop: recover_reset() notices one that crosses it
         self._pdu = I.CPU_PDU_BYTES
         self._program_problem: str | None = None  # why the PLC is not (or no longer) taken for the rig's
         self.liveness_timeout = 2.0  # s to wait for DB102's cycle counter to move at identification (a bound, not a speed)
@@ -380,6 +391,7 @@ class PlcClient:
                 if self._safety.lock.acquire(timeout=0.005):
                     try:
                         self._write_fast(self._safety.cli, I.DB_CONTROL, I.CTL_ESTOP, bytearray(struct.pack(">h", 1)))
+                        self._own_estop = self._own_estop or f"the link broke while run {self._run_in_flight} was in flight"
                         log.warning("run %s e-stopped over the safety connection after the link broke", self._run_in_flight)
                     except Exception:  # noqa: BLE001 - best effort; the watchdog is the backstop
                         pass
@@ -708,24 +720,76 @@ class PlcClient:
         return st
 
     def reset(self) -> StatusBlock:
-        """Clear the e-stop request and a fault (the PLC refuses while an e-stop is still requested)."""
+        """A person's reset: clear the e-stop request and any fault (the PLC refuses while an
+        e-stop is still requested). Nothing but a person's act calls it (``POST /api/reset``, the
+        dashboard's Reset, ``rig commission``); the runner's recovery calls ``recover_reset()``."""
         with self._cmd_lock:
             self._require_program("reset")
-            raw = self._io(self._main, "e-stop word read", lambda c: c.db_read(I.DB_CONTROL, I.CTL_ESTOP, 2))
-            if struct.unpack(">h", bytes(raw))[0] != 0:
-                # never clear an e-stop the program has not seen yet (it is read once per cycle)
-                self._wait_status("e-stop acknowledgement", lambda s: s.estop_active, self.command_timeout)
-            zero = bytearray(2)
-            self._io(self._main, "e-stop release", lambda c: c.db_write(I.DB_CONTROL, I.CTL_ESTOP, zero))
-            return self._command(Command.RESET)
+            self._release_estop()
+            st = self._command(Command.RESET)
+            self._own_estop = None
+            self._person_estop = False
+            return st
 
-    def estop(self) -> None:
+    def _release_estop(self) -> bool:
+        """Write DB100.Estop = 0 once the program has seen a set request; True if it was set."""
+        raw = self._io(self._main, "e-stop word read", lambda c: c.db_read(I.DB_CONTROL, I.CTL_ESTOP, 2))
+        if struct.unpack(">h", bytes(raw))[0] == 0:
+            return False
+        # never clear an e-stop the program has not seen yet (it is read once per cycle)
+        self._wait_status("e-stop acknowledgement", lambda s: s.estop_active, self.command_timeout)
+        zero = bytearray(2)
+        self._io(self._main, "e-stop release", lambda c: c.db_write(I.DB_CONTROL, I.CTL_ESTOP, zero))
+        return True
+
+    def hold(self, st: StatusBlock | None = None) -> Hold | None:
+        """What the PLC reports that keeps a run from starting (an e-stop, a fault), and whether
+        only a person's reset clears it (rig.plc.holds); None: nothing."""
+        st = self.status() if st is None else st
+        raw = self._io(self._main, "control read", lambda c: c.db_read(I.DB_CONTROL, I.CTL_COMMAND, 6))
+        command, _, estop_word = struct.unpack(">hhh", bytes(raw))
+        own = None if self._person_estop else self._own_estop
+        return hold_of(st, estop_word, bool(command & Command.ESTOP), own)
+
+    def recover_reset(self) -> str:
+        """The runner's recovery after a failed point: clear only what the host may clear itself
+        (its own e-stop, ``interface.HOST_CLEARABLE_FAULTS``) and return what it cleared ("" if
+        nothing was latched). PlcResetRequired, naming it, for an e-stop or a fault that only a
+        person's ``reset()`` clears; then nothing is written."""
+        with self._cmd_lock:
+            self._require_program("recovery reset")
+            persons = self._person_estops
+            # a status written after this call: right after STOP -> RUN the DB still holds the
+            # block from before the STOP (no fault yet), and a RESET would clear OB100's fault
+            first = self.status()
+            hold = self.hold(self._wait_status("recovery: a fresh status", lambda s: s.cycle_count != first.cycle_count,
+                                               self.command_timeout))
+            if hold is not None and hold.person:
+                raise PlcResetRequired(f"recovery refused: {hold.reason}")
+            if self._release_estop() and self._person_estops != persons:
+                # a person's e-stop came while this one was released: put it back, clear nothing
+                self.outputs_zero("a person's e-stop arrived during the recovery's reset")
+                raise PlcResetRequired(f"recovery refused: a person's e-stop arrived during it; {PERSON_RESET}")
+            self._command(Command.RESET)
+            if self._person_estops != persons:  # it landed after the release: the PLC holds it (or refused RESET)
+                raise PlcResetRequired(f"recovery refused: a person's e-stop arrived during it; {PERSON_RESET}")
+            self._own_estop = None
+            return hold.cleared if hold is not None else ""
+
+    def estop(self, *, cause: str | None = None) -> None:
         """Emergency stop: one 2-byte write, on the safety connection (main as fallback).
 
         Returns as soon as the PLC has acknowledged the write (the program
         zeroes the outputs in the next cycle) or raises PlcConnectionError
         within about ``estop_budget`` + 5 ms; then the heartbeat is stopped so
-        the watchdog zeroes the outputs."""
+        the watchdog zeroes the outputs.
+
+        ``cause`` None (every caller but the safety path): a person's e-stop, which only a
+        person's ``reset()`` clears. ``outputs_zero`` gives its reason: this host's own e-stop,
+        which ``recover_reset()`` may clear."""
+        if cause is None:  # before the write: a recovery that releases the e-stop meanwhile sees it
+            self._person_estops += 1
+            self._person_estop = True
         if self._program_problem is not None and not self._up:
             raise PlcProgramMismatch(f"e-stop: refused, nothing written: {self._down_reason}", self._program_problem)
         data = bytearray(struct.pack(">h", 1))
@@ -734,6 +798,8 @@ class PlcClient:
             try:
                 self._io(link, "e-stop", lambda c: self._write_fast(c, I.DB_CONTROL, I.CTL_ESTOP, data), lock_timeout=0.005)
                 self._doubt = False
+                if cause is not None and self._own_estop is None:
+                    self._own_estop = cause
                 return
             except PlcError as err:
                 errors.append(f"{link.name}: {err}")
@@ -762,7 +828,7 @@ class PlcClient:
         self.last_safety_reason = reason
         log.error("PLC outputs to 0 V: %s", reason)
         try:
-            self.estop()
+            self.estop(cause=reason)
             return True
         except Exception as err:  # noqa: BLE001 - the safety path must not raise
             self._doubt = True
@@ -777,7 +843,7 @@ def _raise_thread_priority() -> None:
     """Give the heartbeat thread a higher scheduling priority than the rest of the process (Linux).
 
     The heartbeat shares the CPUs (and the interpreter lock) with the service's API threads; a
-    busy API delayed a beat past the PLC's 500 ms watchdog (tests/test_load.py). A higher
+    busy API delayed a beat past the PLC's 500 ms watchdog (tests/perf/test_load.py). A higher
     priority lets the OS wake it first. It needs root or CAP_SYS_NICE; without, the thread keeps
     the default priority (docs/reliability.md)."""
     try:

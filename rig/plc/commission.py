@@ -9,8 +9,13 @@ Stages (docs/commissioning.md says what each proves):
                 the PLC must trip within its window with the outputs at 0;
 4. e-stop     - 20 presses from IDLE: request -> acknowledged write, and -> the status showing
                 the e-stop active (the cycle that zeroes the outputs);
+   chain      - a zero-table run (the valve enable Q4.2 on), then the operator opens the hardwired
+                e-stop chain: the PLC must see it (I0.2), fault, drop the enable and refuse RESET
+                until the chain is closed again;
 5. valves     - a 5 % sine on valve 1 alone, then on valve 2 alone, measured through the
                 VIBXPERT export: polarity, channel mapping, flow gain and the sensor against the model;
+                valve 1's chain delay against the model with the ideal hold, compared with the
+                configured SM332 output stage (output_conversion_time, output_channels);
 6. homing     - valve 1 at 1 V into each end stop: the limit switch must open (fault 'end stop',
                 outputs 0) where the model's travel says the piston is beyond the homing escape
                 position; then homing from that end stop must leave the switch and centre the piston.
@@ -48,6 +53,8 @@ VALVE_TEST_PERIODS = 8
 GAIN_TOLERANCE = 0.20  # flow gain and sensor sensitivity against the model: +-20 %
 PHASE_LIMIT_DEG = 90.0  # beyond this a response is called inverted
 ESTOP_PRESSES = 20
+CHAIN_WAIT_S = 30.0  # the operator has this long to open (and to close) the e-stop chain
+DELAY_TOLERANCE_S = 0.4e-3  # valve 1's chain delay may differ this much from the configured output stage's
 ESTOP_WRITE_LIMIT_S = 0.050
 ESTOP_SEEN_LIMIT_S = 0.100
 ENDSTOP_DRIVE_COUNTS = I.HOMING_CLAMP_COUNTS  # 1 V on valve 1 into each end stop, the most homing itself gives
@@ -80,12 +87,13 @@ class CommissionLimits:
             raise ValueError(f"commissioning limits must be positive and the watchdog window ordered: {self}")
 
 
-MOVES = {"watchdog", "valves", "homing"}
+MOVES = {"watchdog", "chain", "valves", "homing"}
 TITLES = {
     "connection": "Connection: rack/slot, PDU, CPU identity, RUN mode",
     "program": "Program: DB sizes and program signature",
     "watchdog": "Watchdog: heartbeat stopped, the PLC trips and zeroes the outputs",
     "estop": f"E-stop: latency over {ESTOP_PRESSES} presses",
+    "chain": "E-stop chain: opening it faults the PLC and drops the valve enable",
     "valves": "Each valve alone: polarity, channel mapping, flow gain, sensor",
     "homing": "End stops and homing on the position transducer",
 }
@@ -129,27 +137,27 @@ class CommissionReport:
         return json.dumps(self.to_dict(), indent=2, default=float)
 
     def to_html(self) -> str:
+        """The report in the diagnosis report's style: a verdict, then a table of the stages, each
+        with its figures rounded and with their units (rig.plc.commission_figures)."""
+        from rig.plc.commission_figures import figures_html
+        from rig.report_style import CSS
+
         e = html.escape
         rows = []
         for s in self.stages:
             verdict = {True: "PASS", False: "FAIL", None: "not run"}[s.passed]
-            figs = "".join(f"<li>{e(str(k))}: {e(_fmt(v))}</li>" for k, v in s.figures.items())
-            notes = "".join(f"<li><em>{e(n)}</em></li>" for n in s.notes)
+            notes = "".join(f"<p><small>note: {e(n)}</small></p>" for n in s.notes)
+            reason = f"<p>{e(s.reason)}</p>" if s.reason else ""
             rows.append(f"<tr class='{verdict.split()[0].lower()}'><td>{e(s.title)}</td><td>{verdict}</td>"
-                        f"<td>{e(s.reason)}<ul>{figs}{notes}</ul></td></tr>")
+                        f"<td>{reason}{figures_html(s.figures)}{notes}</td></tr>")
         overall = "PASSED" if self.passed else "FAILED"
-        return ("<!doctype html><html><head><meta charset='utf-8'><title>EHES rig commissioning</title>"
-                "<style>td{vertical-align:top;padding:4px 8px;border-bottom:1px solid #ccc}"
-                ".pass td:nth-child(2){color:green}.fail td:nth-child(2){color:#b00}</style></head><body>"
-                f"<h1>EHES rig commissioning: {overall}</h1><p>PLC {e(self.plc)}, started {e(self.started)}, "
-                f"model {e(self.model)}</p><table><tr><th>stage</th><th>result</th><th>figures</th></tr>"
+        return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>EHES rig commissioning</title>"
+                f"<style>{CSS}td{{vertical-align:top}} tr.pass > td:nth-child(2){{color:green}} td p{{text-align:left}} "
+                "tr.fail > td:nth-child(2){color:#b00;font-weight:bold} table.figures td{text-align:left}</style></head><body>"
+                f"<h1>EHES rig commissioning</h1><p><small>PLC {e(self.plc)} · started {e(self.started)} · "
+                f"model {e(self.model)}</small></p><p class='verdict'>Commissioning <b>{overall}</b></p>"
+                "<table><tr><th>stage</th><th>result</th><th>figures</th></tr>"
                 + "".join(rows) + "</table></body></html>")
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
 
 
 def _wrap_deg(d: float) -> float:
@@ -325,6 +333,48 @@ class Commissioning:
             raise StageFailed(f"an e-stop took {max(seen) * 1e3:.1f} ms to show in the status (limit "
                               f"{lim.estop_seen_s * 1e3:g} ms)")
 
+    # ------------------------------------------------------------------ 4b. the hardwired e-stop chain
+    def _stage_chain(self, r: StageResult) -> None:
+        cli = self._connected_client()
+        cli.upload_tables(np.zeros(10, np.int16))
+        self._heartbeat_ready(cli)
+        cli.start_run(I.ValveMask.VALVE1, 600000)  # zero table: homing centres the piston, then 0 V for 10 min
+        st = self._wait(cli, lambda s: s.state != State.HOMING, 15.0, "homing to end")
+        if st.state != State.RUNNING:
+            raise StageFailed(f"the zero-table run did not start: state {st.state.name}, fault {_fault(st)}")
+        r.figures["enable_while_running"] = st.enable
+        if not st.enable:
+            raise StageFailed("the valve enable (Q4.2) is off while running: check the program version and its wiring")
+        self.confirm("OPEN the e-stop chain now (press an e-stop button), then answer yes")
+        t0 = time.monotonic()
+        st = self._wait(cli, lambda s: s.chain_open or s.state != State.RUNNING, CHAIN_WAIT_S, "the chain to open",
+                        soft=True)
+        if st is None or not st.chain_open:
+            cli.stop()
+            raise StageFailed(f"the PLC did not see the e-stop chain open within {CHAIN_WAIT_S:g} s (I0.2 stayed "
+                              "closed): is the chain wired to I0.2, or is the input bridged?")
+        st = self._wait(cli, lambda s: s.state == State.FAULT, 1.0, "the chain fault", soft=True) or st
+        r.figures["seen_after_s"] = round(time.monotonic() - t0, 3)
+        r.figures["fault"], r.figures["enable_after"] = _fault(st), st.enable
+        if st.state != State.FAULT or st.fault != Fault.ESTOP_CHAIN:
+            raise StageFailed(f"with the chain open the PLC shows state {st.state.name}, fault {_fault(st)}; "
+                              "it must fault 'e-stop chain'")
+        if st.enable or not st.outputs_zero:
+            raise StageFailed(f"with the chain open the valve enable is {'on' if st.enable else 'off'} and the "
+                              f"outputs are {st.out1}, {st.out2}: the enable must drop and the outputs be 0")
+        try:
+            cli.reset()
+            refused = False
+        except PlcError:
+            refused = True
+        r.figures["reset_refused_while_open"] = refused
+        if not refused or cli.status().state != State.FAULT:
+            raise StageFailed("RESET cleared the fault while the e-stop chain was open: no command may do that")
+        self.confirm("CLOSE the e-stop chain again (release the button), then answer yes")
+        if self._wait(cli, lambda s: not s.chain_open, CHAIN_WAIT_S, "the chain to close", soft=True) is None:
+            raise StageFailed(f"the e-stop chain was not closed again within {CHAIN_WAIT_S:g} s")
+        cli.reset()
+
     # ------------------------------------------------------------------ 5. each valve alone
     def _stage_valves(self, r: StageResult) -> None:
         if self.export_dir is None:
@@ -341,6 +391,9 @@ class Commissioning:
         for valve, (u1, u2) in {1: (played, zero), 2: (zero, played)}.items():
             traj = simulate_counts(self.params, u1, u2)
             model[valve] = trajectory_harmonics(traj, VALVE_TEST_HZ, VALVE_TEST_PERIODS).coeffs[0]
+        ideal = self.params.with_updates(output_conversion_time=0.0)  # the model with the ideal 1 ms hold
+        model_ideal = trajectory_harmonics(simulate_counts(ideal, played, zero), VALVE_TEST_HZ,
+                                           VALVE_TEST_PERIODS).coeffs[0]
         measured = {}
         for channel, mask in ((0, I.ValveMask.VALVE1), (1, I.ValveMask.VALVE2)):
             self._heartbeat_ready(cli)
@@ -350,6 +403,7 @@ class Commissioning:
             rec = parse_export(path)
             measured[channel] = rec.harmonics(VALVE_TEST_HZ, n * I.CYCLE_S, VALVE_TEST_PERIODS).coeffs[0]
         ratio = {c: measured[c] / model[c + 1] for c in (0, 1)}
+        delay_problem = self._chain_delay(r, measured[0] / model_ideal, model[1] / model_ideal)
         gain = {c: float(abs(ratio[c])) for c in ratio}
         phase = {c: _wrap_deg(float(np.degrees(np.angle(ratio[c])))) for c in ratio}
         r.figures.update({"command_pct": VALVE_TEST_PCT, "frequency_hz": VALVE_TEST_HZ,
@@ -391,6 +445,26 @@ class Commissioning:
             if off[c]:
                 raise StageFailed(f"valve {c + 1}'s flow gain is {gain[c]:.3g} times the model's "
                                   f"(tolerance +-{GAIN_TOLERANCE:.0%})")
+        if delay_problem:  # last: an inverted valve or sensor is named as such, not as a delay
+            raise StageFailed(delay_problem)
+
+    def _chain_delay(self, r: StageResult, measured_vs_ideal: complex, stage_vs_ideal: complex) -> str | None:
+        """Valve 1's chain delay beyond the ideal 1 ms hold, measured and as the configured SM332 stage
+        has it, as figures; the reason to fail when they differ by more than DELAY_TOLERANCE_S (every
+        sweep would show it), else None."""
+        w = 2 * np.pi * VALVE_TEST_HZ
+        measured = -float(np.angle(measured_vs_ideal)) / w
+        expected = -float(np.angle(stage_vs_ideal)) / w
+        r.figures["chain_delay_vs_ideal_hold_ms"] = {"measured (valve 1)": round(measured * 1e3, 3),
+                                                     "configured output stage": round(expected * 1e3, 3)}
+        r.figures["output_stage"] = {"output_conversion_time_s": self.params.output_conversion_time,
+                                     "output_channels": self.params.output_channels}
+        if abs(measured - expected) <= DELAY_TOLERANCE_S:
+            return None
+        return (f"valve 1's chain is {measured * 1e3:.2f} ms slower than the ideal 1 ms hold; the configured output "
+                f"stage ({self.params.output_channels} channels x {self.params.output_conversion_time * 1e3:g} ms) "
+                f"gives {expected * 1e3:.2f} ms: set [extensions] output_conversion_time / output_channels for the "
+                "fitted SM332 (docs/plc-interface.md), or look for an unmodelled delay (valve dynamics)")
 
     def _wait_export(self, run_id: int) -> Path:
         if self.export_dir is None:

@@ -45,6 +45,7 @@ def _ask(prompt: str) -> bool:
 def run(args) -> int:
     from rig.model import load_params
     from rig.plc.commission import Commissioning
+    from rig.plc.commission_figures import figures_line
 
     host, port = parse_address(args.plc)
     confirm = (lambda prompt: True) if args.yes else _ask
@@ -62,6 +63,8 @@ def run(args) -> int:
         for s in report.stages:
             verdict = {True: "PASS", False: "FAIL", None: "----"}[s.passed]
             print(f"{verdict}  {s.title}" + (f": {s.reason}" if s.reason else ""))
+            if s.figures:
+                print(f"      {figures_line(s.figures)}")
             for note in s.notes:
                 print(f"      note: {note}")
         print("commissioning passed" if report.passed else "commissioning FAILED; the outputs are at 0")

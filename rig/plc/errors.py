@@ -11,6 +11,10 @@ Each one means something different to the caller:
 - ``PlcStopMode``: the CPU is in STOP; nothing runs until someone puts it in RUN.
 - ``PlcFault``: the PLC is in its FAULT state (e-stop, watchdog, checksum,
   end stop, ...); its outputs are 0. ``reset()`` clears it.
+- ``PlcNotReady``: nothing may start now: the PLC is not connected and identified, its CPU is
+  in STOP, or it reports an e-stop or a fault (409 at a sweep's start or resume).
+- ``PlcResetRequired`` (a ``PlcNotReady``): an e-stop or a fault that only a person's reset
+  clears (``reset()``: ``POST /api/reset`` or the dashboard's Reset); a recovery refuses it.
 - ``PlcRunAborted``: the run ended before its last sample without a fault (STOP).
 - ``PlcCommandRejected``: the PLC refused a command and said why.
 - ``PlcVerifyError``: the tables the PLC holds are not the ones sent; nothing starts.
@@ -80,3 +84,11 @@ class PlcRunAborted(PlcError):
     def __init__(self, message: str, status=None):
         super().__init__(message)
         self.status = status
+
+
+class PlcNotReady(PlcError):
+    """Nothing may start now; the message says why (not connected, STOP, an e-stop, a fault)."""
+
+
+class PlcResetRequired(PlcNotReady):
+    """An e-stop or a fault that only a person's reset clears; the message names it."""

@@ -4,7 +4,7 @@ This module is the single source of truth for DB numbers, byte offsets,
 command bits, states, fault codes and the table checksum. The client
 (``rig.plc.client``) and the emulator (``rig/sim``) import it; the SCL
 source (``rig/plc/s7/ehes_rig.scl``) and ``docs/plc-interface.md`` mirror it
-and ``tests/test_emulator.py`` checks that the SCL declares the same offsets.
+and ``tests/integration/test_emulator.py`` checks that the SCL declares the same offsets.
 
 All values are big-endian, as the S7 stores them. INT is int16, DINT int32,
 DWORD uint32.
@@ -45,15 +45,20 @@ HOMING_CLAMP_COUNTS = 2765  # |out| <= 1 V while homing
 HOMING_BAND_COUNTS = HOMING_TOL_COUNTS // 2  # outside it the homing output gets the deadband compensation
 HOMING_DEADBAND_COUNTS = 2212  # 0.8 V more, so spool overlap below the 1 V clamp cannot stall homing
 HOMING_ESCAPE_COUNTS = 20736  # 75 % of full scale: homing may leave an open end stop it started beyond
+HOMING_LEAVE_MAX_CYCLES = 5000  # homing from an end stop: by then the switch has closed and |pos| fell by HOMING_TOL
+VERIFY_MAX_CYCLES = 5000  # a VERIFY not published by then is dropped and answered VERIFY_TIMEOUT
+FROZEN_DRIVE_COUNTS = 2765  # a valve driven at >= 1 V must move the piston ...
+FROZEN_CYCLES = 250  # ... so the position may not read the same for this many such cycles (POSITION_FROZEN)
 TRIGGER_CYCLES = 10  # the VIBXPERT trigger (Q4.0) is held high for the first 10 ms of a run
 AI_OVERFLOW = 0x7FFF  # SM331: value beyond the measuring range
 AI_UNDERFLOW = -0x8000  # SM331: below it, or wire break (8000H as an INT)
-POSITION_FULL_SCALE_COUNTS = 27648  # the position transducer: +-27648 counts = +-stroke/2
+POSITION_FULL_SCALE_COUNTS = 27648  # the position as FB100 gets it (OB35 scales 4-20 mA): +-27648 = +-stroke/2
 
 # --- data blocks -------------------------------------------------------------
 DB_CONTROL = 100
 DB_WAVEFORM = 101
 DB_STATUS = 102
+DB_RUN_TABLES = 104  # the PLC's own copy of DB101, made and summed during homing, played by OB35; never written by the host
 
 # Control DB (written by the host, read by the PLC)
 CTL_COMMAND = 0  # INT  command bits, executed once per new COMMAND_SEQ
@@ -90,7 +95,7 @@ ST_OUT2 = 40  # INT  counts on SM332 channel 1 (valve 2) this cycle
 ST_VALVE_MASK = 42  # INT  accepted valve mask
 ST_TABLE_LENGTH = 44  # INT  accepted table length
 ST_HEARTBEAT_SEEN = 46  # INT  last heartbeat value the PLC saw
-ST_OVERRUNS = 48  # INT  OB80 (time error) calls, saturating at 32767
+ST_OVERRUNS = 48  # INT  OB80 (time error) calls, wrapping 32767 -> 0
 ST_PROGRAM_VERSION = 50  # INT  PROGRAM_VERSION of the program that writes this DB
 ST_MAGIC = 52  # DWORD PROGRAM_MAGIC
 STATUS_SIZE = 56
@@ -98,7 +103,7 @@ STATUS_SIZE = 56
 DB_SIZES = {DB_CONTROL: CONTROL_SIZE, DB_WAVEFORM: WAVEFORM_SIZE, DB_STATUS: STATUS_SIZE}
 
 # The program signature: the client writes nothing to a PLC whose DB102 does not carry both.
-PROGRAM_VERSION = 2
+PROGRAM_VERSION = 3  # 3: e-stop chain input, valve enable output, DB104 run tables (issue 26)
 PROGRAM_MAGIC = 0x45484553  # 'EHES'
 
 _STATUS_FMT = ">hhhhiiiiIIhhhhhhhhhhI"
@@ -135,7 +140,19 @@ class Fault(IntEnum):
     INTERNAL = 7  # the emulator's own failure; the SCL has no such code
     SENSOR = 8  # the position transducer reads SM331 overflow 7FFFH or underflow/wire break 8000H
     OVERRUN = 9  # OB80: OB35 overran its 1 ms cycle, so the run's timing is not what was asked
+    POSITION_FROZEN = 10  # the position read the same while a valve was driven at >= 1 V (broken/stuck transducer)
+    DIAGNOSTIC = 11  # OB82: a module diagnostic interrupt (SM331 wire break) while homing or running
+    ESTOP_CHAIN = 12  # the hardwired e-stop chain (I0.2) is or was open
 
+
+# Who clears a fault (docs/plc-interface.md, "Who clears a fault"). The host's recovery after a
+# failed point (rig.sweep.plc_driver.PlcDriver.recover) may clear only these by itself: nothing
+# physical happened (the tables the PLC summed at START were not the verified ones; the next
+# point uploads and verifies again). It may also clear an e-stop that this host wrote itself on
+# its safety path (PlcClient.outputs_zero: its own timeout or an unexpected error). Every other
+# fault, every e-stop of a person (the API, the dashboard, an HMI's Command bit 2, a host it does
+# not know) and any code it does not know waits for a person's reset.
+HOST_CLEARABLE_FAULTS = frozenset({Fault.CHECKSUM})
 
 FAULT_TEXT = {
     Fault.NONE: "no fault",
@@ -148,6 +165,9 @@ FAULT_TEXT = {
     Fault.INTERNAL: "internal PLC program error",
     Fault.SENSOR: "position transducer out of range or wire break (SM331 7FFFH/8000H)",
     Fault.OVERRUN: "the PLC's 1 ms cycle overran (OB80); the run's timing cannot be trusted",
+    Fault.POSITION_FROZEN: "the position transducer did not change while a valve was driven (broken or stuck transducer)",
+    Fault.DIAGNOSTIC: "a module diagnostic interrupt (OB82), e.g. a wire break of the position transducer",
+    Fault.ESTOP_CHAIN: "the hardwired e-stop chain opened; close it, then reset",
 }
 
 
@@ -160,6 +180,8 @@ class CommandResult(IntEnum):
     NO_HEARTBEAT = 5  # START without a live heartbeat
     BAD_COMMAND = 6  # zero or several sequenced bits
     ESTOP_ACTIVE = 7  # START or RESET while the e-stop request is still set
+    VERIFY_TIMEOUT = 8  # the VERIFY's checksums were not published within VERIFY_MAX_CYCLES
+    CHAIN_OPEN = 9  # START or RESET while the hardwired e-stop chain is open
 
 
 RESULT_TEXT = {
@@ -171,6 +193,8 @@ RESULT_TEXT = {
     CommandResult.NO_HEARTBEAT: "no live host heartbeat",
     CommandResult.BAD_COMMAND: "the command word must hold exactly one of START, STOP, RESET, VERIFY",
     CommandResult.ESTOP_ACTIVE: "the e-stop request is still set",
+    CommandResult.VERIFY_TIMEOUT: f"the PLC's checksum engine did not finish within {VERIFY_MAX_CYCLES} ms",
+    CommandResult.CHAIN_OPEN: "the hardwired e-stop chain is open",
 }
 
 
@@ -179,6 +203,8 @@ class StatusFlags(IntFlag):
     ESTOP_ACTIVE = 0x0002
     VERIFY_BUSY = 0x0004
     HEARTBEAT_OK = 0x0008
+    CHAIN_OPEN = 0x0010  # I0.2: the hardwired e-stop chain is open
+    ENABLE = 0x0020  # Q4.2: the valve (and pump) enable output is on (HOMING, RUNNING, chain closed)
 
 
 class CpuMode(IntEnum):
@@ -252,6 +278,14 @@ class StatusBlock:
         return bool(self.flags & StatusFlags.ESTOP_ACTIVE)
 
     @property
+    def chain_open(self) -> bool:
+        return bool(self.flags & StatusFlags.CHAIN_OPEN)
+
+    @property
+    def enable(self) -> bool:
+        return bool(self.flags & StatusFlags.ENABLE)
+
+    @property
     def outputs_zero(self) -> bool:
         return self.out1 == 0 and self.out2 == 0
 
@@ -279,7 +313,7 @@ def decode_status(raw: bytes) -> StatusBlock:
         checksum1=v[8],
         checksum2=v[9],
         checksum_length=v[10],
-        flags=StatusFlags(v[11] & 0xF),
+        flags=StatusFlags(v[11] & 0x3F),
         cpu_mode_word=v[12],
         out1=v[13],
         out2=v[14],

@@ -78,6 +78,9 @@ def run(args) -> int:
     check_seed(args.seed)
     check_port(args.port, "--port")
     params = load_params(args.config)  # a bad file stops here, naming file and key
+    from rig.ports import check_ports_free
+
+    check_ports_free(args.host, [(args.port, "--port")])  # python-snap7 would listen beside another (SO_REUSEPORT)
     sys.setswitchinterval(S7_SWITCH_INTERVAL_S)  # this process is the emulated CPU alone (rig.sim.emulator)
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,

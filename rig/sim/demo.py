@@ -1,7 +1,7 @@
 """``rig demo``, the main job: the emulated PLC + rig + VIBXPERT and the service beside it.
 
 It lives with the emulator so that it travels with the installed package; ``rig.api``,
-``rig.sweep`` and ``rig.plc`` never import ``rig.sim`` (tests/test_import_contract.py).
+``rig.sweep`` and ``rig.plc`` never import ``rig.sim`` (tests/integration/test_import_contract.py).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ def cmd_demo(args) -> int:
     from rig.api.app import create_app
     from rig.api.auth import TokenGuard
     from rig.model.params import load_params
+    from rig.ports import check_ports_free
     from rig.api.cli import _serve, build_service, close_service
     from rig.sim.cli import check_port, check_seed, parse_effect
     from rig.sim.emulator import EmulatedPlc
@@ -34,12 +35,18 @@ def cmd_demo(args) -> int:
     check_seed(args.seed)
     base = load_settings(args.config)
     settings = with_overrides(base, "service", {
-        "host": args.host, "port": args.port, "database": str(data / "demo.db"),
+        "host": args.host, "port": args.port, "estop_port": args.estop_port, "database": str(data / "demo.db"),
         "export_dir": str(data / "exports"), "export_root": str(data / "sweeps"),
-    }, {"host": "--host", "port": "--port", "database": "--data", "export_dir": "--data", "export_root": "--data"})
+    }, {"host": "--host", "port": "--port", "estop_port": "--estop-port", "database": "--data",
+        "export_dir": "--data", "export_root": "--data"})
     params = load_params(args.config)
     token = args.token or secrets.token_urlsafe(18)
     guard = TokenGuard(token, settings.service.token_lifetime_s)  # ConfigError for a short --token
+    # a taken port is one line naming its option, before the emulator or the rig process starts
+    # (uvicorn's own "address already in use" came after both, among INFO lines, with exit 3)
+    check_ports_free(settings.service.host, [(settings.service.port, "--port"),
+                                             (settings.service.estop_port, "--estop-port"),
+                                             (args.plc_port, "--plc-port")])
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     exports = data / "exports"
@@ -89,6 +96,7 @@ def register(sub) -> None:
     p.add_argument("--fast", action="store_true", help="emulator as fast as possible, and no sweep started")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--estop-port", type=int, help="port of the e-stop listener (default from config: 8001)")
     p.add_argument("--plc-port", type=int, default=0, help="emulated PLC port (default: a free one)")
     p.add_argument("--token", help="API token (default: a random one, printed)")
     p.add_argument("--data", default="var/demo", help="folder for the database and the exports")

@@ -249,9 +249,12 @@ class EmulatedPlc:
         self.wiring = wiring  # installation faults (rig/sim/wiring.py), apart from the model's physics
         # what OB35 reads from the modules, and test hooks to make them lie
         self.position_override: int | None = None  # PIW260 as an INT (e.g. 0x7FFF overflow, -0x8000 wire break)
-        self._end_stop_open = False  # a limit switch opened (I0.0/I0.1): the end_stop_open property
+        self._end_stop_open = False  # the + limit switch (I0.0) forced open: the end_stop_open property
         self.end_stop_changed_cycle = 0  # the first cycle that read the last change of it
+        self._chain_open = False  # the hardwired e-stop chain (I0.2) opened: the estop_chain_open property
+        self.chain_changed_cycle = 0
         self.overruns = 0  # DB103.Overruns, as OB80 would count them (inject_overrun())
+        self.diag_events = 0  # DB103.DiagEvents, as OB82 would count them (inject_diagnostic())
         self.signature_override: tuple[int, int] | None = None  # (version, magic): another program's DB102
         if wiring.program_version is not None:
             self.signature_override = (wiring.program_version, I.PROGRAM_MAGIC)
@@ -354,6 +357,18 @@ class EmulatedPlc:
         self.server.cpu_state = CPUState.RUN if m == "RUN" else CPUState.STOP
         self._ctrl_event.set()
 
+    def latch_fault(self, fault: Fault) -> None:
+        """The program latches ``fault`` now, in whatever state it is, as if it had detected it
+        (the watchdog with its flag); outputs 0. For faults the emulator cannot cause at will
+        (homing timeout) or outside a run (a fault still latched when a sweep starts or resumes)."""
+        with self._ctrl_lock:
+            events = self.program.raise_fault(Fault(fault))
+            if fault == Fault.WATCHDOG:
+                self.program.watchdog_tripped = True
+            self._write_status()
+        self._handle_events(events)
+        self._ctrl_event.set()
+
     @property
     def cpu_mode(self) -> str:
         if self.server is None:
@@ -366,12 +381,16 @@ class EmulatedPlc:
         return (ms - ms % self.tick_resolution_ms) % I.TICK_MODULUS_MS
 
     def position_counts(self) -> int:
-        """PIW260 as the SM331 reads the model's piston position (+-27648 = +-stroke/2)."""
+        """The position as FB100 gets it: the SM331's reading of the model's piston, scaled by OB35
+        (+-27648 = +-stroke/2), or the SM331's overflow/underflow code."""
         if self.position_override is not None:
             return int(self.position_override)
         if not self.homing_physics and self.program.state != State.RUNNING:
             return 0  # the ideal homing: outside a run the piston is taken to be where homing puts it
-        x = float(self.stepper.state[0]) / (0.5 * self.params.stroke) * I.POSITION_FULL_SCALE_COUNTS
+        return self._counts_of(float(self.stepper.state[0]))
+
+    def _counts_of(self, x_m: float) -> int:
+        x = x_m / (0.5 * self.params.stroke) * I.POSITION_FULL_SCALE_COUNTS
         if not math.isfinite(x) or x > 32511:  # beyond the SM331's overrange: overflow code
             return I.AI_OVERFLOW
         if x < -32512:
@@ -390,18 +409,47 @@ class EmulatedPlc:
             self.end_stop_changed_cycle = self._next_ctrl_cycle
         self._ctrl_event.set()
 
-    def limit_switch_open(self) -> bool:
-        """A limit switch opened by the piston: only where the transducer reads the model's piston."""
+    @property
+    def estop_chain_open(self) -> bool:
+        return self._chain_open
+
+    @estop_chain_open.setter
+    def estop_chain_open(self, value: bool) -> None:
+        """Open (True: an e-stop button pressed) or close the hardwired e-stop chain (I0.2)."""
+        with self._ctrl_lock:
+            self._chain_open = bool(value)
+            self.chain_changed_cycle = self._next_ctrl_cycle
+        self._ctrl_event.set()
+
+    @property
+    def enable(self) -> bool:
+        """Q4.2, the valve (and pump) enable output, after the last cycle played."""
+        return self.program.enable
+
+    def limit_switch_open(self) -> int:
+        """The side (+1/-1) of a limit switch opened by the piston, 0 for none: only where the
+        transducer reads the model's piston."""
         if self.position_override is not None or (not self.homing_physics and self.program.state != State.RUNNING):
-            return False
-        return abs(float(self.stepper.state[0])) >= self.limit_switch_m
+            return 0
+        x = float(self.stepper.state[0])
+        return (1 if x > 0 else -1) if abs(x) >= self.limit_switch_m else 0
 
     def inputs(self) -> Inputs:
-        return Inputs(self.position_counts(), not (self._end_stop_open or self.limit_switch_open()), self.overruns)
+        side = self.limit_switch_open()
+        return Inputs(self.position_counts(), end_stop1_ok=not (self._end_stop_open or side > 0),
+                      end_stop2_ok=side >= 0, overruns=self.overruns,
+                      chain_ok=not (self._chain_open and not self.wiring.chain_jumpered),
+                      diag_events=self.diag_events)
 
     def inject_overrun(self) -> None:
-        """What OB80 does when OB35 overruns its 1 ms (the emulator itself never overruns)."""
-        self.overruns = min(self.overruns + 1, 32767)
+        """What OB80 does when OB35 overruns its 1 ms (the emulator itself never overruns): the
+        count wraps 32767 -> 0, as the SCL's OB80 counts."""
+        self.overruns = 0 if self.overruns >= 32767 else self.overruns + 1
+        self._ctrl_event.set()
+
+    def inject_diagnostic(self) -> None:
+        """What OB82 does on a diagnostic interrupt (an SM331 wire break): count, wrapping."""
+        self.diag_events = 0 if self.diag_events >= 32767 else self.diag_events + 1
         self._ctrl_event.set()
 
     @property
@@ -547,17 +595,14 @@ class EmulatedPlc:
             self._next_ctrl_cycle = first + k
         self._handle_events(events)
         u1 = u2 = None
+        positions = None
         if prog.state == State.RUNNING:
-            length = prog.table_length
-            idx = (prog.sample_index + np.arange(k)) % length
-            raw1, raw2 = self._read_tables(length)
-            t1 = np.frombuffer(raw1, ">i2").astype(np.int16)
-            t2 = np.frombuffer(raw2, ">i2").astype(np.int16)
-            u1 = t1[idx] if prog.valve_mask & 1 else np.zeros(k, np.int16)
-            u2 = t2[idx] if prog.valve_mask & 2 else np.zeros(k, np.int16)
+            u1, u2 = prog.run_outputs(k)  # the PLC's own copy of the tables (DB104), LIMITed
             try:
-                self.stepper.advance(*self.wiring.valves(u1, u2))
+                self.stepper.advance(*self._valves(u1, u2))
                 fault = None
+                if self.position_override is None and k > 1:  # what the transducer reads in the further cycles
+                    positions = [self._counts_of(float(x)) for x in self.stepper.sample_end_x[:-1]]
             except SimulationError as err:
                 log.warning("emulated rig: %s", err)
                 fault = Fault.END_STOP
@@ -567,14 +612,14 @@ class EmulatedPlc:
             fault = None
             if self.homing_physics and self.position_override is None:  # k == 1: the loop closes on the model
                 try:
-                    self.stepper.advance(*self.wiring.valves(u1, u2))
+                    self.stepper.advance(*self._valves(u1, u2))
                 except SimulationError as err:
                     log.warning("emulated rig while homing: %s", err)
                     fault = Fault.END_STOP
         else:
             u1 = u2 = np.zeros(k, np.int16)
             fault = None
-        prog.end_cycles(k, u1[-1], u2[-1], self._read_tables)
+        prog.end_cycles(k, u1[-1], u2[-1], self._read_tables, positions=positions, outputs=(u1, u2))
         if fault is not None:
             # the piston crossed the model's end of stroke inside this step, past the limit switches.
             # The model cannot go on from there, so the emulator puts it back at the centre.
@@ -587,11 +632,19 @@ class EmulatedPlc:
         if RUN_DONE in events:
             self._export_run()
 
+    def _valves(self, u1: np.ndarray, u2: np.ndarray):
+        """What the two valves get: the SM332's channels through the wiring, and nothing while the
+        enable output (Q4.2) is off, unless the installation bypasses it."""
+        v1, v2 = self.wiring.valves(u1, u2)
+        if not self.program.enable and not self.wiring.enable_bypassed:
+            return np.zeros_like(v1), np.zeros_like(v2)
+        return v1, v2
+
     def _handle_events(self, events: list[str]) -> None:
         prog = self.program
         if RUN_STARTED in events:
             self.stepper.reset()  # homing centred the piston; t = 0 is sample 0 (the trigger)
-            table = np.frombuffer(self._read_tables(prog.table_length)[0], ">i2").astype(np.int16)
+            table = prog.run_outputs(prog.table_length)[0] if prog.valve_mask & 1 else prog.run_outputs(prog.table_length)[1]
             self._run = RunInfo(prog.run_id, prog.valve_mask, prog.run_samples, table, prog.cycle_count, None)
         if RUN_ABORTED in events:
             self._run = None

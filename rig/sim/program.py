@@ -21,116 +21,17 @@ assumes ``checksum_words_per_cycle`` words of each table per 1 ms cycle.
 
 from __future__ import annotations
 
-import math
-import struct
-import zlib
-from dataclasses import dataclass
-from typing import Callable
+import numpy as np
 
 from rig.model.table import MAX_TABLE_SAMPLES
 from rig.plc import interface as I
 from rig.plc.interface import Command, CommandResult, Fault, State, StatusBlock, StatusFlags
+from rig.sim.program_io import (  # noqa: F401 - re-exported: the twin's public names
+    JOB_HOMING, JOB_NONE, JOB_VERIFY, RUN_ABORTED, RUN_DONE, RUN_STARTED, ChecksumEngine, Control, Inputs,
+    TableReader, tick_age,
+)
 
-_CONTROL_FMT = ">hhhhhhiI"
-
-
-@dataclass(frozen=True)
-class Control:
-    command: int
-    command_seq: int
-    estop: int
-    heartbeat: int
-    valve_mask: int
-    table_length: int
-    run_samples: int
-    expected_checksum: int
-
-    @classmethod
-    def decode(cls, raw: bytes) -> "Control":
-        return cls(*struct.unpack_from(_CONTROL_FMT, raw, 0))
-
-    @property
-    def estop_requested(self) -> bool:
-        return self.estop != 0 or bool(self.command & Command.ESTOP)
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """What OB35 reads from the modules: PIW260 as an INT and the end stops (PIB0, NC contacts)."""
-
-    position: int = 0
-    end_stop_ok: bool = True
-    overruns: int = 0  # DB103.Overruns, counted by OB80
-
-
-# Events the emulator acts on
-RUN_STARTED = "run_started"  # first RUNNING cycle follows: centre the model, trigger the VIBXPERT
-RUN_DONE = "run_done"  # the run played all its samples
-RUN_ABORTED = "run_aborted"  # homing or running ended early (stop, e-stop, watchdog, fault)
-
-# What the checksum job is for (FB100's CsJob)
-JOB_NONE, JOB_VERIFY, JOB_HOMING = 0, 1, 2
-
-TableReader = Callable[[int], tuple[bytes, bytes]]  # length -> raw bytes of table 1 and table 2
-
-
-def tick_age(now: int, then: int) -> int:
-    """``now - then`` in TIME_TCK milliseconds, modulo 2**31 as the SCL takes it (TIME_TCK wraps)."""
-    return (int(now) - int(then)) % I.TICK_MODULUS_MS
-
-
-class ChecksumEngine:
-    """FB101 in OB1: Adler-32 of both tables, a bounded number of words per pass, with DB103's handshake."""
-
-    def __init__(self, words_per_cycle: int):
-        self.words_per_cycle = int(words_per_cycle)
-        self.req_seq = 0  # DB103
-        self.req_len = 0
-        self.done_seq = 0
-        self.done_len = 0
-        self.cs1 = 0
-        self.cs2 = 0
-        self._seq = 0  # DB111
-        self._len = 0
-        self._idx = 0
-        self._a1 = 1
-        self._a2 = 1
-        self._busy = False
-
-    def request(self, seq: int, length: int) -> None:
-        """FB100's side: DoneSeq := 0, ReqLen, then ReqSeq."""
-        self.done_seq = 0
-        self.req_len = int(length)
-        self.req_seq = int(seq)
-
-    def cycles_left(self) -> int:
-        """OB35 cycles until the current request is published (0 if nothing is being summed)."""
-        if self.req_seq != self._seq:
-            return math.ceil(max(0, min(self.req_len, MAX_TABLE_SAMPLES)) / self.words_per_cycle) or 1
-        if not self._busy:
-            return 0
-        return math.ceil((self._len - self._idx) / self.words_per_cycle) or 1
-
-    def run(self, cycles: int, tables: TableReader) -> None:
-        """The OB1 passes that fit into ``cycles`` OB35 cycles; the tables are read as the engine goes."""
-        if self.req_seq != self._seq:
-            self._seq = self.req_seq
-            self._len = max(0, min(self.req_len, MAX_TABLE_SAMPLES))
-            self._idx = 0
-            self._a1 = self._a2 = 1
-            self._busy = self._seq != 0
-        if not self._busy:
-            return
-        end = min(self._len, self._idx + max(int(cycles), 1) * self.words_per_cycle)
-        t1, t2 = tables(end)
-        self._a1 = zlib.adler32(t1[2 * self._idx:2 * end], self._a1)
-        self._a2 = zlib.adler32(t2[2 * self._idx:2 * end], self._a2)
-        self._idx = end
-        if self._idx >= self._len:
-            self.cs1, self.cs2 = self._a1 & 0xFFFFFFFF, self._a2 & 0xFFFFFFFF
-            self.done_len = self._len
-            self.done_seq = self._seq
-            self._busy = False
+IDLE_INPUTS = Inputs()  # a centred piston, switches and chain closed, no OB80/OB82 calls
 
 
 class PlcProgram:
@@ -153,6 +54,8 @@ class PlcProgram:
         self.checksum_length = 0
         self.watchdog_tripped = False
         self.estop_active = False
+        self.chain_open = False
+        self.enable = False  # Q4.2
         self.heartbeat_ok = False
         self.out1 = 0
         self.out2 = 0
@@ -171,6 +74,13 @@ class PlcProgram:
         self._homing_time = 0
         self._homing_from = 0  # |position| when homing started
         self._homing_centred_now = False
+        self._homing_side = 0  # +1/-1: homing started on that end stop and it has not closed yet
+        self._homing_on_stop = False  # homing started on an end stop and has not been seen to leave it
+        self._homing_boost = False  # the deadband compensation (hysteresis)
+        self._frozen_pos = 0
+        self._frozen_time = 0
+        self._verify_time = 0
+        self._diag_seen = 0
         self._trigger_left = 0
         self._job = JOB_NONE
         self._cs_seq = 0
@@ -178,7 +88,7 @@ class PlcProgram:
         self._overruns_seen = 0
 
     # ------------------------------------------------------------------ OB100
-    def startup(self, ctrl: Control, tick: int, inputs: Inputs = Inputs()) -> list[str]:  # noqa: ARG002
+    def startup(self, ctrl: Control, tick: int, inputs: Inputs = IDLE_INPUTS) -> list[str]:  # noqa: ARG002
         """Warm restart after STOP or power-up: nothing that was moving keeps moving."""
         events = []
         if self.state in (State.HOMING, State.RUNNING):
@@ -191,9 +101,11 @@ class PlcProgram:
         self._seq_seen = ctrl.command_seq  # commands written during STOP are not executed
         self._overruns_seen = inputs.overruns
         self.overruns = inputs.overruns
+        self._diag_seen = inputs.diag_events
         self._trigger_left = 0
         self.out1 = self.out2 = 0
         self.trigger = False
+        self.enable = False
         return events
 
     # ------------------------------------------------------------------ OB35
@@ -206,7 +118,7 @@ class PlcProgram:
         """True while cycles do work (homing, running, verifying); else cycles only wait."""
         return self.state in (State.HOMING, State.RUNNING) or self._job == JOB_VERIFY
 
-    def begin_cycle(self, ctrl: Control, tick: int, tables: TableReader, inputs: Inputs = Inputs()) -> list[str]:  # noqa: ARG002
+    def begin_cycle(self, ctrl: Control, tick: int, tables: TableReader, inputs: Inputs = IDLE_INPUTS) -> list[str]:  # noqa: ARG002
         events: list[str] = []
         # 1. heartbeat supervision, the age modulo 2**31 (TIME_TCK wraps)
         if ctrl.heartbeat != self.heartbeat_seen:
@@ -216,22 +128,34 @@ class PlcProgram:
         self.heartbeat_ok = self._hb_ever and tick_age(tick, self._hb_tick) <= I.WATCHDOG_MS
         if not self.heartbeat_ok:
             self._hb_ever = False  # stale stays stale until the heartbeat changes again
-        # 2. e-stop (level), in every state
+        # 2. e-stop (level), in every state: the host's request and the hardwired chain
         self.estop_active = ctrl.estop_requested
         if self.estop_active:
             self._fault_now(Fault.ESTOP, events)
+        self.chain_open = not inputs.chain_ok
+        if self.chain_open:  # no command clears this while the chain is open
+            self._fault_now(Fault.ESTOP_CHAIN, events)
         # 3. faults where the outputs may be non-zero
         moving = self.state in (State.HOMING, State.RUNNING)
         if moving and not self.heartbeat_ok:
             self.watchdog_tripped = True
             self._fault_now(Fault.WATCHDOG, events)
-        if moving and not inputs.end_stop_ok and not self._leaving_end_stop(inputs):
+        if moving and not self._end_stops_ok(inputs):
             self._fault_now(Fault.END_STOP, events)
         if moving and inputs.position in (I.AI_OVERFLOW, I.AI_UNDERFLOW):
             self._fault_now(Fault.SENSOR, events)
+        if moving:
+            self._frozen_step(int(inputs.position), self._driven(self.out1, self.out2))
+            if self._frozen_time >= I.FROZEN_CYCLES:
+                self._fault_now(Fault.POSITION_FROZEN, events)
+        else:
+            self._frozen_pos, self._frozen_time = int(inputs.position), 0
         if moving and inputs.overruns != self._overruns_seen:
             self._fault_now(Fault.OVERRUN, events)
         self._overruns_seen = self.overruns = inputs.overruns
+        if moving and inputs.diag_events != self._diag_seen:
+            self._fault_now(Fault.DIAGNOSTIC, events)
+        self._diag_seen = inputs.diag_events
         # 4. phase ends; the OB1 engine has published our request when DoneSeq = CsSeq
         eng = self.engine
         cs_done = self._job != JOB_NONE and eng.done_seq == self._cs_seq
@@ -255,6 +179,11 @@ class PlcProgram:
         if self._job == JOB_VERIFY and cs_done:
             self._job = JOB_NONE
             self._ack(self._verify_seq, CommandResult.OK)
+        elif self._job == JOB_VERIFY:
+            self._verify_time += 1
+            if self._verify_time >= I.VERIFY_MAX_CYCLES:  # OB1 starved or the job lost
+                self._job = JOB_NONE
+                self._ack(self._verify_seq, CommandResult.VERIFY_TIMEOUT)
         # 5. a new command
         if ctrl.command_seq != self._seq_seen:
             self._seq_seen = ctrl.command_seq
@@ -262,12 +191,18 @@ class PlcProgram:
         if self._job == JOB_HOMING and self.state != State.HOMING:
             self._job = JOB_NONE  # homing ended: nobody waits for that checksum pass
         # 6. while homing, this cycle's output: P controller on valve 1, in DINT, with the deadband
-        # compensation outside half the tolerance, clamped to 1 V
+        # compensation and its hysteresis (on outside the tolerance, off inside half of it),
+        # clamped to 1 V
         if self.state == State.HOMING:
-            u = -I.HOMING_GAIN * int(inputs.position)
-            if inputs.position > I.HOMING_BAND_COUNTS:
+            pos = int(inputs.position)
+            if abs(pos) > I.HOMING_TOL_COUNTS:
+                self._homing_boost = True
+            elif abs(pos) <= I.HOMING_BAND_COUNTS:
+                self._homing_boost = False
+            u = -I.HOMING_GAIN * pos
+            if self._homing_boost and pos > 0:
                 u -= I.HOMING_DEADBAND_COUNTS
-            elif inputs.position < -I.HOMING_BAND_COUNTS:
+            elif self._homing_boost and pos < 0:
                 u += I.HOMING_DEADBAND_COUNTS
             self.homing_output = max(-I.HOMING_CLAMP_COUNTS, min(I.HOMING_CLAMP_COUNTS, u))
             self._homing_centred_now = abs(int(inputs.position)) <= I.HOMING_TOL_COUNTS
@@ -278,7 +213,30 @@ class PlcProgram:
             self.homing_output = 0
         if self.state != State.RUNNING:
             self._trigger_left = 0
+        self.enable = inputs.chain_ok and self.state in (State.HOMING, State.RUNNING)  # Q4.2
         return events
+
+    def run_outputs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Step 6 while RUNNING for the next ``k`` cycles: the PLC's copy (DB104) at SampleIndex mod
+        TableLength, masked, LIMITed to +-27648; zeros in any other state."""
+        if self.state != State.RUNNING:
+            return np.zeros(k, np.int16), np.zeros(k, np.int16)
+        n = 2 * self.table_length
+        idx = (self.sample_index + np.arange(k)) % self.table_length
+        out = []
+        for bit, raw in ((1, self.engine.copy1), (2, self.engine.copy2)):
+            if self.valve_mask & bit:
+                t = np.frombuffer(bytes(raw[:n]), ">i2").astype(np.int32)
+                out.append(np.clip(t[idx], -I.MAX_COUNTS, I.MAX_COUNTS).astype(np.int16))
+            else:
+                out.append(np.zeros(k, np.int16))
+        return out[0], out[1]
+
+    @property
+    def q4(self) -> int:
+        """Byte Q4 as OB35 leaves it (FB100's QByte): bit 0 the trigger, bit 2 the valve enable.
+        While OB35 runs it is ``q4 | 0x02`` (Q4.1): the trigger and the enable keep their state."""
+        return (0x01 if self.trigger else 0) | (0x04 if self.enable else 0)
 
     def cycles_available(self, n: int, inputs_constant: bool = False) -> int:
         """How many of the next ``n`` cycles can be played before the program must decide again.
@@ -297,6 +255,10 @@ class PlcProgram:
             # each horizon: the further cycles after this one until the next cycle's step 4 sees the
             # condition change; 0 (the condition changes at the very next cycle) plays this cycle only
             horizons = [I.HOMING_MAX_CYCLES - self._homing_time]
+            if self._homing_on_stop:
+                horizons.append(max(0, I.HOMING_LEAVE_MAX_CYCLES - self._homing_time))
+            if self._driven(self.homing_output, 0):  # the same reading while driven: frozen after
+                horizons.append(max(0, I.FROZEN_CYCLES - self._frozen_time - 1))
             if self._homing_left >= 0:  # HomingLeft <= 0 turns true after that many cycles
                 horizons.append(self._homing_left)
             if self._homing_centred_now and self._homing_centred <= I.HOMING_CENTRED_CYCLES:
@@ -308,10 +270,26 @@ class PlcProgram:
             left = self.engine.cycles_left()
             if left > 0:
                 k = min(k, left)
+        if self._job == JOB_VERIFY:
+            k = min(k, max(1, I.VERIFY_MAX_CYCLES - self._verify_time))
         return max(k, 1)
 
-    def end_cycles(self, k: int, out1: int, out2: int, tables: TableReader | None = None) -> None:
-        """``k`` cycles were played with these last outputs; OB1 ran the checksum engine meanwhile."""
+    def end_cycles(self, k: int, out1: int, out2: int, tables: TableReader | None = None,
+                   positions=None, outputs=None) -> None:
+        """``k`` cycles were played with these last outputs; OB1 ran the checksum engine meanwhile.
+
+        ``positions``: what the transducer read at the start of each of the k - 1 further cycles
+        (None: the same as this cycle's), ``outputs``: the (u1, u2) arrays of the k cycles (None:
+        all as the last); step 3's frozen-position count follows them."""
+        moving = self.state in (State.HOMING, State.RUNNING)
+        if moving and k > 1:
+            u1 = np.full(k, int(out1)) if outputs is None else np.asarray(outputs[0], np.int64)
+            u2 = np.full(k, int(out2)) if outputs is None else np.asarray(outputs[1], np.int64)
+            for j in range(1, k):
+                pos = self._frozen_pos if positions is None else int(positions[j - 1])
+                self._frozen_step(pos, self._driven(u1[j - 1], u2[j - 1]))
+        if self._job == JOB_VERIFY:
+            self._verify_time += k - 1
         self.cycle_count += k
         if self.state == State.RUNNING:
             self.sample_index += k
@@ -333,13 +311,39 @@ class PlcProgram:
         self._to_fault(fault)
         self.out1 = self.out2 = 0
         self.trigger = False
+        self.enable = False
         return events
 
     # ------------------------------------------------------------------ helpers
-    def _leaving_end_stop(self, inputs: Inputs) -> bool:
-        """Homing that started beyond HOMING_ESCAPE (on an open end stop) and never got further out."""
-        return (self.state == State.HOMING and self._homing_from >= I.HOMING_ESCAPE_COUNTS
-                and abs(int(inputs.position)) <= self._homing_from + I.HOMING_TOL_COUNTS)
+    def _end_stops_ok(self, inputs: Inputs) -> bool:
+        """Step 3's end stops. Homing that started on one may leave that one, only until it has closed
+        once and never further out than where it started; by HOMING_LEAVE_MAX it must have left it."""
+        apos = abs(int(inputs.position))
+        if self.state == State.HOMING and self._homing_side != 0:
+            if (self._homing_side > 0 and inputs.end_stop1_ok) or (self._homing_side < 0 and inputs.end_stop2_ok):
+                self._homing_side = 0  # released once: from now on that switch faults like the other
+        if self.state == State.HOMING and self._homing_side > 0:
+            ok = inputs.end_stop2_ok and apos <= self._homing_from + I.HOMING_TOL_COUNTS
+        elif self.state == State.HOMING and self._homing_side < 0:
+            ok = inputs.end_stop1_ok and apos <= self._homing_from + I.HOMING_TOL_COUNTS
+        else:
+            ok = inputs.end_stop_ok
+        if self.state == State.HOMING and self._homing_on_stop and self._homing_time >= I.HOMING_LEAVE_MAX_CYCLES:
+            if self._homing_side != 0 or apos > self._homing_from - I.HOMING_TOL_COUNTS:
+                ok = False
+            else:
+                self._homing_on_stop = False
+        return ok
+
+    @staticmethod
+    def _driven(out1, out2) -> bool:
+        return abs(int(out1)) >= I.FROZEN_DRIVE_COUNTS or abs(int(out2)) >= I.FROZEN_DRIVE_COUNTS
+
+    def _frozen_step(self, position: int, driven: bool) -> None:
+        if position != self._frozen_pos:
+            self._frozen_pos, self._frozen_time = position, 0
+        elif driven:
+            self._frozen_time += 1
 
     def _to_fault(self, fault: Fault) -> None:
         self.state = State.FAULT
@@ -355,10 +359,10 @@ class PlcProgram:
         self.command_ack = seq
         self.command_result = result
 
-    def _new_job(self, job: int, length: int) -> None:
+    def _new_job(self, job: int, length: int, copy: bool = False) -> None:
         self._cs_seq = 1 if self._cs_seq >= 32767 else self._cs_seq + 1
         self._job = job
-        self.engine.request(self._cs_seq, length)
+        self.engine.request(self._cs_seq, length, copy)
 
     def _execute(self, ctrl: Control, inputs: Inputs) -> list[str]:
         seq = ctrl.command_seq
@@ -370,14 +374,20 @@ class PlcProgram:
             return self._start(ctrl, seq, inputs)
         if bits == Command.STOP:
             events = []
+            if self._job == JOB_VERIFY:
+                self._job = JOB_NONE  # a busy VERIFY is dropped, never acknowledged
             if self.state in (State.HOMING, State.RUNNING):
                 self.state = State.IDLE
                 events.append(RUN_ABORTED)
             self._ack(seq, CommandResult.OK)
             return events
         if bits == Command.RESET:
+            if self._job == JOB_VERIFY:
+                self._job = JOB_NONE  # e.g. after a DB reload: START is free again
             if ctrl.estop_requested:
                 self._ack(seq, CommandResult.ESTOP_ACTIVE)
+            elif self.chain_open:
+                self._ack(seq, CommandResult.CHAIN_OPEN)
             elif self.state in (State.HOMING, State.RUNNING):
                 self._ack(seq, CommandResult.BAD_STATE)
             else:
@@ -393,12 +403,15 @@ class PlcProgram:
             self._ack(seq, CommandResult.BAD_TABLE_LENGTH)
         else:
             self._verify_seq = seq
+            self._verify_time = 0
             self._new_job(JOB_VERIFY, ctrl.table_length)
         return []
 
     def _start(self, ctrl: Control, seq: int, inputs: Inputs) -> list[str]:
         if ctrl.estop_requested:
             result = CommandResult.ESTOP_ACTIVE
+        elif self.chain_open:
+            result = CommandResult.CHAIN_OPEN
         elif self.state not in (State.IDLE, State.DONE) or self._job == JOB_VERIFY:
             result = CommandResult.BAD_STATE
         elif not 1 <= ctrl.table_length <= MAX_TABLE_SAMPLES:
@@ -419,8 +432,16 @@ class PlcProgram:
             self._homing_left = self.homing_cycles
             self._homing_centred = 0
             self._homing_time = 0
-            self._homing_from = abs(int(inputs.position))
-            self._new_job(JOB_HOMING, ctrl.table_length)
+            pos = int(inputs.position)
+            self._homing_from = abs(pos)
+            self._homing_boost = False
+            self._homing_side = 0
+            if abs(pos) >= I.HOMING_ESCAPE_COUNTS and pos > 0 and not inputs.end_stop1_ok:
+                self._homing_side = 1
+            elif abs(pos) >= I.HOMING_ESCAPE_COUNTS and pos < 0 and not inputs.end_stop2_ok:
+                self._homing_side = -1
+            self._homing_on_stop = self._homing_side != 0
+            self._new_job(JOB_HOMING, ctrl.table_length, copy=True)
             self.state = State.HOMING
             self._ack(seq, CommandResult.OK)
             return []
@@ -437,6 +458,10 @@ class PlcProgram:
             flags |= StatusFlags.VERIFY_BUSY
         if self.heartbeat_ok:
             flags |= StatusFlags.HEARTBEAT_OK
+        if self.chain_open:
+            flags |= StatusFlags.CHAIN_OPEN
+        if self.enable:
+            flags |= StatusFlags.ENABLE
         return StatusBlock(
             state=self.state, fault=self.fault, command_ack=self.command_ack, command_result=self.command_result,
             cycle_count=self.cycle_count, run_id=self.run_id, sample_index=self.sample_index,

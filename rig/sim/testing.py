@@ -48,7 +48,7 @@ def rig_session(tmp_path=None, client: bool = True, **emu_kwargs):
 
 # ---------------------------------------------------------------------------- making the PLC disagree
 # Each hook below is a context manager that makes the emulated CPU misbehave in one precise way
-# while it is active, so the client's checks can be shown to catch it (tests/test_plc_upload_checks.py).
+# while it is active, so the client's checks can be shown to catch it (tests/integration/test_plc_upload_checks.py).
 
 
 @contextlib.contextmanager
@@ -116,10 +116,11 @@ def program_reports(emu: EmulatedPlc, **fields):
 
 @contextlib.contextmanager
 def program_receives(emu: EmulatedPlc, on: Command, /, *, before=None, clock_offset: float = 0.0, times: int = 1,
-                     **fields):
+                     inputs: dict | None = None, **fields):
     """In the cycle that executes the next new ``on`` command, the program reads the control DB with
     ``fields`` (``Control`` names) replaced and its clock ``clock_offset`` s ahead; ``before(program)``
-    runs just before that cycle (e.g. a limit switch trips). For the first ``times`` such commands
+    runs just before that cycle (e.g. a limit switch trips); ``inputs`` (``Inputs`` names) replace what
+    OB35 reads from the modules in that cycle (e.g. the e-stop chain opens). For the first ``times`` such commands
 only (default once); later cycles are untouched."""
     prog = emu.program
     orig = prog.begin_cycle
@@ -138,6 +139,8 @@ only (default once); later cycles are untouched."""
             if clock_offset:
                 changes.setdefault("heartbeat", prog.heartbeat_seen)  # no beat seen in this cycle either
             ahead = (int(tick) + round(clock_offset * 1000)) % 2**31  # TIME_TCK in ms, wrapping
+            if inputs:
+                rest = (dataclasses.replace(rest[0] if rest else emu.inputs(), **inputs), *rest[1:])
             return orig(dataclasses.replace(ctrl, **changes), ahead, tables, *rest)
         return orig(ctrl, tick, tables, *rest)
 

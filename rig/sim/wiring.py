@@ -21,6 +21,8 @@ class Wiring:
     program_version: int | None = None  # the CPU runs another version of the program
     pdu_bytes: int = I.CPU_PDU_BYTES  # another CPU negotiates another PDU
     dead_heartbeat: bool = False  # the program never sees the heartbeat change (a wrong DB address in it)
+    chain_jumpered: bool = False  # the e-stop chain input I0.2 bridged to 24 V: the PLC never sees the chain open
+    enable_bypassed: bool = False  # the valve amplifiers powered without the enable output Q4.2
 
     def valves(self, out1, out2):
         """What the two physical valves get from the SM332's channel 0 and 1."""
@@ -45,4 +47,5 @@ FAULTS = {
     "other_version": Wiring(program_version=I.PROGRAM_VERSION + 1),
     "other_pdu": Wiring(pdu_bytes=480),
     "dead_heartbeat": Wiring(dead_heartbeat=True),
+    "chain_jumpered": Wiring(chain_jumpered=True),
 }
