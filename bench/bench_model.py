@@ -50,7 +50,7 @@ def _ivp_run(args):
     from bench.solve_ivp_reference import simulate
 
     f, c, mode, rtol = args
-    p = load_params()
+    p = load_params(overrides={"output_conversion_time": 0.0})  # the golden grid: the spec's ideal 1 ms hold
     tab = command_table(f, c)
     counts = expand_table(tab.counts, tab.run_samples(8))
     u2 = np.zeros_like(counts) if mode is Mode.single else counts
@@ -59,7 +59,7 @@ def _ivp_run(args):
 
 
 def run() -> None:
-    p = load_params()
+    p = load_params(overrides={"output_conversion_time": 0.0})  # the golden grid: the spec's ideal 1 ms hold
     cores = os.cpu_count()
     specs = [run_spec(p, f, c, m) for f, c, m in GRID]
     t0 = time.perf_counter()

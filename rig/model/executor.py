@@ -26,7 +26,7 @@ The whole API::
 - Runs are cut into fixed blocks (``plan_blocks``: consecutive runs of at most ``block_steps`` =
   1e5 RK4 steps, about 0.5 s on one core), each one ``simulate_batch`` call. Blocks depend on the
   runs only, so every executor makes the same calls and the results are bit-for-bit equal
-  (tests/test_study_cluster.py checks local against a LocalCluster); BLAS rounds a least-squares fit
+  (tests/integration/test_study_cluster.py checks local against a LocalCluster); BLAS rounds a least-squares fit
   of 5 runs differently from one of 64, so this is not automatic.
 - Blocks are grouped into chunks (``iter_chunks``) whose cost, estimated as PLC samples x
   substeps x the seconds per RK4 step, is about ``target_task_s`` (default 1 s, within

@@ -1,7 +1,10 @@
 """The compiled hot loop: right-hand side and fixed-step RK4 (spec model.md §2–4, §6).
 
 Everything here works on flat float64 arrays so that numba compiles it once.
-State vector (7): x, v, p1, p2, x_v1, x_v2, p_S. A spool state is used
+State vector (11): x, v, p1, p2, x_v1, x_v2, p_S, the void volumes V_c1, V_c2 of
+the chambers (cavitation, docs/model.md), and two records the integrator keeps
+but does not integrate: the time the run spent with a void in either chamber
+and the largest void volume. A spool state is used
 only when that valve's lag is > 0 (valve_dynamics, valve2_lag) and p_S only
 when the pump flow is finite (supply_droop); otherwise they stay at their
 initial values and the baseline equations run unchanged. The external load
@@ -25,9 +28,17 @@ P_KOR, P_KB, P_KM = range(23, 26)  # C_d W sqrt(2/rho); rho/(2 A_p^2); (1 + zeta
 # The wider catalogue (docs/model.md): load stiffness, moving mass m + m_L (derived),
 # tank pressure, valve 2's spool lag tau + tau_2 (derived).
 P_KL, P_MTOT, P_PT, P_TAU2 = range(26, 30)
-N_PARAMS = 30
-N_STATE = 7
-X, V, P1, P2, XV1, XV2, PSUP = range(7)
+# Issue 30: the paper variant's confluence coefficient alpha, the outflow tee loss
+# zeta_d, a gas accumulator on the supply (volume, precharge), and the spec's
+# cavitation clip (1.0) instead of the oil-conserving void volume (0.0).
+P_ALPHA, P_ZD, P_VA, P_PA0, P_CLIP = range(30, 35)
+N_PARAMS = 35
+N_DYN = 9  # integrated states
+N_STATE = 11
+X, V, P1, P2, XV1, XV2, PSUP, VOID1, VOID2 = range(9)
+CAV_TIME, VOID_MAX = 9, 10  # records, not integrated
+ATMOSPHERE = 1.0e5  # [Pa], gauge -> absolute for the accumulator's gas
+ACCUMULATOR_N = 1.4  # polytropic exponent of the accumulator's nitrogen (adiabatic at 5-50 Hz)
 
 COUNTS_TO_VOLTS = 10.0 / 27648.0
 FRICTION_VELOCITY = 1e-3  # F_f = F_c tanh(v / 1 mm/s)
@@ -56,13 +67,18 @@ def _opening(xv, xd):
 
 
 @nb.njit(cache=True, inline="always")
-def _feed(ca, cb, dp, kb, km, p_tr, ideal):
+def _feed(ca, cb, dp, kb, km, p_tr, ideal, alpha):
     """Merged flow S into a chamber from feeding valves with conductances ca, cb (0 = not feeding)."""
     if ca == 0.0 and cb == 0.0:
         return 0.0
     r = _reg_root(dp, p_tr)
     if ideal:
         return (ca + cb) * r
+    if alpha != 1.0 and ca != 0.0 and cb != 0.0:
+        # The paper variant (docs/model.md): where two jets merge, each loses
+        # lambda = 1/alpha^2 - 1 times its own orifice drop, i.e. C_i -> alpha C_i.
+        ca = alpha * ca
+        cb = alpha * cb
     # Sink flow at the tee (spec §3): S = G r / sqrt(1 + k_m G^2), G = sum sqrt(g_i).
     g_sum = 0.0
     if ca != 0.0:
@@ -72,7 +88,7 @@ def _feed(ca, cb, dp, kb, km, p_tr, ideal):
     return g_sum * r / math.sqrt(1.0 + km * g_sum * g_sum)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def rhs(s, u1, u2, P, ideal, ds):
     """ds = f(s) for held valve voltages u1, u2. Returns the piston acceleration."""
     kv = P[P_KV]
@@ -125,24 +141,44 @@ def rhs(s, u1, u2, P, ideal, ds):
     f1b = c2 if e2 > 0.0 else 0.0
     f2a = c1 if e1 < 0.0 else 0.0
     f2b = c2 if e2 < 0.0 else 0.0
-    s1 = _feed(f1a, f1b, p_sup - p1, kb, km, p_tr, ideal)
-    s2 = _feed(f2a, f2b, p_sup - p2, kb, km, p_tr, ideal)
+    alpha = P[P_ALPHA]
+    s1 = _feed(f1a, f1b, p_sup - p1, kb, km, p_tr, ideal, alpha)
+    s2 = _feed(f2a, f2b, p_sup - p2, kb, km, p_tr, ideal, alpha)
     # Draining branches: chamber 1 drains through valves with e < 0, chamber 2 through
     # e > 0, against the tank (return-line) pressure p_T (0 in the baseline: p - 0.0 == p).
     p_t = P[P_PT]
-    q1 = s1 - (f2a + f2b) * _reg_root(p1 - p_t, p_tr)
-    q2 = s2 - (f1a + f1b) * _reg_root(p2 - p_t, p_tr)
+    d1 = (f2a + f2b) * _reg_root(p1 - p_t, p_tr)
+    d2 = (f1a + f1b) * _reg_root(p2 - p_t, p_tr)
+    zd = P[P_ZD]
+    if zd != 0.0 and not ideal:
+        # Outflow tee loss zeta_d k_b S_out^2 on the main pipe's head (docs/model.md):
+        # S_out = G r / sqrt(1 + zeta_d k_b G^2), G the sum of the draining conductances.
+        d1 = d1 / math.sqrt(1.0 + zd * kb * (f2a + f2b) * (f2a + f2b))
+        d2 = d2 / math.sqrt(1.0 + zd * kb * (f1a + f1b) * (f1a + f1b))
+    q1 = s1 - d1
+    q2 = s2 - d2
 
     qL = P[P_CIP] * (p1 - p2)
     v1 = P[P_V0] + a1 * (0.5 * P[P_LS] + x)
     v2 = P[P_V0] + a2 * (0.5 * P[P_LS] - x)
-    dp1 = beta / v1 * (q1 - a1 * v - qL)
-    dp2 = beta / v2 * (q2 + a2 * v + qL)
-    # Cavitation: a chamber at 0 Pa cannot fall further.
-    if s[P1] <= 0.0 and dp1 < 0.0:
+    n1 = q1 - a1 * v - qL  # net oil inflow of each chamber [m^3/s]
+    n2 = q2 + a2 * v + qL
+    dp1 = beta / v1 * n1
+    dp2 = beta / v2 * n2
+    # Cavitation: a chamber at 0 Pa cannot fall further. The spec's clip (P_CLIP = 1)
+    # stops there and so forgets the oil that left; by default the missing oil is a
+    # void volume V_c that the net inflow must fill before the pressure rises again.
+    clip = P[P_CLIP] != 0.0
+    if (s[VOID1] > 0.0 and not clip) or (s[P1] <= 0.0 and dp1 < 0.0):
         dp1 = 0.0
-    if s[P2] <= 0.0 and dp2 < 0.0:
+        ds[VOID1] = 0.0 if clip else -n1
+    else:
+        ds[VOID1] = 0.0
+    if (s[VOID2] > 0.0 and not clip) or (s[P2] <= 0.0 and dp2 < 0.0):
         dp2 = 0.0
+        ds[VOID2] = 0.0 if clip else -n2
+    else:
+        ds[VOID2] = 0.0
 
     ff = P[P_FC] * math.tanh(v / FRICTION_VELOCITY) if P[P_FC] != 0.0 else 0.0
     force = a1 * p1 - a2 * p2 - P[P_BP] * v - ff
@@ -160,11 +196,50 @@ def rhs(s, u1, u2, P, ideal, ds):
         # The relief passes whatever the pump delivers beyond the demand once p_S
         # reaches p_s: p_S cannot rise above p_s (clipped after every step, like
         # the chamber pressures at 0), so a pump larger than the demand is the baseline.
-        dps = beta / P[P_VS] * (P[P_QP] - (s1 + s2))
+        if P[P_VA] > 0.0 and p_sup > P[P_PA0]:
+            # A gas accumulator (volume V_a, precharge p_0) beside the oil volume V_s:
+            # compliance V_s/beta + V_gas/(n p_abs), V_gas = V_a (p0_abs/p_abs)^(1/n).
+            pabs = p_sup + ATMOSPHERE
+            vgas = P[P_VA] * (((P[P_PA0] + ATMOSPHERE) / pabs) ** (1.0 / ACCUMULATOR_N))
+            dps = (P[P_QP] - (s1 + s2)) / (P[P_VS] / beta + vgas / (ACCUMULATOR_N * pabs))
+        else:
+            dps = beta / P[P_VS] * (P[P_QP] - (s1 + s2))
         if s[PSUP] >= P[P_PS] and dps > 0.0:
             dps = 0.0
         ds[PSUP] = dps
     return acc
+
+
+@nb.njit(cache=True, inline="always")
+def _settle_chamber(p, void, vol, beta, clip):
+    """(p, void) of one chamber after a step: the oil's compression volume p V/beta less the
+    void, e, is what the step conserved; e >= 0 is pressure, e < 0 a void at 0 Pa.
+    With the spec's clip a negative pressure is simply set to 0."""
+    if clip:
+        return (p if p > 0.0 else 0.0), 0.0
+    if void == 0.0 and p > 0.0:
+        return p, 0.0
+    e = p * vol / beta - void
+    if e >= 0.0:
+        return e * beta / vol, 0.0
+    return 0.0, -e
+
+
+@nb.njit(cache=True, nogil=True)
+def _cavitation(state, P, h):
+    """After a step that left a chamber at or below 0 Pa or with a void: settle both
+    chambers (``_settle_chamber``) and keep the cavitation records."""
+    beta = P[P_BETA]
+    clip = P[P_CLIP] != 0.0
+    v1 = P[P_V0] + P[P_A1] * (0.5 * P[P_LS] + state[X])
+    v2 = P[P_V0] + P[P_A2] * (0.5 * P[P_LS] - state[X])
+    state[P1], state[VOID1] = _settle_chamber(state[P1], state[VOID1], v1, beta, clip)
+    state[P2], state[VOID2] = _settle_chamber(state[P2], state[VOID2], v2, beta, clip)
+    if state[P1] <= 0.0 or state[P2] <= 0.0:
+        state[CAV_TIME] += h
+    void = state[VOID1] + state[VOID2]
+    if void > state[VOID_MAX]:
+        state[VOID_MAX] = void
 
 
 @nb.njit(cache=True, inline="always")
@@ -178,7 +253,7 @@ def _record(rec, row, state, acc, ncol):
         rec[row, 4] = acc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def integrate(state, u1c, u2c, P, ideal, substeps, rec):
     """Advance ``state`` in place over len(u1c) PLC samples, RK4 with ``substeps`` per sample.
 
@@ -208,21 +283,19 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
         u2 = u2c[i] * COUNTS_TO_VOLTS
         for _ in range(substeps):
             rhs(state, u1, u2, P, ideal, k1)
-            for j in range(N_STATE):
+            for j in range(N_DYN):
                 tmp[j] = state[j] + 0.5 * h * k1[j]
             rhs(tmp, u1, u2, P, ideal, k2)
-            for j in range(N_STATE):
+            for j in range(N_DYN):
                 tmp[j] = state[j] + 0.5 * h * k2[j]
             rhs(tmp, u1, u2, P, ideal, k3)
-            for j in range(N_STATE):
+            for j in range(N_DYN):
                 tmp[j] = state[j] + h * k3[j]
             rhs(tmp, u1, u2, P, ideal, k4)
-            for j in range(N_STATE):
+            for j in range(N_DYN):
                 state[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            if state[P1] < 0.0:
-                state[P1] = 0.0
-            if state[P2] < 0.0:
-                state[P2] = 0.0
+            if state[P1] <= 0.0 or state[P2] <= 0.0 or state[VOID1] != 0.0 or state[VOID2] != 0.0:
+                _cavitation(state, P, h)
             if state[PSUP] < 0.0:
                 state[PSUP] = 0.0
             elif state[PSUP] > P[P_PS]:
@@ -240,11 +313,11 @@ def integrate(state, u1c, u2c, P, ideal, substeps, rec):
     return OK, row
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, nogil=True)
 def integrate_batch(states, u1c, u2c, lengths, P, ideal, substeps, rec, status, rows, workers):
     """Run many independent runs in parallel threads.
 
-    states: (R, 7); u1c, u2c: (R, Lmax) counts padded; lengths: (R,) samples;
+    states: (R, N_STATE); u1c, u2c: (R, Lmax) counts padded; lengths: (R,) samples;
     P: (R, N_PARAMS); ideal: (R,) bool; rec: (R, Lmax*substeps+1, ncol).
     prange splits its range into equal contiguous chunks, and a sweep's runs
     come ordered by frequency, so one thread would get all the long

@@ -13,7 +13,7 @@ Conventions:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,6 +31,15 @@ class Harmonics:
 
     frequency_hz: float
     coeffs: np.ndarray  # complex, coeffs[k-1] is harmonic k, in metres
+    # Simulated runs only (docs/model.md, "Cavitation"): the time the run spent with a
+    # chamber at 0 Pa (a void), and the largest void volume. A run with cavitated_s > 0
+    # is set partly by the cavitation law, not only by the flows a fit is after.
+    cavitated_s: float = 0.0
+    max_void_m3: float = 0.0
+
+    @property
+    def cavitated(self) -> bool:
+        return self.cavitated_s > 0.0
 
     def evaluate(self, t) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
@@ -50,12 +59,12 @@ class Harmonics:
         return float(np.degrees(np.angle(self.coeffs[k - 1])))
 
     def scaled(self, gain: float) -> "Harmonics":
-        return Harmonics(self.frequency_hz, self.coeffs * gain)
+        return replace(self, coeffs=self.coeffs * gain)
 
     def delayed(self, delay_s: float) -> "Harmonics":
         """The same periodic signal seen ``delay_s`` later: x(t - tau) has h_k e^{-j k w tau}."""
         k = np.arange(1, len(self.coeffs) + 1)
-        return Harmonics(self.frequency_hz, self.coeffs * np.exp(-1j * k * 2 * np.pi * self.frequency_hz * delay_s))
+        return replace(self, coeffs=self.coeffs * np.exp(-1j * k * 2 * np.pi * self.frequency_hz * delay_s))
 
 
 def analysis_window(frequency_hz: float, run_duration_s: float | None = None, periods: int = DEFAULT_PERIODS) -> tuple[float, float]:

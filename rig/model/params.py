@@ -10,9 +10,10 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from rig.errors import ConfigError
 
@@ -23,47 +24,182 @@ CONFIG_ENV = "RIG_CONFIG"
 # A spool lag is 0 (ideal valve) or at least this [s]. Below it no fixed step is
 # both fast and accurate (rig.model.numerics), and no real servo valve is that fast.
 MIN_SPOOL_LAG = 1e-5
+# The tee's margin (issue 30): eps = (C_d W x_v / A_p)^2 at full opening, the ratio of
+# a branch's velocity head to its orifice's own pressure drop. The closed form of
+# spec §3 holds to eps < 1; it is taken as credible to TEE_EPS_MAX (the spec's
+# defaults sit at 0.48) and refused beyond. Above TEE_EPS_CREDIBLE results are flagged.
+TEE_EPS_MAX = 0.5
+TEE_EPS_CREDIBLE = 0.25
+
+
+@dataclass(frozen=True)
+class Range:
+    """The physical range of a parameter, in its SI unit: ``low <= value <= high``, or exactly
+    ``off`` (an extension's null value: 0, or inf for a stiff supply) when that lies outside it.
+
+    It is what a real rig of this kind can have, wide enough for every value the diagnosis'
+    catalogue searches (rig.diagnose.causes), the studies and the golden defaults use, and narrow
+    enough that a value in the wrong unit (6 for 6 MPa, 60 for 60 mm) is refused with the range
+    and the unit (issue 24). One per field, written beside it: ``Annotated[float, Range(...)]``."""
+
+    low: float
+    high: float
+    unit: str
+    off: float | None = None
+
+    def contains(self, value: float) -> bool:
+        return (self.off is not None and value == self.off) or (self.low <= value <= self.high)
+
+    def problem(self, name: str, value: float) -> str | None:
+        """None when ``value`` is in range, else the sentence that says so (name, unit, range, guess)."""
+        if self.contains(value):
+            return None
+        if not math.isfinite(value) and value != self.off:
+            return f"{name} = {value} is not a finite number; {self.unit_phrase(name)}, within {self.span}"
+        off = "" if self.off is None else f" (or {_short(self.off)} = off)"
+        guess = self.guess(value)
+        hint = f"; did you mean {_short(guess)}?" if guess is not None else ""
+        return f"{self.unit_phrase(name)}; {_short(value)} is outside {self.span}{off}{hint}"
+
+    def unit_phrase(self, name: str) -> str:
+        return f"{name} is a ratio (no unit)" if self.unit == "-" else f"{name} is in {self.unit}"
+
+    @property
+    def span(self) -> str:
+        return f"{_short(self.low)}–{_short(self.high)}"
+
+    def guess(self, value: float) -> float | None:
+        """The value times the unit factor (milli, kilo, mega, bar, centi, ...) that lands in range,
+        the one nearest the middle of it (log scale); None if no factor does."""
+        if not (math.isfinite(value) and value > 0 and self.low > 0):
+            return None
+        mid = 0.5 * (math.log10(self.low) + math.log10(self.high))
+        found = [value * f for f in _UNIT_FACTORS if self.low <= value * f <= self.high]
+        found = [float(f"{v:.12g}") for v in found]
+        return min(found, key=lambda v: abs(math.log10(v) - mid)) if found else None
+
+
+# SI prefixes and the usual non-SI units (bar = 1e5 Pa, cm = 1e-2 m, L = 1e-3 m^3, cm^3, mm^3).
+_UNIT_FACTORS = (1e-9, 1e-6, 1e-3, 1e-2, 1e3, 1e5, 1e6, 1e9)
+
+
+def _short(value: float) -> str:
+    """A number as an engineer reads it, never 300 digits: 0.005, 300, 1e5, 6e6, 1e-6, 5.65e-3."""
+    if value == 0 or not math.isfinite(value):
+        return f"{value:g}"
+    e = math.floor(math.log10(abs(value)))
+    if -3 <= e < 4:
+        return f"{value:.6g}"
+    m = float(f"{value / 10**e:.6g}")
+    if abs(m) >= 10:  # rounding carried over
+        m, e = m / 10, e + 1
+    return f"{m:g}e{e}"
+
+
+def range_of(name: str) -> Range:
+    """The physical range of field ``name`` (KeyError names the field without one)."""
+    for m in RigParams.model_fields[name].metadata:
+        if isinstance(m, Range):
+            return m
+    raise KeyError(f"{name} has no physical range; give it one (Annotated[float, Range(...)])")
+
+
+def range_problem(name: str, value: Any) -> str | None:
+    """None when ``value`` of parameter ``name`` (canonical) is a number in its physical range,
+    else the sentence that says why not (the name, the unit, the range; never 300 digits)."""
+    rng = range_of(name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{name} = {repr(value)[:80]} is not a number"
+    try:
+        x = float(value)
+    except OverflowError:  # a 400-digit integer
+        return (f"{name} = an integer of {len(str(abs(int(value))))} digits is not a usable number; "
+                f"{rng.unit_phrase(name)}, within {rng.span}")
+    return rng.problem(name, x)
+
+
+def check_range(name: str, value: Any, where: str = "") -> float:
+    """``value`` as a float, in the physical range of parameter ``name``; else ConfigError."""
+    why = range_problem(name, value)
+    if why is not None:
+        raise ConfigError(f"{where}: {why}" if where else why)
+    return float(value)
 
 
 class RigParams(BaseModel):
-    """All physical parameters of the dual-valve EHES, in SI units."""
+    """All physical parameters of the dual-valve EHES, in SI units; each with its Range."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
     # --- baseline (spec §1) -------------------------------------------------
-    valve_gain: float = Field(1.0e-4, gt=0, le=1e-3, description="K_v, spool opening per volt [m/V]")
-    area_gradient: float = Field(5.65e-3, gt=0, le=0.1, description="W [m]")
-    discharge_coefficient: float = Field(0.6, gt=0, le=1.0, description="C_d [-]")
-    supply_pressure: float = Field(6.0e6, gt=0, le=4.0e7, description="p_s [Pa]")
-    density: float = Field(900.0, ge=500, le=1500, description="rho [kg/m^3]")
-    piston_diameter: float = Field(0.060, gt=0, le=1.0, description="D [m]")
-    rod_diameter: float = Field(0.035, gt=0, le=1.0, description="d [m]")
-    stroke: float = Field(0.100, gt=0, le=2.0, description="L_s [m]")
-    bulk_modulus: float = Field(7.0e8, ge=1e7, le=3e9, description="beta_e [Pa]")
-    viscous_damping: float = Field(300.0, ge=0, le=1e6, description="B_p [N s/m]")
-    mass: float = Field(10.0, gt=0, le=1e4, description="m [kg]")
-    dead_volume: float = Field(5.0e-6, gt=0, le=1e-2, description="V_0 [m^3]")
-    tee_bore: float = Field(2.5e-3, gt=0, le=0.1, description="d_p [m]")
-    orifice_transition: float = Field(1.0e4, gt=0, le=1e6, description="p_tr [Pa]")
-    plc_period: float = Field(1.0e-3, ge=1e-4, le=1e-2, description="T_s [s]")
+    valve_gain: Annotated[float, Range(1e-6, 1e-3, "m/V")] = Field(1.0e-4, description="K_v, spool opening per volt [m/V]")
+    area_gradient: Annotated[float, Range(1e-4, 0.1, "m")] = Field(5.65e-3, description="W [m]")
+    discharge_coefficient: Annotated[float, Range(0.1, 1.0, "-")] = Field(0.6, description="C_d [-]")
+    supply_pressure: Annotated[float, Range(1e5, 5e7, "Pa")] = Field(6.0e6, description="p_s [Pa]")
+    density: Annotated[float, Range(500, 1500, "kg/m^3")] = Field(900.0, description="rho [kg/m^3]")
+    piston_diameter: Annotated[float, Range(5e-3, 1.0, "m")] = Field(0.060, description="D [m]")
+    rod_diameter: Annotated[float, Range(1e-3, 1.0, "m")] = Field(0.035, description="d [m]")
+    stroke: Annotated[float, Range(1e-3, 2.0, "m")] = Field(0.100, description="L_s [m]")
+    bulk_modulus: Annotated[float, Range(1e7, 3e9, "Pa")] = Field(7.0e8, description="beta_e [Pa]")
+    viscous_damping: Annotated[float, Range(0, 1e6, "N s/m")] = Field(300.0, description="B_p [N s/m]")
+    mass: Annotated[float, Range(1e-2, 1e4, "kg")] = Field(10.0, description="m [kg]")
+    dead_volume: Annotated[float, Range(1e-8, 1e-2, "m^3")] = Field(5.0e-6, description="V_0 [m^3]")
+    tee_bore: Annotated[float, Range(1e-4, 0.1, "m")] = Field(2.5e-3, description="d_p [m]")
+    orifice_transition: Annotated[float, Range(1e2, 1e6, "Pa")] = Field(1.0e4, description="p_tr [Pa]")
+    plc_period: Annotated[float, Range(1e-4, 1e-2, "s")] = Field(1.0e-3, description="T_s [s]")
 
     # --- extensions (spec §6); each default is the null value ----------------
-    valve_time_constant: float = Field(0.0, ge=0, le=0.05, description="valve_dynamics: tau [s]")
-    valve2_gain_ratio: float = Field(1.0, ge=0.2, le=1.5, description="valve_mismatch: g2 [-]")
-    spool_overlap: float = Field(0.0, ge=0, le=5e-4, description="overlap: x_d [m]")
-    leakage_coefficient: float = Field(0.0, ge=0, le=1e-9, description="leakage: C_ip [m^3/(s Pa)]")
-    coulomb_friction: float = Field(0.0, ge=0, le=5e3, description="friction: F_c [N]")
-    pump_flow: float = Field(math.inf, gt=0, description="supply_droop: Q_p [m^3/s]; inf = stiff supply")
-    supply_volume: float = Field(5.0e-4, gt=0, le=1.0, description="supply_droop: V_s [m^3]")
-    junction_loss: float = Field(0.0, ge=0, le=10.0, description="junction_loss: zeta [-]")
-    sensor_gain: float = Field(1.0, ge=0.2, le=5.0, description="sensor_gain: g_s [-]")
+    valve_time_constant: Annotated[float, Range(0, 0.05, "s")] = Field(0.0, description="valve_dynamics: tau [s]")
+    valve2_gain_ratio: Annotated[float, Range(0.2, 1.5, "-")] = Field(1.0, description="valve_mismatch: g2 [-]")
+    spool_overlap: Annotated[float, Range(0, 5e-4, "m")] = Field(0.0, description="overlap: x_d [m]")
+    leakage_coefficient: Annotated[float, Range(0, 1e-9, "m^3/(s Pa)")] = Field(0.0, description="leakage: C_ip [m^3/(s Pa)]")
+    coulomb_friction: Annotated[float, Range(0, 5e3, "N")] = Field(0.0, description="friction: F_c [N]")
+    pump_flow: Annotated[float, Range(1e-6, 1.0, "m^3/s", off=math.inf)] = Field(
+        math.inf, description="supply_droop: Q_p [m^3/s]; inf = stiff supply")
+    supply_volume: Annotated[float, Range(1e-5, 1.0, "m^3")] = Field(5.0e-4, description="supply_droop: V_s [m^3]")
+    junction_loss: Annotated[float, Range(0, 10.0, "-")] = Field(0.0, description="junction_loss: zeta [-]")
+    sensor_gain: Annotated[float, Range(0.2, 5.0, "-")] = Field(1.0, description="sensor_gain: g_s [-]")
 
     # --- the project's wider catalogue (docs/model.md); each default is the null value ---
-    measurement_delay: float = Field(0.0, ge=0, le=0.02, description="measurement_delay: tau_m [s]")
-    load_stiffness: float = Field(0.0, ge=0, le=1e8, description="external_load: k_L [N/m]")
-    load_mass: float = Field(0.0, ge=0, le=1e3, description="external_load: m_L [kg]")
-    tank_pressure: float = Field(0.0, ge=0, le=4.0e7, description="tank_pressure: p_T [Pa]")
-    valve2_lag: float = Field(0.0, ge=0, le=0.05, description="valve2_lag: extra spool lag of valve 2, tau_2 [s]")
+    measurement_delay: Annotated[float, Range(0, 0.02, "s")] = Field(0.0, description="measurement_delay: tau_m [s]")
+    load_stiffness: Annotated[float, Range(0, 1e8, "N/m")] = Field(0.0, description="external_load: k_L [N/m]")
+    load_mass: Annotated[float, Range(0, 1e3, "kg")] = Field(0.0, description="external_load: m_L [kg]")
+    tank_pressure: Annotated[float, Range(0, 4.0e7, "Pa")] = Field(0.0, description="tank_pressure: p_T [Pa]")
+    valve2_lag: Annotated[float, Range(0, 0.05, "s")] = Field(0.0, description="valve2_lag: extra spool lag of valve 2, tau_2 [s]")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _in_range(cls, value: Any, info: ValidationInfo) -> Any:
+        """Every field has a physical range (Range); a value outside it is refused with its unit."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return value  # pydantic's own "not a number" errors apply
+        why = range_problem(str(info.field_name), value)
+        if why is not None:
+            raise ValueError(why)
+        return float(value)
+
+    # --- issue 30 (docs/model.md); each default is the null value --------------
+    confluence_coefficient: Annotated[float, Range(0.3, 1.0, "-")] = Field(
+        1.0,
+        description="paper variant: alpha [-], each feeding valve's conductance where two jets merge "
+                    "(a confluence loss of 1/alpha^2 - 1 times the orifice's own pressure drop)")
+    drain_junction_loss: Annotated[float, Range(0, 10.0, "-")] = Field(
+        0.0,
+        description="drain_junction_loss: zeta_d [-], tee loss on the outflow's main-pipe head rho S^2/(2 A_p^2)")
+    accumulator_volume: Annotated[float, Range(1e-5, 0.1, "m^3", off=0.0)] = Field(
+        0.0, description="supply_droop: gas accumulator volume V_a [m^3] on the supply (0 = none)")
+    accumulator_precharge: Annotated[float, Range(1e5, 4.0e7, "Pa", off=0.0)] = Field(
+        0.0, description="supply_droop: accumulator gas precharge p_0 [Pa gauge]")
+    cavitation_clip: Annotated[bool, Range(0, 1, "-")] = Field(
+        False, description="the spec's §4 cavitation clip (forgets the oil that left) instead of the void volume")
+
+    # --- the SM332 output stage (rig/model/output_stage.py, docs/plc-interface.md) --------------
+    # 0 is the spec's ideal simultaneous hold at plc_period (the golden numbers); a 12-bit SM332
+    # converts its active channels one after another, 0.8 ms each (S7-300 module data manual).
+    output_conversion_time: Annotated[float, Range(0, 5e-3, "s")] = Field(
+        0.0, description="output stage: SM332 conversion time per channel, t_c [s]; 0 = ideal hold")
+    output_channels: Annotated[int, Range(1, 8, "-")] = Field(
+        2, description="output stage: active SM332 channels converted in turn (valves on channels 0, 1) [-]")
 
     @model_validator(mode="after")
     def _physical(self) -> "RigParams":
@@ -74,6 +210,11 @@ class RigParams(BaseModel):
                     f"{name} = {tau:g} s is below the smallest spool lag the model integrates "
                     f"({MIN_SPOOL_LAG:g} s, far faster than any servo valve); use 0 for an ideal valve"
                 )
+        if self.output_conversion_time > 0 and self.output_channels * self.output_conversion_time > 10 * self.plc_period:
+            raise ValueError(
+                f"output stage: {self.output_channels} channels x {self.output_conversion_time:g} s is a module "
+                f"cycle of more than 10 PLC periods ({self.plc_period:g} s); no SM332 is that slow"
+            )
         if self.tank_pressure >= self.supply_pressure:
             raise ValueError(
                 f"tank_pressure = {self.tank_pressure:g} Pa must be below supply_pressure = "
@@ -89,7 +230,7 @@ class RigParams(BaseModel):
                 f"spool_overlap = {self.spool_overlap:g} m is not below the full opening "
                 f"{self.valve_gain * 10:g} m: the valves would never open"
             )
-        # §3: 1 - k_b C_i^2 > 0  <=>  C_d W |x_v,max| < A_p for each valve.
+        # §3: 1 - k_b C_i^2 > 0  <=>  C_d W |x_v,max| < A_p for each valve; and the margin.
         a_p = math.pi * self.tee_bore**2 / 4
         for name, g in (("valve 1", 1.0), ("valve 2", self.valve2_gain_ratio)):
             eff = self.discharge_coefficient * self.area_gradient * self.valve_gain * 10.0 * g
@@ -99,6 +240,19 @@ class RigParams(BaseModel):
                     f"tee bore area A_p = {a_p:.4g} m^2 (tee_bore = {self.tee_bore:g} m); the sink-flow "
                     "closed form (spec §3) requires C_d W |x_v| < A_p"
                 )
+            eps = (eff / a_p) ** 2
+            if eps > TEE_EPS_MAX:
+                raise ValueError(
+                    f"{name} at full opening has tee ratio eps = (C_d*W*x_v/A_p)^2 = {eps:.3f}, beyond the "
+                    f"model's margin {TEE_EPS_MAX:g} (tee_bore = {self.tee_bore:g} m): the branch's velocity "
+                    "head would exceed half the orifice's own pressure drop, where the lossless tee and a "
+                    "free-jet C_d are no longer credible (docs/model.md, 'The tee's margin')"
+                )
+        if self.accumulator_volume > 0 and self.accumulator_precharge >= self.supply_pressure:
+            raise ValueError(
+                f"accumulator_precharge = {self.accumulator_precharge:g} Pa must be below supply_pressure = "
+                f"{self.supply_pressure:g} Pa, or the accumulator holds no oil at the supply pressure"
+            )
         return self
 
     # --- derived ------------------------------------------------------------
@@ -113,6 +267,12 @@ class RigParams(BaseModel):
     @property
     def tee_area(self) -> float:
         return math.pi * self.tee_bore**2 / 4
+
+    @property
+    def tee_epsilon(self) -> float:
+        """eps = (C_d W x_v / A_p)^2 of the larger valve at full opening (the tee's margin)."""
+        g = max(1.0, self.valve2_gain_ratio)
+        return (self.discharge_coefficient * self.area_gradient * self.valve_gain * 10.0 * g / self.tee_area) ** 2
 
     def with_updates(self, **changes: Any) -> "RigParams":
         return make_params({**self.model_dump(), **changes}, where="parameter update")
@@ -149,6 +309,11 @@ ALIASES = {
     "m_L": "load_mass",
     "p_T": "tank_pressure",
     "tau_2": "valve2_lag",
+    "alpha": "confluence_coefficient",
+    "zeta_d": "drain_junction_loss",
+    "V_a": "accumulator_volume",
+    "p_0": "accumulator_precharge",
+    "t_c": "output_conversion_time",
 }
 
 
@@ -166,21 +331,18 @@ def _format_validation(err: ValidationError, where: str) -> str:
     lines = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(model)"
-        field = RigParams.model_fields.get(str(e["loc"][0])) if e["loc"] else None
+        name = str(e["loc"][0]) if e["loc"] else ""
         rng = ""
-        if field is not None:
-            bounds = []
-            for m in field.metadata:
-                for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
-                    v = getattr(m, attr, None)
-                    if v is not None:
-                        bounds.append(f"{sym} {v:g}")
-            if bounds:
-                rng = f"; allowed: {' and '.join(bounds)}"
+        if name in RigParams.model_fields:
+            r = range_of(name)
+            rng = f"; {r.unit_phrase(name)}, within {r.span}"
         value = e.get("input")
         msg = e["msg"].removeprefix("Value error, ")
-        if e["loc"]:
-            lines.append(f"{where}: {loc} = {value!r}: {msg}{rng}")
+        if e["loc"] and msg.startswith(name + " "):  # the range check's own sentence names it all
+            lines.append(f"{where}: {msg}")
+        elif e["loc"]:
+            shown = _short(value) if isinstance(value, float) else repr(value)[:80]
+            lines.append(f"{where}: {loc} = {shown}: {msg}{rng}")
         else:
             lines.append(f"{where}: {msg}")
     return "\n".join(lines)

@@ -7,7 +7,7 @@ live comparison simulates exactly what was sent.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Literal, Sequence, overload
 
@@ -16,6 +16,7 @@ import numpy as np
 
 from rig.errors import SimulationError
 from rig.model import kernel as K
+from rig.model import output_stage
 from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, fit_harmonics_many, point_metrics
 from rig.model.numerics import DEFAULT_SUBSTEPS, substeps_for  # noqa: F401 - DEFAULT_SUBSTEPS re-exported
 from rig.model.params import RigParams
@@ -65,6 +66,11 @@ def param_vector(p: RigParams) -> np.ndarray:
     v[K.P_MTOT] = p.mass + p.load_mass
     v[K.P_PT] = p.tank_pressure
     v[K.P_TAU2] = p.valve_time_constant + p.valve2_lag
+    v[K.P_ALPHA] = p.confluence_coefficient
+    v[K.P_ZD] = p.drain_junction_loss
+    v[K.P_VA] = p.accumulator_volume
+    v[K.P_PA0] = p.accumulator_precharge
+    v[K.P_CLIP] = 1.0 if p.cavitation_clip else 0.0
     return v
 
 
@@ -94,6 +100,26 @@ class Trajectory:
     @property
     def duration(self) -> float:
         return float(self.t[-1])
+
+    @property
+    def cavitated_s(self) -> float:
+        """Time the run spent with a chamber at 0 Pa (docs/model.md, "Cavitation")."""
+        return float(self.final_state[K.CAV_TIME])
+
+
+def _stage_inputs(p: RigParams, pv: np.ndarray, u1: np.ndarray, u2: np.ndarray, substeps: int, start_sample: int = 0,
+                  held: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[int, int]]:
+    """The kernel's inputs through the SM332 output stage (rig.model.output_stage).
+
+    Ideal hold: the counts per PLC sample, ``substeps`` substeps each (the spec's model, unchanged).
+    Otherwise: the counts each valve sees per substep, played as samples of one substep of
+    T_s / substeps, which is the same time grid and the same recorded rows."""
+    if output_stage.is_ideal(p):
+        return u1, u2, pv, substeps, held
+    f1, f2, after = output_stage.fine_commands(p, u1, u2, substeps, start_sample=start_sample, held=held)
+    fine = pv.copy()
+    fine[K.P_TS] = p.plc_period / substeps
+    return f1, f2, fine, 1, after
 
 
 def _check_status(status: int, p: RigParams) -> None:
@@ -133,7 +159,8 @@ def simulate_counts(
         raise SimulationError(f"valve command arrays differ in shape: {u1.shape} vs {u2.shape}")
     state = initial_state(p) if state0 is None else np.array(state0, dtype=np.float64)
     rec = np.empty((u1.size * substeps + 1, 5))
-    status, rows = K.integrate(state, u1, u2, param_vector(p), ideal, substeps, rec)
+    k1, k2, pv, sub, _ = _stage_inputs(p, param_vector(p), u1, u2, substeps)
+    status, rows = K.integrate(state, k1, k2, pv, ideal, sub, rec)
     _check_status(status, p)
     t = t0 + np.arange(rows) * (p.plc_period / substeps)
     return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain,
@@ -159,7 +186,14 @@ def trajectory_harmonics(traj: Trajectory, frequency_hz: float, periods: int = D
     (sensor gain and measurement delay applied, see ``as_measured``)."""
     dur = traj.duration if run_duration_s is None else run_duration_s
     h = fit_harmonics(traj.t, traj.x, frequency_hz, analysis_window(frequency_hz, dur, periods))
+    h = _with_cavitation(h, traj.final_state)
     return _measured(h, traj.sensor_gain, traj.measurement_delay)
+
+
+def _with_cavitation(h: Harmonics, final_state: np.ndarray) -> Harmonics:
+    if final_state[K.CAV_TIME] > 0.0:
+        return replace(h, cavitated_s=float(final_state[K.CAV_TIME]), max_void_m3=float(final_state[K.VOID_MAX]))
+    return h
 
 
 def _measured(h: Harmonics, gain: float, delay_s: float) -> Harmonics:
@@ -239,8 +273,12 @@ def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harm
     if r == 0:
         return []
     lmax = max(s.n_samples for s in specs)
-    u1 = np.zeros((r, lmax), dtype=np.int16)
-    u2 = np.zeros((r, lmax), dtype=np.int16)
+    # Runs through a non-ideal SM332 stage go in at one substep per (fine) sample; when any run of
+    # the batch does, all do (for the ideal hold that is the same arithmetic: h = T_s / substeps).
+    staged = any(not output_stage.is_ideal(s.params) for s in specs)
+    per = substeps if staged else 1
+    u1 = np.zeros((r, lmax * per), dtype=np.int16)
+    u2 = np.zeros((r, lmax * per), dtype=np.int16)
     lengths = np.empty(r, dtype=np.int64)
     pv = np.empty((r, K.N_PARAMS))
     states = np.empty((r, K.N_STATE))
@@ -248,16 +286,24 @@ def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harm
     for i, s in enumerate(specs):
         c = expand_table(s.counts, s.n_samples)
         a, b = _counts_pair(s.mode, c)
-        u1[i, : s.n_samples] = a
-        u2[i, : s.n_samples] = b
-        lengths[i] = s.n_samples
-        pv[i] = param_vector(s.params)
+        v = param_vector(s.params)
+        if staged:
+            a, b, v, _, _ = _stage_inputs(s.params, v, a, b, substeps)
+            if output_stage.is_ideal(s.params):
+                a, b = np.repeat(a, substeps), np.repeat(b, substeps)
+                v = v.copy()
+                v[K.P_TS] = s.params.plc_period / substeps
+        u1[i, : s.n_samples * per] = a
+        u2[i, : s.n_samples * per] = b
+        lengths[i] = s.n_samples * per
+        pv[i] = v
         states[i] = initial_state(s.params)
         ideal[i] = s.mode is Mode.ideal
     rec = np.empty((r, lmax * substeps + 1, 1))  # x only: what the fit needs
     status = np.empty(r, dtype=np.int64)
     rows = np.empty(r, dtype=np.int64)
-    K.integrate_batch(states, u1, u2, lengths, pv, ideal, substeps, rec, status, rows, numba.get_num_threads())
+    K.integrate_batch(states, u1, u2, lengths, pv, ideal, 1 if staged else substeps, rec, status, rows,
+                      numba.get_num_threads())
     out: list[Harmonics | SimulationError | None] = [None] * r
     # Runs on the same time grid share one design matrix: fit them in one solve.
     groups: dict[tuple, list[int]] = {}
@@ -276,7 +322,7 @@ def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harm
         window = analysis_window(f, n_samples * ts, periods)
         hs = fit_harmonics_many(t, rec[idx, :n, 0].T, f, window)
         for i, h in zip(idx, hs):
-            out[i] = as_measured(h, specs[i].params)
+            out[i] = as_measured(_with_cavitation(h, states[i]), specs[i].params)
     return out  # type: ignore[return-value]
 
 
@@ -291,6 +337,11 @@ class PointResult:
     ideal: Harmonics
     metrics: PointMetrics  # single vs dual
     metrics_ideal: PointMetrics  # single vs dual-ideal
+
+    @property
+    def cavitated(self) -> bool:
+        """Whether any of the three runs had a chamber at 0 Pa (docs/model.md, "Cavitation")."""
+        return self.single.cavitated or self.dual.cavitated or self.ideal.cavitated
 
 
 def simulate_points(
@@ -312,8 +363,8 @@ def simulate_points(
 class RigStepper:
     """The model as an emulated rig: advance sample by sample with whatever the PLC outputs.
 
-    ``reset()`` centres the piston (the rig's homing), ``advance()`` plays
-    held outputs, and ``acceleration_record()`` resamples what the
+    ``reset()`` centres the piston (the rig's homing) and restarts the SM332 output stage's time
+    origin (t = 0 is sample 0), ``advance()`` plays what OB35 wrote through that stage, and ``acceleration_record()`` resamples what the
     accelerometer saw since the last reset. ``sensor_gain`` and
     ``measurement_delay`` act only on what the accelerometer reports, never the
     physics. ``substeps=None``: 32, or more where ``substeps_for`` asks for more.
@@ -330,6 +381,8 @@ class RigStepper:
     def reset(self) -> None:
         self.state = initial_state(self.params)
         self.samples_played = 0
+        self._held = (0, 0)  # what the SM332 channels hold (the output stage's state)
+        self.sample_end_x = np.zeros(0)
         self._v: list[np.ndarray] = []
         self._x: list[np.ndarray] = []
 
@@ -343,8 +396,12 @@ class RigStepper:
         if u1.shape != u2.shape:
             raise SimulationError("valve command arrays differ in shape")
         rec = np.empty((u1.size * self.substeps + 1, 5))
-        status, rows = K.integrate(self.state, u1, u2, self._pv, False, self.substeps, rec)
+        k1, k2, pv, sub, self._held = _stage_inputs(self.params, self._pv, u1, u2, self.substeps,
+                                                     self.samples_played, self._held)
+        status, rows = K.integrate(self.state, k1, k2, pv, False, sub, rec)
         _check_status(status, self.params)
+        # the piston at the end of each sample played (what the transducer reads at the next OB35)
+        self.sample_end_x = rec[self.substeps:rows:self.substeps, 0].copy()
         first = 0 if not self._v else 1  # row 0 repeats the previous end
         self._v.append(rec[first:rows, 1].copy())
         self._x.append(rec[first:rows, 0].copy())
