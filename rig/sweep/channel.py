@@ -110,11 +110,81 @@ def _reply_bytes(reply: wire.Reply) -> bytes:
 # ------------------------------------------------------------------ the rig side
 
 
+OWNER_FILE = "owner.json"  # {"pid", "start"}: the process that made the directory (stale-directory clean-up)
+PREFIX = "rig-channel-"
+
+
+def _start_time(pid: int) -> str | None:
+    """The process's start time in clock ticks (/proc), which tells a live pid from a reused one."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
 def socket_dir(base: str | os.PathLike | None = None) -> Path:
-    """A fresh private directory for the two sockets (0700)."""
+    """A fresh private directory for the two sockets (0700), naming the process that owns it."""
+    import json
     import tempfile
 
-    return Path(tempfile.mkdtemp(prefix="rig-channel-", dir=base))
+    d = Path(tempfile.mkdtemp(prefix=PREFIX, dir=base))
+    fd = os.open(d / OWNER_FILE, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump({"pid": os.getpid(), "start": _start_time(os.getpid())}, f)
+    return d
+
+
+def _stale(d: Path, now: float) -> bool:
+    import json
+
+    try:
+        owner = json.loads((d / OWNER_FILE).read_text())
+        pid = int(owner["pid"])
+    except FileNotFoundError:
+        # made before owner files: stale when nothing changed in it for 10 min (a restarted rig
+        # process re-creates its sockets) and nobody serves its socket
+        if now - d.stat().st_mtime < 600:
+            return False
+        sock = d / "commands.sock"
+        if len(os.fsencode(sock)) >= 108:  # longer than sun_path: no process can serve it there
+            return True
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(1.0)
+            try:
+                s.connect(str(sock))
+                return False
+            except (FileNotFoundError, ConnectionRefusedError):
+                return True
+            except OSError:
+                return False
+    except (OSError, ValueError, KeyError, TypeError):
+        return False  # not ours to judge
+    start = _start_time(pid)
+    return start is None or (owner.get("start") is not None and start != owner["start"])
+
+
+def remove_stale_socket_dirs(base: str | os.PathLike | None = None) -> list[Path]:
+    """Remove the channel directories of this user's services that are gone (a SIGKILLed ``rig
+    serve`` leaves one, with its token record: issue 25). Only real directories owned by this
+    user, whose owner process is dead (or, for one without an owner file, unchanged for 10 min
+    with nobody serving its socket). Returns what was removed."""
+    import shutil
+    import stat as st_
+    import tempfile
+
+    root, removed, now, uid = Path(base or tempfile.gettempdir()), [], time.time(), os.getuid()
+    for d in root.glob(PREFIX + "*"):
+        try:
+            info = os.lstat(d)
+            if not st_.S_ISDIR(info.st_mode) or info.st_uid != uid or not _stale(d, now):
+                continue
+            shutil.rmtree(d)
+            removed.append(d)
+        except OSError as err:
+            log.warning("cannot remove the stale channel directory %s: %s", d, err)
+    if removed:
+        log.info("removed %d stale channel directories: %s", len(removed), ", ".join(map(str, removed)))
+    return removed
 
 
 class CommandServer:

@@ -20,7 +20,11 @@ confirmation stays ``pending``; both are there as soon as the sweep has ended.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
 import threading
+import time
 from collections import OrderedDict
 
 import numpy as np
@@ -28,14 +32,13 @@ import numpy as np
 from rig.errors import RigError
 from rig.sweep.runner import SweepConflict
 from rig.model.params import RigParams
+from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.model.simulate import Mode, RunSpec, simulate_batch
 from rig.model.table import command_table
 from rig.store import models as stored
-from rig.store.errors import NotFoundError
-from rig.sweep.models import ModelInvalid, resolve
+from rig.store.errors import NotFoundError, StoreError
+from rig.sweep.models import ModelInvalid, check_feasible, resolve
 from rig.sweep.paths import NotFound
-
-LIVE_STATES = ("queued", "running", "paused")
 
 
 class ResimulationBusy(SweepConflict):
@@ -57,19 +60,29 @@ def _not_yet(model_id: int, state: str, why: str) -> dict:
 
 def confirmation(store, sweep_id: int, model_id: int, baseline: RigParams, sweep_state: str) -> dict:
     """Baseline and version ``model_id`` against the measured points of sweep ``sweep_id``."""
-    from rig.diagnose.errors import model_error
-    from rig.diagnose.residuals import measured_runs
-    from rig.diagnose.rules import reduction
-
-    if sweep_state in LIVE_STATES:
+    if sweep_state in LIVE_SWEEP_STATES:
         return _not_yet(model_id, "pending", "computed once the sweep has ended")
     busy = stored.live_sweep(store)
     if busy is not None:
         return _not_yet(model_id, "pending", f"computed when sweep {busy} has ended (no model runs beside a sweep)")
-    try:
-        params = resolve(baseline, stored.get_version(store, model_id).parameters, f"model version {model_id}")
+    try:  # a version stored before the simulator's checks were made on creation may not run (issue 25)
+        params = check_feasible(baseline, stored.get_version(store, model_id).parameters, f"model version {model_id}")
     except ModelInvalid as err:
         return _not_yet(model_id, "invalid", str(err))
+    try:
+        return _confirmation(store, sweep_id, model_id, baseline, params)
+    except (RigError, ArithmeticError) as err:  # never a 500 of the sweep's view, for good
+        if isinstance(err, StoreError):
+            raise
+        why = str(err) if isinstance(err, RigError) else type(err).__name__
+        return _not_yet(model_id, "failed", f"the confirmation could not be computed: {why}")
+
+
+def _confirmation(store, sweep_id: int, model_id: int, baseline: RigParams, params: RigParams) -> dict:
+    from rig.diagnose.errors import model_error
+    from rig.diagnose.residuals import measured_runs
+    from rig.diagnose.rules import reduction
+
     raw = store.get_sweep(sweep_id, curves=False)
     index_of = {(p["frequency_hz"], p["command_pct"]): p["index"] for p in raw["points"] if p["state"] == "done"}
     runs = [r for r in store.sweep_runs(sweep_id) if (r.frequency_hz, r.command_pct) in index_of]
@@ -135,12 +148,76 @@ def _simulate(mruns, tables: dict, index_of: dict, p: RigParams) -> list:
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_LOCK = threading.Lock()
 CACHE_SIZE = 64
+# One re-simulation computes at a time, across the API workers too (a lock file beside the store),
+# and at most RESIM_WAITING more wait for it (up
+# to RESIM_WAIT_S); any further one is refused at once (409). A failure is cached like a result, so
+# an <img> tag on any page cannot make the rig host compute the same failing point again (issue 25).
+RESIM_WAITING = 2
+RESIM_WAIT_S = 30.0
+_COMPUTE = threading.Lock()
+_QUEUE = threading.BoundedSemaphore(RESIM_WAITING + 1)
+RESIM_POLL_S = 0.05
+
+
+@contextlib.contextmanager
+def _one_across_processes(db_path, timeout_s: float):
+    """One re-simulation at a time across every API worker of a store (``rig serve --workers N``):
+    an exclusive flock on ``<database>.resim.lock`` beside the store (0600), polled until
+    ``timeout_s``. Inside one process the thread lock ``_COMPUTE`` comes first, so a process holds
+    at most one of these."""
+    deadline = time.monotonic() + timeout_s
+    if not _COMPUTE.acquire(timeout=timeout_s):
+        raise ResimulationBusy(f"another re-simulation has run for over {timeout_s:g} s; retry later")
+    try:
+        try:
+            fd = os.open(f"{db_path}.resim.lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+        except OSError:  # a store in a folder this process cannot write: the process's own lock only
+            yield
+            return
+        try:
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        raise ResimulationBusy(f"another API worker's re-simulation has run for over {timeout_s:g} s; "
+                                               "retry later") from None
+                    time.sleep(RESIM_POLL_S)
+            try:
+                yield
+            finally:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+    finally:
+        _COMPUTE.release()
+
+
+class ResimulationFailed(RigError, ValueError):
+    """The version's model cannot run this point (422); the answer is cached like a result."""
+
+
+def _cached(key):
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+    if isinstance(hit, ResimulationFailed):
+        raise ResimulationFailed(str(hit))
+    return hit
+
+
+def _keep(key, value) -> None:
+    with _CACHE_LOCK:
+        _CACHE[key] = value
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
 
 
 def resimulated_point(service, sweep_id: int, index: int, model_id: int) -> dict:
     """The point's resource with ``model``: its single and dual runs simulated against version
     ``model_id`` from the INT table that was sent (stored with its runs; rebuilt before them)."""
-    from rig.sweep.simulator import simulate_point_from_counts
     from rig.sweep.views import point_detail
 
     store = service.store
@@ -156,21 +233,40 @@ def resimulated_point(service, sweep_id: int, index: int, model_id: int) -> dict
     with_table = next((r for r in runs if r["has_table"]), None)
     periods = runs[0]["periods"] if runs else int(store.get_sweep(sweep_id, curves=False)["request"].get("periods", 8))
     key = (str(store.path), sweep_id, index, model_id, params.model_dump_json(), with_table and with_table["id"], periods)
-    with _CACHE_LOCK:
-        hit = _CACHE.get(key)
+    hit = _cached(key)
     if hit is None:
         if busy is not None:
             raise ResimulationBusy(f"sweep {busy} is running; points are re-simulated against other versions when it "
                                    "has ended (a model run here would take the CPU the PLC heartbeat needs)")
-        f, c = point["frequency_hz"], point["command_pct"]
-        table = command_table(f, c, params.plc_period)
-        counts = store.get_run_table(with_table["id"]) if with_table else table.counts
-        sim = simulate_point_from_counts(params, counts, table.run_samples(periods), table.frequency_hz, periods)
-        hit = {"id": model_id, "label": version.label, "table": "stored" if with_table else "rebuilt",
-               "summary": sim["summary"], "curves": sim["curves"]}
-        with _CACHE_LOCK:
-            _CACHE[key] = hit
-            while len(_CACHE) > CACHE_SIZE:
-                _CACHE.popitem(last=False)
+        if not _QUEUE.acquire(blocking=False):
+            raise ResimulationBusy(f"{RESIM_WAITING + 1} re-simulations are running or waiting; one runs at a time: "
+                                   "retry in a few seconds")
+        try:
+            with _one_across_processes(store.path, RESIM_WAIT_S):
+                hit = _cached(key)  # computed by the one this call waited for
+                if hit is None:
+                    hit = _compute(store, point, params, version, model_id, with_table, periods, key)
+        finally:
+            _QUEUE.release()
     detail["model"] = hit
     return detail
+
+
+def _compute(store, point, params: RigParams, version, model_id: int, with_table, periods: int, key) -> dict:
+    from rig.sweep.simulator import simulate_point_from_counts
+
+    f, c = point["frequency_hz"], point["command_pct"]
+    table = command_table(f, c, params.plc_period)
+    counts = store.get_run_table(with_table["id"]) if with_table else table.counts  # a StoreError is not cached
+    try:
+        sim = simulate_point_from_counts(params, counts, table.run_samples(periods), table.frequency_hz, periods)
+    except (RigError, ArithmeticError) as err:  # SimulationError (too stiff, end stop, diverged), MetricsError
+        why = str(err) if isinstance(err, RigError) else type(err).__name__
+        failed = ResimulationFailed(f"model version {model_id} cannot simulate point {point['index']} "
+                                    f"({f:g} Hz, {c:g} %): {why}")
+        _keep(key, failed)
+        raise failed from None
+    hit = {"id": model_id, "label": version.label, "table": "stored" if with_table else "rebuilt",
+           "summary": sim["summary"], "curves": sim["curves"]}
+    _keep(key, hit)
+    return hit

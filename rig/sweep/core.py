@@ -33,6 +33,7 @@ from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
 log = logging.getLogger(__name__)
 
 ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
+INTERRUPT_WAIT_S = 10.0  # how long a stop of the rig process waits for the active sweep's end to be stored
 
 
 class DiagnosisInputError(RigError, ValueError):
@@ -175,9 +176,14 @@ class RigCore:
         return result.model_dump()
 
     def reset(self) -> None:
-        if self.runner.active_id is not None:
-            raise RigError("a sweep is active; abort it before resetting the PLC")
+        """A person's reset (the one call that clears an e-stop or a fault a person must look at).
+        Refused while a run may be in flight; a paused sweep waits at a point boundary with the
+        outputs at 0, so a reset there lets its resume go on."""
+        active = self.runner.active_id
+        if active is not None and not self.runner.is_paused(active):
+            raise RigError(f"sweep {active} is running; pause or abort it before resetting the PLC")
         self.driver.reset()
+        self.runner.estop_cleared()  # the next e-stop is published again (rig.sweep.runner.estop_published)
 
     # ------------------------------------------------------------ diagnosis
 
@@ -243,17 +249,33 @@ class RigCore:
         folder = resolve_in_root(root, name)
         check_folder_in_root(root, folder)
         sweep = read_sweep(folder)
-        return self.store.import_sweep(
-            f"import of {folder.name}", sweep.runs, request={"imported_from": str(folder)},
-            config={"model": self.params.model_dump(mode="json")}, software_version=__version__,
-        )
+        try:
+            return self.store.import_sweep(
+                f"import of {folder.name}", sweep.runs, request={"imported_from": str(folder)},
+                config={"model": self.params.model_dump(mode="json")}, software_version=__version__,
+            )
+        except ValueError as err:  # the store's own checks of names and values: the folder's fault, a 422
+            if isinstance(err, RigError):
+                raise
+            from rig.vibxpert.errors import SweepFolderError
 
-    def close(self) -> None:
+            raise SweepFolderError(str(folder), None, str(err)) from None
+
+    def close(self, reason: str = "the rig process stopped") -> None:
+        """Outputs to 0 V; the active sweep ends ``interrupted`` with ``reason`` (its end stored
+        before the store closes, so no late write meets a closed store); then close everything."""
         try:
             self.driver.safe_stop("rig process shutting down")
+            try:
+                self.runner.interrupt(reason, INTERRUPT_WAIT_S)
+            except Exception as err:  # noqa: BLE001 - the outputs are at 0 V; the next start marks it
+                log.warning("could not end the active sweep before the stop: %s", err)
         finally:
             if self._diagnosis_pool is not None:
-                self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
+                from rig.sweep.simulator import close_pool
+
+                close_pool(self._diagnosis_pool)
+                self._diagnosis_pool = None
             self.inbox.stop()
             self.simulator.close()
             self.store.close()

@@ -28,10 +28,16 @@ class RigDriver(Protocol):
         """E-stop: outputs to 0 V at once, latched until reset; must return fast."""
 
     def reset(self) -> None:
-        """Clear a fault or e-stop so the next run may start."""
+        """A person's reset: clear a fault or e-stop so the next run may start."""
 
-    def recover(self, timeout_s: float) -> None:
-        """After a failed point: wait up to ``timeout_s`` for the rig to be reachable and running, then reset."""
+    def check_ready(self) -> None:
+        """Raise (a RigError naming why) unless a run may start now: the rig connected and identified,
+        no e-stop, no fault. Asked before a sweep starts, before a resume and before every point."""
+
+    def recover(self, timeout_s: float) -> str:
+        """After a failed point: wait up to ``timeout_s`` for the rig to be reachable and running, then
+        clear only what the host may clear itself; return what it cleared. An e-stop or a fault that
+        a person must look at raises instead (only ``reset``, a person's, clears it)."""
 
     def status(self) -> dict:
         """Connection, CPU mode, state, heartbeat: for health and the dashboard."""

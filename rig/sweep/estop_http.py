@@ -7,7 +7,7 @@ there, and the PLC's e-stop word is written on this thread as soon as a request'
 arrived and passed the checks.
 
 - **Auth**: ``Authorization: Bearer <token>``, the API's token. The token lives in the API
-  process; the rig process holds only its SHA-256 and its expiry (``wire.EstopAuth``, sent over
+  process; the rig process holds only its (salted) SHA-256 and its expiry (``wire.EstopAuth``, sent over
   the channel at start, after every ``POST /api/token/rotate``, and in the configuration line of
   a restarted rig process). Under ``rig serve`` both come from the service's token record in the
   channel directory instead (rig.sweep.token_record), which every API worker rotates and checks
@@ -18,6 +18,22 @@ arrived and passed the checks.
 - **Bounds**: one thread, non-blocking sockets (``selectors``): a slow client cannot hold the
   others. A head must arrive within ``HEAD_TIMEOUT_S`` and fit in ``MAX_HEAD_BYTES``; at most
   ``MAX_CONNECTIONS`` are open. Every answer closes its connection. The body is never read.
+- **A complete request is always served** (issue 25.2): every open connection is an unfinished
+  head (an answer closes its connection at once), and at the cap the *oldest* of them is closed
+  to make room, never the newcomer; but none before it has had ``EVICT_GRACE_S`` to send its
+  head: while the oldest is younger, newcomers wait in the kernel's backlog (accepting pauses).
+  Each turn of the loop reads the open connections before it accepts, accepts at most
+  ``ACCEPTS_PER_TURN``, and reads a connection as soon as it is accepted. So however many
+  unfinished heads others keep open (and reopen), a client whose whole head arrives within
+  ``EVICT_GRACE_S`` of its connection being accepted is served.
+- **Nothing ends it** (issue 25.1): an exception while serving one connection closes that
+  connection (500) and nothing else; one that escapes the loop ends the serving thread, which a
+  supervisor thread restarts at once (``restarts``, ``last_crash`` in health).
+- **The port** (issue 25.4): under ``rig serve`` the API process binds it once and hands the
+  socket to each rig process it starts (``inherited``), so a SIGKILLed rig process does not free
+  the port for another user to squat. A port it must bind itself and cannot (taken by another
+  program) is retried every ``BIND_RETRY_S`` for as long as the process runs; meanwhile health's
+  ``estop_listener.error`` says the port is taken, and the dashboard sends its token nowhere.
 - **Parsing**: the request head is parsed by h11 (the HTTP/1.1 parser uvicorn uses for the
   API), not by hand: a malformed head is a 400 naming h11's reason, and an ``Authorization`` or
   ``Origin`` sent twice is refused as ambiguous rather than one of them picked.
@@ -30,8 +46,8 @@ arrived and passed the checks.
 
 from __future__ import annotations
 
+import errno
 import hashlib
-import hmac
 import json
 import logging
 import os
@@ -44,9 +60,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import h11
 
-from rig.origins import origin_allowed
+from rig.origins import origin_allowed, origin_malformed
 from rig.sweep import wire
-from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable
+from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable, TokenState
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +70,10 @@ PATH = "/estop"
 HEAD_TIMEOUT_S = 1.0
 MAX_HEAD_BYTES = 8192
 MAX_CONNECTIONS = 64
+ACCEPTS_PER_TURN = MAX_CONNECTIONS // 2  # then the connections already open are read again
+EVICT_GRACE_S = 0.25  # a connection is never closed for a newcomer before it had this long to send its head
+BIND_RETRY_S = 0.25
+RESTART_DELAY_S = 0.05
 PREFLIGHT_MAX_AGE_S = 600
 ACT_TRIES = 3  # the PLC e-stop write, when the client found both links busy
 REASONS = {200: "OK", 204: "No Content", 400: "Bad Request", 401: "Unauthorized", 403: "Forbidden",
@@ -71,46 +91,45 @@ class _Auth:
 
     def __init__(self):
         self._lock = threading.Lock()
-        self._sha: bytes | None = None
-        self._expires_at: float | None = None
+        self._state: TokenState | None = None
         self.record: TokenRecord | None = None
 
     def set(self, auth: wire.EstopAuth) -> None:
+        expires_at = None if auth.expires_in_s is None else time.monotonic() + auth.expires_in_s
         with self._lock:
-            self._sha = bytes.fromhex(auth.sha256)
-            self._expires_at = None if auth.expires_in_s is None else time.monotonic() + auth.expires_in_s
+            self._state = TokenState(bytes.fromhex(auth.sha256), expires_at, None, bytes.fromhex(auth.salt))
 
-    def _current(self) -> tuple[bytes | None, float | None, float] | str:
-        """(hash, expiry, now on the expiry's clock), or why there is none to check against."""
+    def _current(self) -> tuple[TokenState | None, float] | str:
+        """(the token's state, now on its expiry's clock), or why there is none to check against."""
         if self.record is not None:
             try:
                 state = self.record.current()
             except TokenRecordUnreadable as err:
                 return f"{err}; use POST /api/estop"
             if state is not None:
-                return state.sha256, state.expires_at, time.time()
+                return state, time.time()
         with self._lock:
-            return self._sha, self._expires_at, time.monotonic()
+            return self._state, time.monotonic()
 
     def check(self, authorization: str | None) -> tuple[int, str] | None:
         """None when the header carries the shared token, else (status, why)."""
         current = self._current()
         if isinstance(current, str):
             return 503, current
-        sha, expires_at, now = current
-        if sha is None:
+        state, now = current
+        if state is None:
             return 503, "the API has not shared its token with the rig process yet; use POST /api/estop"
         scheme, _, given = (authorization or "").partition(" ")
         given = given.lstrip(" ")
         if scheme.lower() != "bearer" or not given:
             return 401, "this e-stop needs 'Authorization: Bearer <token>' (POST /api/estop needs none)"
         try:
-            sent = hashlib.sha256(given.encode("latin-1")).digest()
+            sent = given.encode("latin-1")
         except UnicodeEncodeError:
-            sent = b""
-        if not hmac.compare_digest(sent, sha):
+            sent = b"\x00"  # matches no ASCII token
+        if not state.matches(sent):
             return 401, "the bearer token is wrong (or was rotated)"
-        if expires_at is not None and now >= expires_at:
+        if state.expires_at is not None and now >= state.expires_at:
             return 401, "the bearer token has expired; restart the service with a new token"
         return None
 
@@ -128,11 +147,28 @@ class _Conn:
         self.http = h11.Connection(h11.SERVER, max_incomplete_event_size=MAX_HEAD_BYTES)
 
 
+def bind_listening(host: str, port: int) -> socket.socket:
+    """The listener's socket, bound and listening, non-blocking (OSError when it cannot be)."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(128)
+        sock.setblocking(False)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
 class EstopListener:
-    """``act()`` writes the PLC's e-stop and returns an ``EstopResult``; ``after(result)`` runs later."""
+    """``act()`` writes the PLC's e-stop and returns an ``EstopResult``; ``after(result)`` runs later.
+    ``inherited``: a listening socket bound by the process that started this one (rig serve's
+    supervisor), used instead of binding ``host:port``."""
 
     def __init__(self, host: str, port: int, act: Callable[[], wire.EstopResult],
-                 after: Callable[[wire.EstopResult], None], allowed_hosts: frozenset[str]):
+                 after: Callable[[wire.EstopResult], None], allowed_hosts: frozenset[str],
+                 inherited: socket.socket | None = None):
         self.host, self.requested_port = host, port
         self._act, self._after = act, after
         self.allowed_hosts = allowed_hosts
@@ -140,32 +176,86 @@ class EstopListener:
         self.port: int | None = None
         self.error: str | None = None
         self.served = 0
+        self.evicted = 0  # unfinished heads closed to make room (the oldest first)
+        self.restarts = 0  # serving threads the supervisor restarted
+        self.last_crash: str | None = None
+        self.bind_tries = 0
         self._closed = threading.Event()
         self._sel = selectors.DefaultSelector()
         self._after_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="estop-after")
+        self._conns: dict[socket.socket, _Conn] = {}
+        self._paused_until: float | None = None  # accepting paused: the cap is full of young connections
         self._sock: socket.socket | None = None
+        if inherited is not None:
+            inherited.setblocking(False)
+            self._sock = inherited
+            self.port = inherited.getsockname()[1]
+        else:
+            self._bind()
+        self._supervisor = threading.Thread(target=self._supervise, name="rig-estop-http-supervisor", daemon=True)
+        self._thread: threading.Thread | None = None
+
+    def _bind(self) -> bool:
+        self.bind_tries += 1
         try:
-            family = socket.AF_INET6 if ":" in host else socket.AF_INET
-            sock = socket.socket(family, socket.SOCK_STREAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind((host, port))
-            sock.listen(128)
-            sock.setblocking(False)
-            self._sock = sock
-            self.port = sock.getsockname()[1]
+            sock = bind_listening(self.host, self.requested_port)
         except OSError as err:  # the rig process still runs: /api/estop and the watchdog remain
-            self.error = f"the e-stop listener cannot listen on {host}:{port}: {err.strerror or err}"
-            log.error("%s; the dashboard falls back to POST /api/estop", self.error)
-        self._thread = threading.Thread(target=self._loop, name="rig-estop-http", daemon=True)
+            taken = err.errno == errno.EADDRINUSE
+            why = ("is taken by another program (it may be a local user's, posing as the e-stop); "
+                   if taken else f"cannot be bound ({err.strerror or err}); ")
+            error = (f"the e-stop port {self.host}:{self.requested_port} {why}the listener retries every "
+                     f"{BIND_RETRY_S:g} s (tried {self.bind_tries} times); use POST /api/estop meanwhile")
+            if self.error is None or self.bind_tries in (2, 10) or self.bind_tries % 240 == 0:
+                log.error("%s", error)
+            self.error = error
+            return False
+        self._sock = sock
+        self.port = sock.getsockname()[1]
+        if self.bind_tries > 1:
+            log.warning("the e-stop listener got its port %s after %d tries", self.port, self.bind_tries)
+        self.error = None
+        return True
 
     def start(self) -> "EstopListener":
-        if self._sock is not None:
-            self._sel.register(self._sock, selectors.EVENT_READ, None)
-            self._thread.start()
+        self._supervisor.start()
         return self
 
     def info(self) -> dict:
-        return {"port": self.port, "path": PATH, "error": self.error}
+        return {"port": self.port, "path": PATH, "error": self.error, "restarts": self.restarts,
+                "last_crash": self.last_crash, "evicted": self.evicted}
+
+    # ------------------------------------------------------------ the supervisor
+
+    def _supervise(self) -> None:
+        """Bind (retrying while the port is taken), then keep a serving thread running."""
+        while self._sock is None:
+            if self._closed.wait(BIND_RETRY_S):
+                return
+            self._bind()
+        self._sel.register(self._sock, selectors.EVENT_READ, None)
+        while not self._closed.is_set():
+            self._thread = threading.Thread(target=self._serve_forever, name="rig-estop-http", daemon=True)
+            self._thread.start()
+            self._thread.join()
+            if self._closed.is_set():
+                return
+            self.restarts += 1
+            for c in list(self._conns.values()):  # whatever the dead thread held
+                self._drop(self._conns, c)
+            if self._paused_until is not None:  # it had paused accepting
+                self._paused_until = None
+                self._sel.register(self._sock, selectors.EVENT_READ, None)
+            self.error = None
+            log.error("the e-stop listener's thread ended (%s); restarted (%d restarts)", self.last_crash, self.restarts)
+            self._closed.wait(RESTART_DELAY_S)
+
+    def _serve_forever(self) -> None:
+        try:
+            self._loop()
+        except BaseException as err:  # noqa: BLE001 - the supervisor restarts the thread
+            self.last_crash = f"{type(err).__name__}: {err}"[:300]
+            self.error = f"the listener's thread failed ({self.last_crash}); restarting"
+            log.exception("the e-stop listener's thread failed")
 
     # ------------------------------------------------------------ the loop
 
@@ -174,22 +264,39 @@ class EstopListener:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -10)
         except (OSError, AttributeError):
             pass  # needs CAP_SYS_NICE; the thread still has no queue before it
-        conns: dict[socket.socket, _Conn] = {}
+        conns = self._conns
         while not self._closed.is_set():
             now = time.monotonic()
             timeout = min((c.deadline for c in conns.values()), default=now + 0.5) - now
-            for key, _ in self._sel.select(max(0.0, min(timeout, 0.5))):
+            if self._paused_until is not None:
+                timeout = min(timeout, self._paused_until - now)
+            ready = self._sel.select(max(0.0, min(timeout, 0.5)))
+            # the connections already open first, then the newcomers
+            for key, _ in sorted(ready, key=lambda kv: kv[0].data is None):
                 if key.data is None:
                     self._accept(conns)
-                else:
-                    self._read(conns, key.data)
+                elif key.data.sock in conns:
+                    self._read_safely(conns, key.data)
             now = time.monotonic()
             for c in [c for c in conns.values() if c.deadline <= now]:
                 self._finish(conns, c, 400, {"detail": f"the request head did not arrive within {HEAD_TIMEOUT_S:g} s"})
+            if self._paused_until is not None and (now >= self._paused_until or len(conns) < MAX_CONNECTIONS):
+                self._paused_until = None
+                assert self._sock is not None
+                self._sel.register(self._sock, selectors.EVENT_READ, None)
 
     def _accept(self, conns: dict) -> None:
         assert self._sock is not None
-        while True:
+        for _ in range(ACCEPTS_PER_TURN):
+            if len(conns) >= MAX_CONNECTIONS:
+                # every open connection is an unfinished head: close the oldest, so a newcomer
+                # with a whole request always gets in (the cap used to refuse the newcomer); but
+                # only once it has had EVICT_GRACE_S: until then the newcomers wait in the backlog
+                grace_end = next(iter(conns.values())).deadline - HEAD_TIMEOUT_S + EVICT_GRACE_S
+                if time.monotonic() < grace_end:
+                    self._paused_until = grace_end
+                    self._sel.unregister(self._sock)
+                    return
             try:
                 sock, _ = self._sock.accept()
             except (BlockingIOError, InterruptedError):
@@ -198,19 +305,30 @@ class EstopListener:
                 if self._closed.is_set():
                     return
                 continue
-            if len(conns) >= MAX_CONNECTIONS:
-                sock.close()  # a flood; the e-stops already waiting are served first
-                continue
+            if len(conns) >= MAX_CONNECTIONS:  # someone was waiting: now the oldest makes room
+                self.evicted += 1
+                self._drop(conns, next(iter(conns.values())))
             sock.setblocking(False)
             c = _Conn(sock, time.monotonic() + HEAD_TIMEOUT_S)
             conns[sock] = c
             self._sel.register(sock, selectors.EVENT_READ, c)
+            self._read_safely(conns, c)  # a head already here is served at once
+
+    def _read_safely(self, conns: dict, c: _Conn) -> None:
+        """One connection's turn; whatever it raises ends that connection only."""
+        try:
+            self._read(conns, c)
+        except Exception as err:  # noqa: BLE001 - no input may end the listener (issue 25.1)
+            log.exception("e-stop listener: a request failed")
+            if c.sock in conns:
+                self._finish(conns, c, 500, {"detail": f"the listener failed on this request ({type(err).__name__}); "
+                                                       "try again or use POST /api/estop"})
 
     def _read(self, conns: dict, c: _Conn) -> None:
         try:
             chunk = c.sock.recv(4096)
         except (BlockingIOError, InterruptedError):
-            return
+            return  # nothing yet
         except OSError:
             chunk = b""
         if not chunk:
@@ -239,6 +357,9 @@ class EstopListener:
             headers[key] = value.decode("latin-1")
         origin = headers.get("origin")
         cors: list[tuple[str, str]] = []
+        malformed = origin_malformed(origin) if origin is not None else None
+        if malformed is not None:
+            return self._finish(conns, c, 400, {"detail": f"{malformed}; send a valid Origin or none"})
         if origin is not None:
             if not origin_allowed(origin, self.allowed_hosts):
                 log.warning("e-stop listener: refused a page of the foreign origin %r", origin[:100])
@@ -317,8 +438,11 @@ class EstopListener:
 
     def close(self) -> None:
         self._closed.set()
-        if self._sock is not None:
+        if self._supervisor.is_alive():
+            self._supervisor.join(2)
+        if self._thread is not None:
             self._thread.join(2)
+        if self._sock is not None:
             try:
                 self._sel.unregister(self._sock)
             except (KeyError, ValueError):

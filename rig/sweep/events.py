@@ -27,7 +27,7 @@ from enum import StrEnum
 
 from pydantic import BaseModel, ConfigDict
 
-from rig.store.schema import SweepState, Valves
+from rig.store.schema import PointState, SweepState, Valves
 
 QUEUE_LIMIT = 1000  # events a listener may have unread before it is dropped
 
@@ -132,6 +132,28 @@ PAYLOADS: dict[EventKind, type[_Payload]] = {
     EventKind.abort_requested: AbortRequested,
     EventKind.diagnosis_done: DiagnosisDone,
 }
+
+
+# What a kind means to a client that shows sweeps; the dashboard reads these (GET /api/protocol)
+# instead of kind names of its own: the point state a point event announces, the kind that
+# names a run being measured, the kind that makes a new sweep, the kinds after which the sweep
+# list and the rig's state are read again.
+POINT_STATE_OF: dict[EventKind, PointState] = {
+    EventKind.point_started: PointState.running,
+    EventKind.point_done: PointState.done,
+    EventKind.point_failed: PointState.failed,
+}
+ROLES: dict[str, tuple[EventKind, ...]] = {
+    "run_started": (EventKind.run_started,),
+    "new_sweep": (EventKind.sweep_created,),
+    "sweep_list": (EventKind.sweep_state, EventKind.estop),
+}
+
+
+def event_roles() -> dict:
+    """``POINT_STATE_OF`` and ``ROLES`` as JSON."""
+    return {"point_state": {k.value: v.value for k, v in POINT_STATE_OF.items()},
+            **{role: [k.value for k in kinds] for role, kinds in ROLES.items()}}
 
 
 def event_catalogue() -> dict:

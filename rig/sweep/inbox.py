@@ -101,9 +101,14 @@ class ExportInbox:
                     return self._arrived.pop(run_id)
                 if run_id in self._rejected:
                     q = self._rejected.pop(run_id)
+                    # never the file's words: a point's reason is served without a token (issue 25)
+                    what = q.summary or "does not parse"
+                    name = q.original.name
+                    shown = name if name.isprintable() else repr(name)
+                    where = f" (line {int(q.error.line)})" if q.error.line is not None else ""
                     raise ExportRejected(
-                        f"the export of run {run_id} ({q.original.name}) does not parse and was moved to "
-                        f"{q.path}: {q.error}"
+                        f"the export of run {run_id} ({shown}) {what} and was moved to "
+                        f"{q.path}; what is wrong{where} is written in {q.error_file.name} beside it"
                     )
                 left = deadline - time.monotonic()
                 if left <= 0:

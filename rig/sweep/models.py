@@ -20,12 +20,11 @@ version) is computed from the store alone.
 from __future__ import annotations
 
 import hashlib
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from rig.errors import ConfigError, RigError
-from rig.model.params import RigParams, canonical_name, make_params
+from rig.model.params import RigParams, canonical_name, check_range, make_params
 from rig.store import models as stored
 from rig.store.errors import NotFoundError
 from rig.store.store import Store
@@ -62,9 +61,13 @@ def token_label(token: str | None) -> str:
 
 
 def _number(name: str, value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ModelInvalid(f"{where}: {name} = {value!r} is not a finite number")
-    return float(value)
+    """A finite number in the parameter's physical range (a 400-digit integer, or 6 for 6 MPa, is a 422)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelInvalid(f"{where}: {name} = {repr(value)[:80]} is not a finite number")
+    try:
+        return check_range(name, value, where)
+    except ConfigError as err:
+        raise ModelInvalid(str(err)) from None
 
 
 def check_overlay(values: dict, baseline: RigParams, where: str) -> dict[str, float]:
@@ -80,8 +83,30 @@ def check_overlay(values: dict, baseline: RigParams, where: str) -> dict[str, fl
         if name in FIXED_PARAMETERS:
             raise ModelInvalid(f"{where}: {name} is the PLC's cycle time, not a model parameter a version may change")
         out[name] = _number(name, value, where)
-    resolve(baseline, out, where)
+    check_feasible(baseline, out, where)
     return out
+
+
+def check_feasible(baseline: RigParams, overlay: dict, where: str) -> RigParams:
+    """``resolve``, then the simulator's own checks (rig.model.feasibility: substeps, stiffness, a
+    short run): a version the model cannot run is a ModelInvalid naming the parameters that make it
+    so (those that fail alone on the baseline; all of the version's when none does alone)."""
+    from rig.model.feasibility import feasibility_problem
+
+    params = resolve(baseline, overlay, where)
+    why = feasibility_problem(params)
+    if why is None:
+        return params
+    culprits = []
+    for k, v in overlay.items():
+        try:
+            alone = resolve(baseline, {k: v}, where)
+        except ModelInvalid:
+            continue
+        if feasibility_problem(alone) is not None:
+            culprits.append(k)
+    named = ", ".join(f"{k} = {float(overlay[k]):.4g}" for k in (culprits or overlay))
+    raise ModelInvalid(f"{where}: the model cannot simulate this version ({named}): {why}")
 
 
 def resolve(baseline: RigParams, overlay: dict, where: str) -> RigParams:
@@ -109,10 +134,12 @@ class ModelVersions:
         except NotFoundError as err:
             raise NotFound(err.detail) from None
 
-    def params_of(self, model_id: int) -> RigParams:
-        """The parameters of a version on today's baseline (ModelInvalid if they no longer validate)."""
+    def params_of(self, model_id: int, feasible: bool = False) -> RigParams:
+        """The parameters of a version on today's baseline (ModelInvalid if they no longer validate,
+        or, with ``feasible``, if the model cannot simulate them: a version stored before that check)."""
         v = self.get(model_id)
-        return resolve(self.baseline, v.parameters, f"model version {model_id}")
+        check = check_feasible if feasible and model_id != stored.BASELINE_ID else resolve
+        return check(self.baseline, v.parameters, f"model version {model_id}")
 
     def view(self, v: stored.ModelVersion, active: int | None = None) -> dict:
         active = stored.active_id(self.store) if active is None else active
@@ -176,7 +203,7 @@ class ModelVersions:
         """Make a version active; an unknown or invalid one changes nothing and says why."""
         self._not_while_sweeping("activate a model version")
         v = self.get(model_id)  # 404: nothing changed
-        resolve(self.baseline, v.parameters, f"model version {model_id} (not activated; the active one is unchanged)")
+        check_feasible(self.baseline, v.parameters, f"model version {model_id} (not activated; the active one is unchanged)")
         stored.activate(self.store, model_id, by)
         return self.one(model_id)
 
@@ -204,8 +231,8 @@ class ModelVersions:
         if confirms is not None:
             if confirms == stored.BASELINE_ID:
                 raise ModelInvalid("confirms: version 0 is the baseline; a confirmation compares a version with it")
-            self.params_of(confirms)  # 404 / 422 before anything moves
-        params = self.params_of(active)
+            self.params_of(confirms, feasible=True)  # 404 / 422 before anything moves
+        params = self.params_of(active, feasible=True)
         if snapshot is not None:
             snapshot.update(model=params.model_dump(mode="json"), model_version=active)
         return SweepModel(active, params, confirms)
@@ -217,8 +244,12 @@ class ModelVersions:
             raise ModelInvalid(f"model version {confirms} was not made from a diagnosis, so it has no sweep whose grid "
                                "to repeat: give frequencies_hz and commands_pct")
         request = self.store.get_sweep(v.sweep_id, curves=False)["request"]
-        grid = {k: request[k] for k in ("frequencies_hz", "commands_pct", "periods") if k in request}
-        if "frequencies_hz" not in grid or "commands_pct" not in grid:
+        keys = ("frequencies_hz", "commands_pct", "amplitudes_mm", "valves", "target_tolerance_pct", "target_max_runs",
+                "periods")
+        grid = {k: request[k] for k in keys if request.get(k) is not None}
+        if request.get("amplitudes_mm") is None:  # a command sweep's request stores the target fields' defaults
+            grid = {k: v for k, v in grid.items() if k in ("frequencies_hz", "commands_pct", "periods")}
+        if "frequencies_hz" not in grid or not ("commands_pct" in grid or "amplitudes_mm" in grid):
             raise ModelInvalid(f"sweep {v.sweep_id} (of model version {confirms}) was imported and has no grid: "
                                "give frequencies_hz and commands_pct")
         return grid

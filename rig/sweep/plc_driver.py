@@ -4,6 +4,11 @@ Safety: ``safe_stop`` asks the PLC to STOP (outputs 0, state IDLE); if that
 cannot be delivered it falls back to the client's e-stop path
 (``outputs_zero``), which in turn stops the heartbeat so the PLC's watchdog
 zeroes the outputs within 500 ms. Neither path raises.
+
+``check_ready`` refuses (PlcNotReady, 409) while the PLC is not connected and identified, its
+CPU is in STOP, or it reports an e-stop or a fault; the runner asks before a sweep starts, before
+a resume and before every point. ``recover`` clears only what the host may clear itself
+(rig.plc.holds); an e-stop or a fault a person must look at waits for a person's ``reset``.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import time
 import numpy as np
 
 from rig.plc.client import PlcClient
-from rig.plc.errors import PlcConnectionError, PlcError, PlcStopMode, PlcTimeout
+from rig.plc.errors import PlcConnectionError, PlcError, PlcNotReady, PlcResetRequired, PlcStopMode, PlcTimeout
 from rig.plc.interface import CpuMode, State
 from rig.settings import PlcSettings
 from rig.sweep.driver import VALVE_MASK
@@ -29,6 +34,7 @@ class PlcDriver:
         self.client = client or PlcClient(estop_budget=settings.estop_budget_s)
         self._lock = threading.Lock()
         self.last_error: str | None = None
+        self.last_recovery: str | None = None  # what the last recovery cleared (rig.plc.holds)
 
     @property
     def address(self) -> str:
@@ -76,23 +82,48 @@ class PlcDriver:
             raise
 
     def reset(self) -> None:
+        """A person's reset (POST /api/reset, the dashboard's Reset): clears an e-stop and any fault."""
         self.client.reset()
 
-    def recover(self, timeout_s: float) -> None:
-        """After a failed point: wait (up to ``timeout_s``) for the link and for RUN, then reset.
+    def check_ready(self) -> None:
+        """Raise PlcNotReady (PlcResetRequired for what only a person's reset clears), naming why,
+        unless a run may start now: the PLC connected and identified, its CPU in RUN, no e-stop
+        requested, no fault latched."""
+        c = self.client
+        if not c.connected:
+            why = (f"it does not run the rig's program: {c.program_problem}" if c.program_problem
+                   else c.down_reason)
+            raise PlcNotReady(f"the PLC at {self.address} is not connected and identified ({why}); "
+                              "nothing starts until it is")
+        try:
+            hold = c.hold()
+            mode = c.cpu_mode()
+        except PlcError as err:
+            raise PlcNotReady(f"the PLC at {self.address} could not be checked before starting: {err}") from err
+        if hold is not None:
+            if hold.person:
+                raise PlcResetRequired(hold.reason)
+            raise PlcNotReady(f"{hold.reason}; press Reset (POST /api/reset) first")
+        if mode != CpuMode.RUN:
+            raise PlcNotReady("the PLC CPU is in STOP mode; put it in RUN first")
 
-        A failed point often means the link broke or the CPU went to STOP. The
-        client reconnects in the background, and a CPU back in RUN restarts
-        with OB100 (fault "CPU restart"); a plain ``reset()`` right after the
-        failure would fail at once and end a sweep that could go on.
+    def recover(self, timeout_s: float) -> str:
+        """After a failed point: wait (up to ``timeout_s``) for the link and for RUN, then clear
+        what the host may clear itself (``PlcClient.recover_reset``) and return what it cleared.
+
+        A failed point often means the link broke or the CPU went to STOP. The client reconnects
+        in the background; a plain reset right after the failure would fail at once and end a
+        sweep that could go on. An e-stop or a fault a person must look at (watchdog, end stop,
+        sensor, overrun, CPU restart, homing timeout, ...) raises PlcResetRequired at once.
         """
         deadline = time.monotonic() + timeout_s
+        cleared = ""
         try:
             self.client.wait_connected(timeout_s)
             while True:
                 try:
                     if self.client.cpu_mode() == CpuMode.RUN:
-                        self.client.reset()
+                        cleared = self.client.recover_reset()
                         break
                     why = "the PLC CPU is in STOP mode"
                 except (PlcConnectionError, PlcTimeout) as err:
@@ -108,6 +139,10 @@ class PlcDriver:
         except PlcError as err:
             self.last_error = f"recover: {err}"
             raise
+        self.last_recovery = cleared or None
+        if cleared:
+            log.warning("recovery after a failed point cleared %s", cleared)
+        return cleared
 
     def status(self) -> dict:
         out = {"address": self.address, "connected": self.client.connected, "pdu": self.client.pdu_length,
@@ -129,10 +164,19 @@ class PlcDriver:
             "fault": st.fault.name.lower() if hasattr(st.fault, "name") else str(st.fault),
             "watchdog_tripped": st.watchdog_tripped,
             "estop_active": st.estop_active,
+            "estop_chain_open": st.chain_open,  # the hardwired chain (I0.2): a fault no command clears while open
+            "valve_enable": st.enable,  # Q4.2: the valves (and pump) enabled, only while homing or running
             "run_id": st.run_id,
             "sample_index": st.sample_index,
             "outputs": [st.out1, st.out2],
         })
+        try:  # why nothing may start, and whether only a person's reset clears it (the dashboard's banner)
+            hold = self.client.hold(st)
+        except PlcError as err:
+            out["error"] = str(err)
+            return out
+        out["blocked"] = None if hold is None else hold.reason
+        out["person_reset_required"] = hold is not None and hold.person
         return out
 
     def identity(self) -> dict:

@@ -7,7 +7,7 @@ accepted, and ``[true]`` was stored and run as 1 Hz), and NaN and infinities are
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
 
@@ -30,7 +30,16 @@ class SweepRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     frequencies_hz: list[StrictNumber] = Field(..., min_length=1, max_length=100, description="excitation frequencies [Hz]")
-    commands_pct: list[StrictNumber] = Field(..., min_length=1, max_length=100, description="command amplitudes [% of 10 V]")
+    commands_pct: list[StrictNumber] | None = Field(None, min_length=1, max_length=100,
+                                                    description="command amplitudes [% of 10 V] (or amplitudes_mm)")
+    amplitudes_mm: list[StrictNumber] | None = Field(
+        None, min_length=1, max_length=100,
+        description="target harmonic-1 displacement amplitudes [mm] (or commands_pct): each point's command is "
+                    "found from the active model and corrected from what is measured (docs/service.md)")
+    valves: Literal["dual", "single"] = Field("dual", description="with amplitudes_mm: the run whose amplitude is the target")
+    target_tolerance_pct: StrictNumber = Field(1.0, ge=0.1, le=20, description="with amplitudes_mm: a point is on target "
+                                               "when its measured amplitude is within this [%]")
+    target_max_runs: StrictCount = Field(3, ge=1, le=10, description="with amplitudes_mm: measured runs per point at most")
     periods: StrictCount = Field(8, ge=SETTLING_PERIODS + 1, le=200, description="periods per run (4 of them settle)")
     label: str = Field("", max_length=200)
 
@@ -50,7 +59,9 @@ class SweepRequest(BaseModel):
 
     @field_validator("commands_pct")
     @classmethod
-    def _commands(cls, values: list[float]) -> list[float]:
+    def _commands(cls, values: list[float] | None) -> list[float] | None:
+        if values is None:
+            return None
         for i, c in enumerate(values):
             if not 0 < c <= 100:
                 raise ValueError(f"commands_pct[{i}] = {c:g} % is outside 0–100 % (0 % would measure nothing)")
@@ -58,17 +69,54 @@ class SweepRequest(BaseModel):
             raise ValueError("commands_pct holds the same command twice")
         return values
 
+    @field_validator("amplitudes_mm")
+    @classmethod
+    def _amplitudes(cls, values: list[float] | None) -> list[float] | None:
+        for i, a in enumerate(values or []):
+            if not 0 < a <= 50:
+                raise ValueError(f"amplitudes_mm[{i}] = {a:g} mm is outside 0–50 mm (the half-stroke)")
+        if values is not None and len(set(values)) != len(values):
+            raise ValueError("amplitudes_mm holds the same amplitude twice")
+        return values
+
+    @model_validator(mode="after")
+    def _one_grid(self) -> "SweepRequest":
+        self.check_one_grid()
+        return self
+
+    def check_one_grid(self) -> None:
+        if (self.commands_pct is None) == (self.amplitudes_mm is None):
+            raise ValueError("give either commands_pct (valve commands) or amplitudes_mm (target displacements), "
+                             "not both, not neither")
+        # compared with the defaults, not with the fields set: the rig process gets the whole dump
+        target_only = {k: f.default for k, f in type(self).model_fields.items()
+                       if k in ("valves", "target_tolerance_pct", "target_max_runs")}
+        if self.commands_pct is not None and any(getattr(self, k) != d for k, d in target_only.items()):
+            raise ValueError("valves, target_tolerance_pct and target_max_runs belong to a target sweep (amplitudes_mm); "
+                             "a command sweep runs every point single and dual")
+
     @model_validator(mode="after")
     def _grid_size(self) -> "SweepRequest":
-        n = len(self.frequencies_hz) * len(self.commands_pct)
+        n = len(self.frequencies_hz) * len(self.levels)
         if n > MAX_POINTS:
-            raise ValueError(f"{len(self.frequencies_hz)} frequencies × {len(self.commands_pct)} commands = {n} points "
+            raise ValueError(f"{len(self.frequencies_hz)} frequencies × {len(self.levels)} "
+                             f"{'amplitudes' if self.is_target else 'commands'} = {n} points "
                              f"exceed the limit of {MAX_POINTS} per sweep")
         return self
 
+    @property
+    def is_target(self) -> bool:
+        return self.amplitudes_mm is not None
+
+    @property
+    def levels(self) -> list[float]:
+        """The second axis of the grid: commands [%] or target amplitudes [mm]."""
+        return list(self.amplitudes_mm if self.amplitudes_mm is not None else self.commands_pct or [])
+
     def points(self) -> list[tuple[float, float]]:
-        """Sweep order: frequency-major, as the paper's grid is laid out."""
-        pts = [(f, c) for f in self.frequencies_hz for c in self.commands_pct]
+        """Sweep order: frequency-major, as the paper's grid is laid out: (frequency, command) or,
+        for a target sweep, (frequency, target amplitude in mm)."""
+        pts = [(f, c) for f in self.frequencies_hz for c in self.levels]
         if len(pts) > MAX_POINTS:  # only for a request built without validation (model_construct)
             raise SweepRequestError(f"{len(pts)} points exceed the limit of {MAX_POINTS} per sweep")
         return pts

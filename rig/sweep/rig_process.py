@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -76,11 +77,13 @@ class RigEndpoints:
     """The sockets of a rig core: commands (a thread per call), the API's e-stop (a thread of its
     own) and the e-stop's HTTP listener (rig.sweep.estop_http, a thread of its own)."""
 
-    def __init__(self, core: RigCore, channel_dir: str | os.PathLike, estop_auth: dict | None = None):
+    def __init__(self, core: RigCore, channel_dir: str | os.PathLike, estop_auth: dict | None = None,
+                 estop_sock: socket.socket | None = None):
         d = Path(channel_dir)
         self.core = core
         s = core.settings.service
-        self.listener = EstopListener(s.host, s.estop_port, core.estop_now, core.estop_after, allowed_hosts(s))
+        self.listener = EstopListener(s.host, s.estop_port, core.estop_now, core.estop_after, allowed_hosts(s),
+                                      inherited=estop_sock)
         # the service's token record (rig serve: shared with every API worker), when there is one
         self.listener.auth.record = TokenRecord.in_dir(d)
         if estop_auth is not None:
@@ -127,8 +130,15 @@ def main() -> int:
     settings = Settings.model_validate(cfg["settings"])
     params = RigParams.model_validate(cfg["params"])
     stopping = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
-    signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    stopped_by: list[int] = []  # the first signal that stopped us
+
+    def on_signal(signum, _frame):
+        if not stopped_by:
+            stopped_by.append(signum)
+        stopping.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     threading.Thread(target=_exit_when_stdin_closes, args=(stopping,), name="api-watch", daemon=True).start()
 
     from rig.sweep.plc_driver import PlcDriver
@@ -137,7 +147,10 @@ def main() -> int:
     core = build_rig(settings, params, driver)
     endpoints = None
     try:
-        endpoints = RigEndpoints(core, cfg["channel_dir"], cfg.get("estop_auth"))
+        # the e-stop port as rig serve's supervisor holds it (it outlives this process: issue 25.4)
+        fd = cfg.get("estop_fd")
+        estop_sock = socket.socket(fileno=fd) if isinstance(fd, int) else None
+        endpoints = RigEndpoints(core, cfg["channel_dir"], cfg.get("estop_auth"), estop_sock)
         sys.stdout.write(json.dumps({"ready": True, "pid": os.getpid(), "estop_port": endpoints.listener.port}) + "\n")
         sys.stdout.flush()
         log.info("rig process %s: PLC %s, database %s", os.getpid(), driver.address, settings.service.database)
@@ -150,11 +163,42 @@ def main() -> int:
         if endpoints is not None:
             endpoints.close()
         log.info("rig process: channels closed after %.2f s", time.monotonic() - t0)
-        core.close()
+        core.close(stop_reason(stopped_by[0] if stopped_by else None))
         log.info("rig process: core closed after %.2f s", time.monotonic() - t0)
         driver.close()
         log.info("rig process stopped: outputs at 0 V, store closed (%.2f s)", time.monotonic() - t0)
-    return 0
+    return stopped_exit_code(stopped_by[0]) if stopped_by else 0
+
+
+def _release_multiprocessing_resources() -> None:
+    """What the interpreter's exit would do for multiprocessing and ``os._exit`` skips: the
+    finalizers that unlink the closed pools' semaphores. Without it the resource tracker warned
+    of "leaked semaphore objects" at every stop."""
+    import gc
+    from multiprocessing import util
+
+    gc.collect()
+    run = getattr(util, "_run_finalizers", None)
+    if run is not None:
+        try:
+            run(0)  # finalizers of exit priority >= 0: SemLock's unlink; not the ones that join processes
+        except Exception:  # noqa: BLE001 - the stop is done; a warning at worst
+            pass
+
+
+def stop_reason(signum: int | None) -> str:
+    """What an interrupted sweep's record says stopped it."""
+    if signum == signal.SIGINT:
+        return "the service was stopped (SIGINT, Ctrl-C) while the sweep ran"
+    if signum == signal.SIGTERM:
+        return "the service was stopped (SIGTERM) while the sweep ran"
+    return "the service was stopped while the sweep ran"
+
+
+def stopped_exit_code(signum: int) -> int:
+    """128 + the signal, as a shell reports a process its signal ended: the supervisor tells a stop
+    it asked for, or that came to the whole process group (Ctrl-C), from a crash."""
+    return 128 + int(signum)
 
 
 if __name__ == "__main__":
@@ -163,4 +207,5 @@ if __name__ == "__main__":
     # teardown, which waited seconds for the pools' threads. The workers exit with their parent.
     logging.shutdown()
     sys.stdout.flush()
+    _release_multiprocessing_resources()
     os._exit(code)

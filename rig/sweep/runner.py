@@ -13,7 +13,10 @@ once (outputs to 0 V); the partial sweep is kept and marked ``aborted``.
 Any failure of a point puts the outputs to 0 V first, then marks the point
 ``failed`` with the reason; the sweep goes on after the rig has recovered
 (link back, CPU in RUN, reset; ``recover_timeout_s``) or stops
-(``on_point_failure``). A store failure (disk full, read-only) always stops
+(``on_point_failure``). The recovery clears only what the host may clear itself; an e-stop
+or a fault a person must look at ends the sweep until a person's reset. A start, a resume
+and every point first ask the driver (``check_ready``): nothing moves while the PLC is not
+connected and identified, or reports an e-stop or a fault. A store failure (disk full, read-only) always stops
 the sweep: what is measured could not be kept. An unexpected exception stops
 the sweep as ``failed`` with outputs at 0 V. Nothing measured is held only in memory: each run's
 record is committed as soon as it is ingested.
@@ -21,6 +24,7 @@ record is committed as soon as it is ingested.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -41,6 +45,7 @@ from rig.sweep.lease import DEFAULT_BOUND_S as DEFAULT_LEASE_S
 from rig.sweep.lease import Lease
 from rig.sweep.request import SweepRequest
 from rig.sweep.simulator import LiveSimulator
+from rig.sweep.targets import CommandQueue, TargetQueue, plan_targets
 from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
 
 log = logging.getLogger(__name__)
@@ -72,11 +77,12 @@ class Progress:
     paused: bool = False
 
     def eta_s(self) -> float | None:
-        if self.done + self.failed == 0 or self.run_seconds_done <= 0:
-            return None
-        elapsed = time.monotonic() - self.started
-        rate = elapsed / self.run_seconds_done  # wall seconds per nominal rig second
-        return max(self.run_seconds_total - self.run_seconds_done, 0.0) * rate
+        """Seconds left, by the rule of the stored sweep's view (rig.sweep.eta)."""
+        from rig.sweep.eta import eta_s
+
+        finished = self.done + self.failed
+        return eta_s(time.monotonic() - self.started, self.run_seconds_done, finished,
+                     max(self.run_seconds_total - self.run_seconds_done, 0.0), max(self.total - finished, 0))
 
     def as_dict(self) -> dict:
         eta = self.eta_s()
@@ -127,11 +133,15 @@ class SweepRunner:
         self._resume.set()
         self._abort = threading.Event()
         self._abort_reason = ""
+        self._abort_state = "aborted"  # how an abort ends the sweep: "interrupted" when the service stops
         self._abort_at: float | None = None  # monotonic time of the abort or e-stop of the active sweep
         # sweeps whose end the store refused to record (read-only, full): state and reason, for the API
         # (rig.sweep.unrecorded keeps them in a file beside the store, for the API processes)
         self.unrecorded: dict[int, tuple[str, str]] = {}
         self._sim_params: RigParams | None = None  # the model version the active sweep runs (None: self.params)
+        self._estop_latch_lock = threading.Lock()
+        self._estop_latched = False  # an e-stop was published and no reset or start since (estop_published)
+        self.estops_coalesced = 0
         # The heartbeat's lease (rig.sweep.lease): the sweep thread holds it and stamps it from its loop
         # and from inside every wait; the driver's heartbeat asks it before each beat.
         self.lease = Lease(self.settings.lease_s)
@@ -158,35 +168,64 @@ class SweepRunner:
 
     def start(self, request: SweepRequest, config_snapshot: dict, software_version: str, model=None) -> int:
         """``model``: a callable giving the rig.sweep.models.SweepModel to run (the version the live simulation
-        runs, recorded with the sweep), called once no other sweep is active."""
+        runs, recorded with the sweep), called once no other sweep is active.
+
+        A target sweep (``amplitudes_mm``) is planned on that version first: a target the rig
+        cannot reach refuses the request (SweepRequestError, a 422) before anything is stored
+        or written to the PLC."""
         points = request.points()
         with self._lock:
-            if self._thread is not None and self._thread.is_alive():
-                if self._abort.is_set():
-                    ago = time.monotonic() - (self._abort_at or time.monotonic())
-                    raise SweepConflict(f"sweep {self._progress.sweep_id} is ending (abort requested {ago:.1f} s ago; "
-                                        "its outputs are at 0 V); retry in 1 s")
-                raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
+            self._check_idle()
             model = model() if model is not None else None
+            self.driver.check_ready()  # in the rig process: the API's view of the PLC may be stale
+        # the model's inversion takes a second or so a target: outside the lock, which status reads take
+        plans = plan_targets(model.params if model is not None else self.params, request) if request.is_target else None
+        with self._lock:
+            self._check_idle()
+            if plans is not None:
+                self.driver.check_ready()  # again: an e-stop may have come while the targets were planned
             identity = {**self._identity(), "commissioning": self.store.latest_commissioning()}  # the rig's last check
             sweep_id = self.store.create_sweep(
                 request.label, request.model_dump(), config_snapshot, software_version, identity,
                 **({"model_id": model.id, "confirms_model_id": model.confirms} if model is not None else {}),
             )
             self._sim_params = model.params if model is not None else None
-            point_ids = self.store.add_points(sweep_id, points)  # one transaction: all or none
+            queue: CommandQueue | TargetQueue
+            if plans is not None:
+                point_ids = self.store.add_points(sweep_id, [(p.frequency_hz, p.command_pct) for p in plans])
+                queue = TargetQueue(self.store, sweep_id, request, self._sim_params or self.params, plans, point_ids)
+            else:
+                point_ids = self.store.add_points(sweep_id, points)  # one transaction: all or none
+                queue = CommandQueue(points, point_ids)
             prog = Progress(sweep_id, len(points))
             prog.run_seconds_total = sum(self._nominal_point_s(f, request.periods) for f, _ in points)
             self._progress = prog
+            self.estop_cleared()  # the PLC runs again: a new e-stop is news
             self._abort.clear()
+            self._abort_state = "aborted"
             self._abort_at = None
             self._resume.set()
             self._thread = threading.Thread(
-                target=self._main, args=(sweep_id, request, points, point_ids), name=f"sweep-{sweep_id}", daemon=True
+                target=self._main, args=(sweep_id, request, queue), name=f"sweep-{sweep_id}", daemon=True
             )
             self._thread.start()
         self._publish("sweep_created", {"sweep_id": sweep_id, "total": len(points), "label": request.label})
         return sweep_id
+
+    def _check_idle(self) -> None:
+        """Refuse a start while another sweep is active (called with the lock held)."""
+        if self._thread is not None and self._thread.is_alive():
+            if self._abort.is_set():
+                ago = time.monotonic() - (self._abort_at or time.monotonic())
+                raise SweepConflict(f"sweep {self._progress.sweep_id} is ending (abort requested {ago:.1f} s ago; "
+                                    "its outputs are at 0 V); retry in 1 s")
+            raise SweepConflict(f"sweep {self._progress.sweep_id} is still {self._state_word()}; abort it or wait")
+
+    def is_paused(self, sweep_id: int) -> bool:
+        """The sweep waits at a point boundary (no run in flight, outputs at 0)."""
+        with self._lock:
+            p = self._progress
+            return p is not None and p.sweep_id == sweep_id and p.paused and not self._resume.is_set()
 
     def _state_word(self) -> str:
         return "paused" if self._progress and self._progress.paused else "running"
@@ -202,6 +241,7 @@ class SweepRunner:
 
     def resume(self, sweep_id: int) -> None:
         self._require_active(sweep_id)
+        self.driver.check_ready()  # a resume never clears an e-stop or a fault
         self._resume.set()
         self._publish("resume_requested", {"sweep_id": sweep_id})
 
@@ -215,6 +255,26 @@ class SweepRunner:
         self.driver.safe_stop(reason)
         self._publish("abort_requested", {"sweep_id": sweep_id, "reason": reason})
 
+    def interrupt(self, reason: str, timeout: float) -> int | None:
+        """The service is stopping (SIGINT, SIGTERM): outputs to 0 V now, and the active sweep (if
+        any) ends ``interrupted`` with ``reason``, its unfinished point ``incomplete``; wait up to
+        ``timeout`` for that end to be stored. An abort or e-stop already under way keeps its word.
+        Returns the sweep's id, or None when none was active."""
+        sid = self.active_id
+        if sid is None:
+            return None
+        if not self._abort.is_set():
+            self._abort_state = "interrupted"
+            self._abort_reason = reason
+            self._abort_at = time.monotonic()
+            self._abort.set()
+            self._resume.set()
+        self.driver.safe_stop(reason)
+        self._publish("abort_requested", {"sweep_id": sid, "reason": reason})
+        if not self.wait_ended(timeout):
+            log.warning("sweep %s did not end within %g s of the stop; the next start marks it interrupted", sid, timeout)
+        return sid
+
     def estop(self) -> int | None:
         """Outputs to 0 V first, then end the active sweep (if any) as aborted."""
         sid = self.estop_now()
@@ -222,25 +282,38 @@ class SweepRunner:
         return sid
 
     def estop_now(self) -> int | None:
-        """The e-stop's urgent half: the PLC's e-stop, then the active sweep told to end; no store write.
+        """The e-stop's urgent half: the active sweep told to end, then the PLC's e-stop; no store write.
 
         The sweep is told to end even when the PLC write fails (both links busy or down: the
         client then stops the heartbeat and the watchdog zeroes the outputs); before, the error
         skipped the abort, and the sweep recovered from the watchdog fault and went on."""
-        try:
-            self.driver.estop()
-        finally:
-            sid = self.active_id
-            if sid is not None:
-                self._abort_reason = "e-stop"
-                self._abort_at = time.monotonic()
-                self._abort.set()
-                self._resume.set()
+        # The sweep is told first (microseconds): a run that sees the e-stop's fault before the flag
+        # would otherwise take it for a failed point, and the sweep would end `failed`, not `aborted`.
+        sid = self.active_id
+        if sid is not None:
+            self._abort_reason = "e-stop"
+            self._abort_at = time.monotonic()
+            self._abort.set()
+            self._resume.set()
+        self.driver.estop()
         return sid
 
     def estop_published(self, sid: int | None) -> None:
-        """The e-stop's event, once the caller has its answer."""
+        """The e-stop's event, once the caller has its answer. While an e-stop is latched (until
+        ``estop_cleared``: a person's reset, or a start) a repeated one that ends no sweep is
+        coalesced: counted in ``estops_coalesced``, not logged again (issue 25: 557 calls a second
+        added a row each to the live log, and every dashboard refetched on each)."""
+        with self._estop_latch_lock:
+            if sid is None and self._estop_latched:
+                self.estops_coalesced += 1
+                return
+            self._estop_latched = True
         self._publish("estop", {"sweep_id": sid})
+
+    def estop_cleared(self) -> None:
+        """The PLC's e-stop was reset: the next e-stop is published again."""
+        with self._estop_latch_lock:
+            self._estop_latched = False
 
     def join(self, timeout: float | None = None) -> None:
         t = self._thread
@@ -262,8 +335,9 @@ class SweepRunner:
             return {"error": str(err)}
 
     def _nominal_point_s(self, f: float, periods: int) -> float:
-        n = round(periods / (f * self.params.plc_period))
-        return 2 * n * self.params.plc_period
+        from rig.sweep.eta import nominal_point_s
+
+        return nominal_point_s(f, periods, self.params.plc_period)
 
     def _publish(self, kind: str, data: dict) -> None:
         self.bus.publish(kind, data)
@@ -292,11 +366,14 @@ class SweepRunner:
             if hook is not None:
                 hook()
 
-    def _result(self, future: Future, timeout: float | None, what: str):
-        """``future.result(timeout)``, showing life every 100 ms meanwhile; a timeout names ``what``."""
+    def _result(self, future: Future, timeout: float | None, what: str, abortable: bool = False):
+        """``future.result(timeout)``, showing life every 100 ms meanwhile; a timeout names ``what``.
+        ``abortable``: an abort ends the wait (the model's start-up, before any point)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self.tick()
+            if abortable and self._abort.is_set():
+                raise _Abort(self._abort_reason)
             left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
             try:
                 return future.result(max(left, 0.0))
@@ -322,26 +399,36 @@ class SweepRunner:
                 raise _Abort(self._abort_reason)
             self._set_sweep(sweep_id, "running")
 
-    def _main(self, sweep_id, request: SweepRequest, points, point_ids) -> None:
+    def _main(self, sweep_id, request: SweepRequest, queue: "CommandQueue | TargetQueue") -> None:
         current = None  # the point being measured, for an unexpected error
         self.lease.hold()
         try:
             # The rig waits for the model, not the other way round: once the simulator
             # process is up, each point's model runs finish while the rig measures it.
-            self._result(self.simulator.ready_future(), self.settings.simulation_timeout_s, "the model's process (start-up)")
+            self._result(self.simulator.ready_future(), self.settings.simulation_timeout_s, "the model's process (start-up)",
+                         abortable=True)
             self._set_sweep(sweep_id, "running")
-            for idx, ((f, c), pid) in enumerate(zip(points, point_ids)):
+            while (item := queue.next()) is not None:
+                idx, f, c, pid = item.index, item.frequency_hz, item.command_pct, item.point_id
                 self._checkpoint(sweep_id)
                 current = pid
                 with self._lock:
                     p = self._progress
                     p.point_index, p.frequency_hz, p.command_pct, p.run = idx, f, c, None
                 try:
-                    self._run_point(sweep_id, pid, idx, f, c, request.periods)
+                    on_target = self._run_point(sweep_id, pid, idx, f, c, request.periods,
+                                                functools.partial(queue.measured, item))
                     with self._lock:
-                        self._progress.done += 1
+                        p = self._progress
+                        if on_target:
+                            p.done += 1
+                        else:
+                            p.failed += 1
+                        if queue.total > p.total:  # a target's corrected point was added
+                            p.run_seconds_total += (queue.total - p.total) * self._nominal_point_s(f, request.periods)
+                            p.total = queue.total
                 except _Abort:
-                    self.store.set_point_state(pid, "failed", f"not finished: {self._abort_reason}")
+                    self._mark_unfinished(pid)
                     raise
                 except StoreError as err:
                     # The store cannot keep what is measured (disk full, read-only, damaged):
@@ -361,11 +448,12 @@ class SweepRunner:
                 except RigError as err:
                     self.driver.safe_stop(f"point {idx} failed")
                     if self._abort.is_set():  # the run ended because of the abort itself
-                        self.store.set_point_state(pid, "failed", f"not finished: {self._abort_reason}")
+                        self._mark_unfinished(pid)
                         raise _Abort(self._abort_reason) from None
                     reason = f"{type(err).__name__}: {err}"
                     log.warning("sweep %s point %s (%g Hz, %g %%) failed: %s", sweep_id, idx, f, c, reason)
                     self.store.set_point_state(pid, "failed", reason)
+                    queue.failed(item, reason)
                     with self._lock:
                         self._progress.failed += 1
                     self._publish("point_failed", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c, "reason": reason})
@@ -373,7 +461,9 @@ class SweepRunner:
                         self._set_sweep(sweep_id, "failed", f"point {idx} ({f:g} Hz, {c:g} %) failed: {reason}")
                         return
                     try:
-                        self.driver.recover(self.settings.recover_timeout_s)
+                        cleared = self.driver.recover(self.settings.recover_timeout_s)
+                        if cleared:
+                            log.warning("sweep %s: the recovery after point %s cleared %s", sweep_id, idx, cleared)
                     except RigError as err2:
                         self._set_sweep(sweep_id, "failed", f"point {idx} failed ({reason}) and the rig did not recover: {err2}")
                         return
@@ -387,7 +477,7 @@ class SweepRunner:
             self._set_sweep(sweep_id, "done", f"{failed} point(s) failed" if failed else None)
         except _Abort as a:
             self.driver.safe_stop(a.reason)
-            self._end_sweep(sweep_id, "aborted", a.reason)
+            self._end_sweep(sweep_id, self._abort_state, a.reason)
         except BaseException as err:  # unexpected: outputs to 0 V, then record why
             self.driver.safe_stop("unexpected error")
             log.exception("sweep %s failed unexpectedly", sweep_id)
@@ -403,7 +493,18 @@ class SweepRunner:
                 if self._progress is not None:
                     self._progress.point_index = None
 
-    def _run_point(self, sweep_id: int, pid: int, idx: int, f: float, c: float, periods: int) -> None:
+    def _mark_unfinished(self, pid: int) -> None:
+        """The point the abort cut short: ``failed`` for an abort or e-stop, ``incomplete`` when the
+        service stopped (as ``mark_interrupted_on_startup`` marks it after a crash)."""
+        state = "incomplete" if self._abort_state == "interrupted" else "failed"
+        self.store.set_point_state(pid, state, f"not finished: {self._abort_reason}")
+
+    def _run_point(self, sweep_id: int, pid: int, idx: int, f: float, c: float, periods: int,
+                   decide: Callable[[dict], str | None] | None = None) -> bool:
+        """Measure one point (single, then dual) beside its model run and store both. ``decide``
+        gets the runs' measured harmonics ({valves: Harmonics}) once stored and may return why the point
+        failed (a target sweep's point that missed its target); True if the point is done."""
+        self.driver.check_ready()  # an e-stop or a fault since the last point: nothing moves
         table = command_table(f, c, self.params.plc_period)
         n = table.run_samples(periods)
         self.store.set_point_state(pid, "running")
@@ -436,6 +537,12 @@ class SweepRunner:
         sim_lead_s = measured_at - (sim_done_at[0] if sim_done_at else time.monotonic())
         self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
         self.store.set_metrics(pid, "simulated", simulated["summary"], simulated["curves"])
+        miss = decide(harmonics) if decide is not None else None
+        if miss is not None:
+            self.store.set_point_state(pid, "failed", miss)
+            self._publish("point_failed", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c,
+                                           "reason": miss})
+            return False
         self.store.set_point_state(pid, "done")
         self._publish(
             "point_done",
@@ -450,3 +557,4 @@ class SweepRunner:
                 "progress": self.progress(sweep_id),
             },
         )
+        return True

@@ -15,6 +15,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 
 import numpy as np
 
+from rig.errors import RigError
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.simulate import Mode, RunSpec, simulate_batch
@@ -50,7 +51,13 @@ def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
     """Pool initializer: the worker ends when the service that started it is gone.
 
     A killed service (SIGKILL, OOM) cannot shut its pool down, and the worker
-    would otherwise live on as an orphan, one more per restart."""
+    would otherwise live on as an orphan, one more per restart.
+
+    Ctrl-C reaches every process of the terminal's group: the worker leaves SIGINT to the
+    service, which stops it (before, each worker printed a KeyboardInterrupt traceback)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch():
         while True:
@@ -61,17 +68,32 @@ def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
+def close_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop a process pool at once and completely: queued work cancelled, its workers ended (a
+    point's model run is not waited for), their pipes and semaphores released. A pool left to
+    its threads at the rig process's ``os._exit`` left the resource tracker warning of leaked
+    semaphores at every stop."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=True)
+
+
 class LiveSimulator:
     def __init__(self, params: RigParams, workers: int = 1):
         self.params = params
         # spawn: the service has threads (heartbeat, runner), and fork would copy their locks.
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+        self._pool: ProcessPoolExecutor | None = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                          initializer=_exit_with_parent, initargs=(os.getpid(),))
         self._ready = self._pool.submit(_warm_up, params)
 
     def submit(self, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int,
                params: RigParams | None = None) -> Future:
         """``params``: the model version the sweep runs (default: the baseline the simulator was made with)."""
+        if self._pool is None:
+            raise RigError("the live simulator is closed (the rig process is stopping)")
         return self._pool.submit(simulate_point_from_counts, params or self.params, np.asarray(counts), n_samples,
                                  frequency_hz, periods)
 
@@ -83,4 +105,6 @@ class LiveSimulator:
         return self._ready.result(timeout)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            close_pool(pool)  # and the last reference dropped: its queues' semaphores are unlinked now

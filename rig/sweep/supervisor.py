@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import threading
@@ -23,7 +24,7 @@ from collections.abc import Callable
 from rig.errors import RigError
 from rig.model.params import RigParams
 from rig.settings import Settings
-from rig.sweep.channel import socket_dir
+from rig.sweep.channel import remove_stale_socket_dirs, socket_dir
 
 log = logging.getLogger("rig.supervisor")
 
@@ -32,6 +33,10 @@ RESTART_DELAY_S = 0.5
 RESTART_MAX_DELAY_S = 10.0  # a rig process that cannot start is retried at most this often
 STOP_TIMEOUT_S = 20.0
 SUPERVISOR_FILE = "supervisor.json"  # info() for API workers in other processes (SupervisorView)
+# the rig process's exit codes after a clean stop by SIGINT or SIGTERM (rig_process.stopped_exit_code),
+# and how long the watcher waits for this process's own stop before it takes such an exit for a crash
+SIGNAL_STOP_CODES = (128 + 2, 128 + 15)
+SIGNAL_STOP_GRACE_S = 5.0
 
 
 class RigProcessFailed(RigError):
@@ -43,6 +48,7 @@ class RigSupervisor:
         self.settings = settings
         self.params = params
         self.ready_timeout_s = ready_timeout_s
+        remove_stale_socket_dirs()  # those of services SIGKILLed before (their token records included)
         self.channel_dir = socket_dir()
         self.proc: subprocess.Popen | None = None
         self.pid: int | None = None
@@ -55,22 +61,41 @@ class RigSupervisor:
         # RigService.share_estop_auth; a restarted rig process gets it in its configuration line
         self.estop_auth: Callable[[], dict] | None = None
         self.estop_port: int | None = None
+        # the e-stop listener's socket, bound here and handed to every rig process: it outlives a
+        # SIGKILLed rig process, so no other user can take the port before the next one starts (issue 25.4)
+        self._estop_sock: socket.socket | None = None
 
-    def _config_line(self, estop_auth: dict | None) -> bytes:
+    def _config_line(self, estop_auth: dict | None, estop_fd: int | None = None) -> bytes:
         cfg = {
             "settings": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}}),
             "params": self.params.model_dump(mode="json"),
             "channel_dir": str(self.channel_dir),
             "estop_auth": estop_auth,  # the token's hash, never the token
+            "estop_fd": estop_fd,  # the e-stop port's listening socket, inherited
         }
         return (json.dumps(cfg) + "\n").encode()
 
+    def _estop_fd(self) -> int | None:
+        """The e-stop port's socket (bound at the first spawn that can); None: the rig process binds it itself."""
+        if self._estop_sock is None:
+            from rig.sweep.estop_http import bind_listening
+
+            s = self.settings.service
+            try:
+                self._estop_sock = bind_listening(s.host, s.estop_port)
+            except OSError as err:
+                log.error("cannot bind the e-stop port %s:%s here (%s); the rig process retries it", s.host,
+                          s.estop_port, err.strerror or err)
+                return None
+        return self._estop_sock.fileno()
+
     def _spawn(self) -> None:
+        fd = self._estop_fd()
         proc = subprocess.Popen([sys.executable, "-m", "rig.sweep.rig_process"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, close_fds=True)
+                                stdout=subprocess.PIPE, close_fds=True, pass_fds=() if fd is None else (fd,))
         assert proc.stdin is not None and proc.stdout is not None
         auth = self.estop_auth() if self.estop_auth is not None else None
-        proc.stdin.write(self._config_line(auth))
+        proc.stdin.write(self._config_line(auth, fd))
         proc.stdin.flush()  # stdin stays open: its end tells the rig process that we are gone
         got: list[bytes] = []
         reader = threading.Thread(target=lambda: got.append(proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
@@ -119,6 +144,10 @@ class RigSupervisor:
             assert proc is not None
             code = proc.wait()
             if self._stopping.is_set():
+                return
+            if code in SIGNAL_STOP_CODES and self._stopping.wait(SIGNAL_STOP_GRACE_S):
+                # a signal to the whole group (Ctrl-C, a service manager's SIGTERM) stopped it cleanly
+                # a moment before it reached this process too: the stop under way, not a crash
                 return
             self.last_exit = code
             self._publish()
@@ -178,6 +207,9 @@ class RigSupervisor:
         if proc is not None:
             self._close_pipes(proc)
         shutil.rmtree(self.channel_dir, ignore_errors=True)
+        if self._estop_sock is not None:
+            self._estop_sock.close()
+            self._estop_sock = None
 
     def wait_restarted(self, previous_pid: int, timeout: float) -> bool:
         deadline = time.monotonic() + timeout

@@ -14,11 +14,12 @@ from datetime import datetime, timedelta
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from rig.protocol.states import LIVE_SWEEP_STATES
+from rig.sweep.eta import eta_s, nominal_point_s
 from rig.store.schema import PointState, SweepState, Valves
 
 METRIC_KEYS = ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain")
 CURVE_KEYS = ("t_s", "x_single_mm", "x_dual_mm", "bias_gain", "gain_s", "gain_d")
-LIVE_STATES = (SweepState.queued, SweepState.running, SweepState.paused)
 # What the sweep resource shows of a diagnosis; the whole of it is /api/sweeps/{id}/diagnosis.
 DIAGNOSIS_SUMMARY_KEYS = ("id", "verdict", "cause", "causes", "ambiguous", "outliers", "next_experiment", "unexplained",
                           "parameters", "interval", "parameter_info", "gain", "decision", "summary")
@@ -55,6 +56,25 @@ class RunInfo(_Record):
     sample_rate_hz: float
 
 
+class PointTarget(_Record):
+    """A target-amplitude sweep's point (rig.sweep.targets): what it aimed at and what it reached."""
+
+    target_index: int = Field(description="which target of the request (frequency-major)")
+    amplitude_mm: float = Field(description="the target harmonic-1 displacement amplitude [mm]")
+    valves: Valves = Field(description="the run whose amplitude is the target")
+    command_pct: float = Field(description="the command this point played [%]")
+    attempt: int = Field(description="this point's run of its target: 1 = the model's command, 2… = corrected")
+    iterations: int = Field(description="the target's measured runs up to and including this point")
+    max_runs: int
+    tolerance_pct: float
+    achieved_mm: float | None = Field(description="measured harmonic-1 amplitude of the target run [mm]")
+    error_pct: float | None = Field(description="(achieved − target) / target [%]")
+    outcome: str = Field(description="pending, reached, corrected (a next point follows), missed (the last run "
+                                     "was still off: the point failed), failed (a run failed)")
+    predicted_mm: float | None = Field(None, description="the model's amplitude at the first command")
+    note: str | None = None
+
+
 class PointSummary(_Record):
     index: int
     frequency_hz: float
@@ -64,6 +84,7 @@ class PointSummary(_Record):
     runs: list[Valves] = Field(description="the runs stored; their details are in the point resource")
     measured: MetricSummary | None
     simulated: MetricSummary | None
+    target: PointTarget | None = Field(None, description="a target-amplitude sweep's point: its target and outcome")
 
 
 class PointDetail(_Record):
@@ -188,6 +209,7 @@ def point_summary(p: dict) -> PointSummary:
         index=p["index"], frequency_hz=p["frequency_hz"], command_pct=p["command_pct"], state=p["state"],
         reason=p["reason"], runs=[r["valves"] for r in p["runs"]],
         measured=_summary(p["metrics"].get("measured")), simulated=_summary(p["metrics"].get("simulated")),
+        target=p.get("target"),
     )
 
 
@@ -199,12 +221,6 @@ def point_detail(sweep_id: int, p: dict) -> PointDetail:
     )
 
 
-def nominal_point_s(frequency_hz: float, periods: int, plc_period: float) -> float:
-    """Rig time of one point: a single and a dual run of ``periods`` periods."""
-    n = round(periods / (frequency_hz * plc_period))
-    return 2 * n * plc_period
-
-
 def progress_of(raw: dict, plc_period: float) -> Progress:
     """Progress from what is stored: counts of the points, the point being measured (a live
     sweep's ``running`` point; its single run stored means the dual one is on) and, from the
@@ -213,7 +229,7 @@ def progress_of(raw: dict, plc_period: float) -> Progress:
     done = sum(p["state"] == PointState.done for p in points)
     failed = sum(p["state"] == PointState.failed for p in points)
     out = Progress(done=done, failed=failed, total=len(points))
-    if raw["state"] not in LIVE_STATES:
+    if raw["state"] not in LIVE_SWEEP_STATES:
         return out
     running = [p for p in points if p["state"] == PointState.running]
     if running:
@@ -234,9 +250,10 @@ def progress_of(raw: dict, plc_period: float) -> Progress:
     rig_left = sum(nominal_point_s(p["frequency_hz"], periods, plc_period)
                    for p in points if p["state"] in (PointState.pending, PointState.running))
     elapsed = (last - started).total_seconds()
-    if rig_done <= 0 or elapsed <= 0:
+    left = sum(p["state"] in (PointState.pending, PointState.running) for p in points)
+    eta = eta_s(elapsed, rig_done, len(finished), rig_left, left)  # rig.sweep.eta: one rule with the runner's
+    if eta is None:
         return out
-    eta = rig_left * elapsed / rig_done
     out.eta_s = round(eta, 1)
     out.eta_at = last.isoformat(timespec="milliseconds")
     out.expected_end_at = (last + timedelta(seconds=eta)).isoformat(timespec="milliseconds")
@@ -257,7 +274,7 @@ def diagnosis_summary(d: dict | None) -> dict | None:
 def sweep_view(raw: dict, plc_period: float, diagnosis: dict | None, overlay: tuple[str, str] | None = None) -> SweepView:
     """``overlay``: (state, reason) of a sweep that ended while the store refused to record it."""
     state, reason = raw["state"], raw["reason"]
-    if overlay is not None and state in LIVE_STATES:
+    if overlay is not None and state in LIVE_SWEEP_STATES:
         state, reason = overlay
     return SweepView(
         id=raw["id"], label=raw["label"], state=state, reason=reason, created_at=raw["created_at"],

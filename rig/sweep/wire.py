@@ -91,7 +91,8 @@ class EstopAuth(_Record):
     the token, and the seconds it has left (None: no lifetime). Sent at start and after a rotation."""
 
     op: Literal["estop_auth"] = "estop_auth"
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")  # SHA-256(salt || token)
+    salt: str = Field("", pattern=r"^([0-9a-f]{2}){0,64}$")
     expires_in_s: float | None = Field(None, ge=0)
 
 
