@@ -60,7 +60,7 @@ def run() -> None:
     sys.path.insert(0, str(ROOT))
     from tests.sweep_factory import draw_effects, emulator_sweep
 
-    params = load_params()
+    params = load_params(overrides={"output_conversion_time": 0.0})  # the practice sweeps: an ideal-hold rig
     print(f"{numba.get_num_threads()} numba threads, {os.cpu_count()} cores; load average at start "
           + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     with tempfile.TemporaryDirectory() as tmp:

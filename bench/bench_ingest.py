@@ -61,7 +61,7 @@ def _accuracy_vs_baseline(sweep) -> None:
     from rig.model import load_params, run_spec, simulate_batch
     from rig.vibxpert.sweep_folder import run_harmonics
 
-    p = load_params()
+    p = load_params(overrides={"output_conversion_time": 0.0})  # practice_none: an ideal-hold rig
     model = simulate_batch([run_spec(p, r.frequency_hz, r.command_pct, r.valves, r.periods) for r in sweep.runs])
     amp = max(abs(run_harmonics(r).amplitude() / h.amplitude() - 1) for r, h in zip(sweep.runs, model))
     ph = max(abs((run_harmonics(r).phase_deg() - h.phase_deg() + 180) % 360 - 180) for r, h in zip(sweep.runs, model))

@@ -16,7 +16,7 @@ Four processes, loopback only, bounded in count and time:
 Figures: p50/p99 latency per call and overall, requests and 5xx, events published (the store's
 live log) and each listener's missing ids, the largest gap between two heartbeats as they
 arrived at the PLC, the PLC's watchdog flag and fault, and its late cycles.
-``python -m bench load`` prints them; tests/test_load.py asserts on the same run.
+``python -m bench load`` prints them; tests/perf/test_load.py asserts on the same run.
 """
 
 from __future__ import annotations

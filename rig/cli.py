@@ -41,9 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Exit codes: 0 done, 2 the input or the environment is wrong (one line says what), 70 a bug
-# in rig itself (EX_SOFTWARE of sysexits.h); 1 is left to subcommands (``import --require-complete``).
+# in rig itself (EX_SOFTWARE of sysexits.h); 1 is left to subcommands (``import --require-complete``);
+# 141 when the reader of stdout went away (``rig paper --json | head``), quietly.
 EXIT_USAGE = 2
 EXIT_INTERNAL = 70
+EXIT_BROKEN_PIPE = 128 + 13  # what a shell reports for a process ended by SIGPIPE
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,13 +53,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
     except SystemExit as stop:  # --help/--version (0) or argparse's one-line usage error (2)
+        if not _flush_stdout():
+            return EXIT_BROKEN_PIPE
         return stop.code if isinstance(stop.code, int) else EXIT_USAGE
+    except BrokenPipeError:  # ``rig --help | head -1``
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     name = f"rig {args.subcommand}"
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a reader that went away (``| head``) shows here, not at exit
+        return code
+    except BrokenPipeError:  # the reader of stdout closed it: stop quietly, as ``cat`` would
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
     except RigError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
@@ -72,6 +84,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: this is a bug in rig {__version__}, not a problem with your input; please report it "
               f"with the command line and {_save_traceback(err)}", file=sys.stderr)
         return EXIT_INTERNAL
+
+
+def _flush_stdout() -> bool:
+    """Flush stdout; False (and stdout dropped) if its reader went away."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _drop_stdout()
+        return False
+    return True
+
+
+def _drop_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's last flush at exit cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout is not a real file (a test's StringIO): nothing to flush
+        pass
 
 
 def _os_error_text(err: OSError) -> str:

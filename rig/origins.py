@@ -34,12 +34,21 @@ def host_port(netloc: str, default_port: int) -> str | None:
 def allowed_hosts(service) -> frozenset[str]:
     """The ``host:port`` values a Host header (and, with a scheme, an Origin) may name.
 
-    The bound address, localhost, 127.0.0.1 and [::1] at the service's port, plus
-    ``[service] allowed_hosts`` (``name`` means ``name`` at the service's port)."""
+    Only addresses this service itself listens on at its port: the bound address (for a wildcard
+    bind, the loopback address(es) it covers and the machine's name), plus ``[service]
+    allowed_hosts`` (``name`` means ``name`` at the service's port).
+
+    Not ``localhost``, nor ``[::1]`` unless bound (issue 25.3): Chromium resolves ``localhost`` to
+    ``[::1]`` first, where a service bound to 127.0.0.1 does not listen and any local user may. A
+    page served there (a fake dashboard, or a fake e-stop listener answering 200) was accepted as
+    the dashboard's origin, could call the API with it, and received the token. The numeric
+    address this service holds cannot be taken by anyone else while it runs."""
     port = service.port
-    names = {"localhost", "127.0.0.1", "[::1]"}
-    if service.host in ("0.0.0.0", "::", ""):
-        names.add(socket.gethostname())
+    names: set[str] = set()
+    if service.host in ("0.0.0.0", ""):
+        names |= {"127.0.0.1", socket.gethostname()}
+    elif service.host == "::":  # Linux's default: a dual-stack socket, 127.0.0.1 included
+        names |= {"127.0.0.1", "[::1]", socket.gethostname()}
     else:
         names.add(f"[{service.host}]" if ":" in service.host and not service.host.startswith("[") else service.host)
     out = {f"{n.lower()}:{port}" for n in names}
@@ -50,9 +59,22 @@ def allowed_hosts(service) -> frozenset[str]:
     return frozenset(out)
 
 
+def origin_malformed(origin: str) -> str | None:
+    """Why an ``Origin`` header is no URL at all (``http://[`` made urlsplit raise and killed the
+    e-stop listener, issue 25.1), or None. Such a header is refused with 400 wherever it is sent."""
+    try:
+        urlsplit(origin.strip())
+    except ValueError as err:
+        return f"the Origin header is not a URL ({err})"
+    return None
+
+
 def origin_allowed(origin: str, hosts: frozenset[str]) -> bool:
     """Whether a browser's ``Origin`` header names the dashboard itself ('null' and anything odd do not)."""
-    parts = urlsplit(origin.strip())
+    try:
+        parts = urlsplit(origin.strip())
+    except ValueError:  # malformed: never the dashboard's (origin_malformed says why)
+        return False
     if parts.scheme not in ("http", "https") or parts.path or parts.query or parts.fragment or parts.username:
         return False
     hp = host_port(parts.netloc, 443 if parts.scheme == "https" else 80)

@@ -45,7 +45,7 @@ class ServiceSettings(BaseModel):
     max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
     # rig serve: API worker processes (rig.api.worker); 1 = the API in rig serve's own process
     api_workers: int = Field(1, ge=1, le=32, description="uvicorn worker processes serving the API (1 = in rig serve's process)")
-    # who may call (rig.api.guards): Host names besides the bound address, localhost and 127.0.0.1
+    # who may call (rig.api.guards): Host names besides the bound address (never localhost by default: rig.origins)
     allowed_hosts: list[Annotated[str, Field(min_length=1, max_length=260)]] = Field(
         default_factory=list, max_length=100,
         description="extra names the service answers to, as 'name' (at the service's port) or 'name:port'")
@@ -83,6 +83,9 @@ class SweepSettings(BaseModel):
     lease_s: float = Field(1.5, gt=0, le=60, description="the PLC heartbeat stops when the sweep's loop has not shown life for this long (rig.sweep.lease)")
 
 
+TOKEN_ENV = "RIG_API_TOKEN"
+
+
 class Settings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     plc: PlcSettings = PlcSettings()
@@ -91,7 +94,15 @@ class Settings(BaseModel):
     source: str = "defaults"
 
     def token(self) -> str:
-        return os.environ.get("RIG_API_TOKEN") or self.service.api_token
+        return os.environ.get(TOKEN_ENV) or self.service.api_token
+
+    def take_token(self) -> str:
+        """The token, as ``token()``, and ``RIG_API_TOKEN`` removed from this process's environment,
+        so that no process started from here (the rig process, the API workers, a diagnosis)
+        inherits it: the token is in no environment (issue 25)."""
+        token = self.token()
+        os.environ.pop(TOKEN_ENV, None)
+        return token
 
 
 def load_settings(path: str | Path | None = None) -> Settings:

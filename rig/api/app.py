@@ -10,24 +10,27 @@ from typing import Annotated
 
 import anyio.to_thread
 import pydantic_core
-from fastapi import Depends, FastAPI, Request
+from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi import Path as PathParam
 from fastapi import Query
 from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import Response, StreamingResponse
+from starlette.background import BackgroundTask
 from pydantic import BaseModel, Field
 
 from rig import __version__
 from rig.api.auth import TokenGuard
+from rig.api.connections import STREAMS
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
 from rig.api.guards import install_guards
 from rig.api.models import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError, PlcTimeout
+from rig.protocol.states import catalogue as states_catalogue
 from rig.store import StoreError
 from rig.store.errors import NotFoundError
-from rig.sweep.events import event_catalogue, sse_control
+from rig.sweep.events import event_catalogue, event_roles, sse_control
 from rig.sweep.service import NotFound, PathOutsideRoot, RigService, etag_of
 from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
@@ -202,18 +205,43 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     app.include_router(model_router(auth))  # /api/models (issue 12)
 
     @app.post("/api/token/rotate", dependencies=[auth])
-    def rotate(req: RotateRequest) -> dict:
-        return {"token": guard.rotate(req.token), "expires_in_s": guard.expires_in_s()}
+    def rotate(req: RotateRequest, request: Request) -> dict:
+        # a compare-and-swap against the token this request presented (issue 25.8): one of
+        # concurrent rotations wins, the others get 409
+        return {"token": guard.rotate(req.token, presented=guard.presented(request)), "expires_in_s": guard.expires_in_s()}
 
     @app.get("/api/events/kinds")
     def event_kinds() -> dict:
         """The kinds of event the stream sends, with what each carries (rig/sweep/events.py)."""
         return event_catalogue()
 
+    @app.get("/api/protocol")
+    def protocol() -> dict:
+        """The vocabulary the dashboard reads instead of lists of its own: the sweep and point
+        states with their transitions (rig/protocol/states.py), the event kinds with their
+        payloads, and what each kind means to a client (rig/sweep/events.py)."""
+        return {"states": states_catalogue(), "events": {**event_catalogue(), "roles": event_roles()}}
+
     @app.get("/api/events")
     async def events(request: Request, after: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0) -> StreamingResponse:
         after_id = parse_event_id(request.headers.get("last-event-id"), after)
-        listener = service.bus.subscribe(after_id)
+        if not STREAMS.acquire():  # a reserve of connections stays for /api/estop (rig.api.connections)
+            raise HTTPException(503, f"{STREAMS.open} event streams are open, the most this process serves beside "
+                                     "its reserve for the e-stop and other calls; retry later",
+                                headers={"Retry-After": "5"})
+        released = False
+
+        def release():
+            nonlocal released
+            if not released:
+                released = True
+                STREAMS.release()
+
+        try:
+            listener = service.bus.subscribe(after_id)
+        except BaseException:
+            release()
+            raise
 
         async def stream():
             try:
@@ -236,8 +264,10 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
                     yield _sse(ev)
             finally:
                 service.bus.unsubscribe(listener)
+                release()
 
-        return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+        return StreamingResponse(stream(), media_type="text/event-stream", background=BackgroundTask(release),
+                                 headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
     from rig.api.docs import mount_docs
     from rig.dashboard import mount_dashboard

@@ -14,14 +14,12 @@ accepted, and then no token matched until a restart: the check stripped what was
 not what was stored. A token with characters above U+00FF did the same: a header cannot
 carry them.)
 
-Only the token's SHA-256 is kept, never the token; ``rig serve`` keeps it in a record that all its
+Only the token's salted SHA-256 is kept, never the token; ``rig serve`` keeps it in a record that all its
 API workers and the e-stop listener share (rig.sweep.token_record).
 """
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import logging
 import secrets
 import threading
@@ -30,7 +28,7 @@ import time
 from fastapi import HTTPException, Request
 
 from rig.errors import ConfigError, RigError
-from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable, TokenState
+from rig.sweep.token_record import RACED, TokenRaced, TokenRecord, TokenRecordUnreadable, TokenState
 
 log = logging.getLogger(__name__)
 
@@ -56,10 +54,12 @@ def token_problem(token) -> str | None:
 
 
 class TokenGuard:
-    """The token's SHA-256 and its expiry, in this process's memory, or, with ``shared`` (a
-    ``TokenRecord``, as ``rig serve`` runs it), in the service's token record, which every API
-    worker and the rig process's e-stop listener check: a rotation through one of them holds for
-    all. With ``shared`` the clock is the wall clock (``time.time``), as the record's expiry is."""
+    """The token's salted SHA-256 and its expiry (a ``TokenState``), in this process's memory, or,
+    with ``shared`` (a ``TokenRecord``, as ``rig serve`` runs it), in the service's token record,
+    which every API worker and the rig process's e-stop listener check: a rotation through one of
+    them holds for all. With ``shared`` the clock is the wall clock (``time.time``), as the
+    record's expiry is. A rotation is a compare-and-swap against the token the rotating request
+    presented (never against a hash cached here), so of concurrent rotations exactly one wins."""
 
     def __init__(self, token: str, lifetime_s: float | None = None, clock=None, shared: TokenRecord | None = None):
         problem = token_problem(token)
@@ -68,10 +68,9 @@ class TokenGuard:
         if lifetime_s is not None and not lifetime_s > 0:
             lifetime_s = None  # 0 = never expires
         self._setup(lifetime_s, clock or (time.time if shared is not None else time.monotonic), shared)
-        self._sha = _digest(token)
-        self._expires_at = self._expiry()
+        self._tok = TokenState.issue(token.encode("ascii"), self._expiry(), self.lifetime_s)
         if shared is not None:
-            shared.create(self._state())
+            shared.create(self._tok)
 
     @classmethod
     def attach(cls, shared: TokenRecord, clock=time.time) -> "TokenGuard":
@@ -84,7 +83,7 @@ class TokenGuard:
             raise ConfigError(f"there is no token record at {shared.path}; API workers are started by `rig serve`")
         guard = cls.__new__(cls)
         guard._setup(state.lifetime_s, clock, shared)
-        guard._sha, guard._expires_at = state.sha256, state.expires_at
+        guard._tok = state
         return guard
 
     def _setup(self, lifetime_s, clock, shared) -> None:
@@ -92,18 +91,17 @@ class TokenGuard:
         self.shared = shared
         self._clock = clock
         self._lock = threading.Lock()
+        self._rotate_lock = threading.Lock()  # the in-memory compare-and-swap (no shared record)
         self._on_rotate: list = []  # called with no argument after each rotation (the e-stop listener's hash)
 
     def _expiry(self) -> float | None:
         return None if self.lifetime_s is None else self._clock() + self.lifetime_s
 
-    def _state(self) -> TokenState:
-        return TokenState(self._sha, self._expires_at, self.lifetime_s)
-
-    def _refresh(self) -> None:
-        """Take the shared record's token (one stat while it is unchanged)."""
+    def _refresh(self) -> TokenState:
+        """The token in force: the shared record's (one stat while it is unchanged), else this guard's."""
         if self.shared is None:
-            return
+            with self._lock:
+                return self._tok
         try:
             state = self.shared.current()
         except TokenRecordUnreadable as err:
@@ -111,36 +109,50 @@ class TokenGuard:
         if state is None:  # the service is stopping (the channel directory is gone)
             raise HTTPException(503, f"the token record {self.shared.path} is gone; the service is stopping")
         with self._lock:
-            self._sha, self._expires_at, self.lifetime_s = state.sha256, state.expires_at, state.lifetime_s
+            self._tok, self.lifetime_s = state, state.lifetime_s
+        return state
 
     def expires_in_s(self) -> float | None:
         with self._lock:
-            if self._expires_at is None:
+            if self._tok.expires_at is None:
                 return None
-            return max(self._expires_at - self._clock(), 0.0)
+            return max(self._tok.expires_at - self._clock(), 0.0)
 
     def estop_auth(self) -> dict:
-        """What the rig process's e-stop listener checks (wire.EstopAuth): the token's SHA-256 and
-        the seconds it has left; the token itself never leaves this process."""
+        """What the rig process's e-stop listener checks (wire.EstopAuth): the token's salted
+        SHA-256, its salt and the seconds it has left; the token itself never leaves this process."""
         with self._lock:
-            sha = self._sha.hex()
-        return {"sha256": sha, "expires_in_s": self.expires_in_s()}
+            sha, salt = self._tok.sha256.hex(), self._tok.salt.hex()
+        return {"sha256": sha, "salt": salt, "expires_in_s": self.expires_in_s()}
 
     def on_rotate(self, callback) -> None:
         self._on_rotate.append(callback)
 
-    def rotate(self, new: str | None = None) -> str:
-        """A new token; the old one is refused from now on. With a shared record, a swap of the
-        token this guard last checked (``TokenRaced`` if another rotation came first)."""
+    def rotate(self, new: str | None = None, presented: str | bytes | None = None) -> str:
+        """A new token; the old one is refused from now on. ``presented``: the token the rotating
+        request sent (its Authorization header, or the header's bytes); the swap happens only if
+        that is still the token in force, else ``TokenRaced`` (another rotation came first)."""
         new = new or secrets.token_urlsafe(24)
         problem = token_problem(new)
         if problem is not None:
             raise TokenRejected(f"the new token was refused and the old one stays valid: {problem}")
-        with self._lock:
-            sha, expires_at = _digest(new), self._expiry()
-            if self.shared is not None:
-                self.shared.swap(self._sha, TokenState(sha, expires_at, self.lifetime_s))
-            self._sha, self._expires_at = sha, expires_at
+        sent = _presented_bytes(presented) if presented is not None else None
+        new_b = new.encode("ascii")
+        if self.shared is not None:
+            if sent is None:
+                raise TokenRaced("a rotation must present the token it replaces")
+            state = self.shared.swap(sent, new_b, self._expiry(), self.lifetime_s)
+            with self._lock:
+                self._tok = state
+        else:
+            with self._rotate_lock:
+                with self._lock:
+                    current = self._tok
+                if sent is not None and not current.matches(sent):
+                    raise TokenRaced(RACED)
+                state = TokenState.issue(new_b, self._expiry(), self.lifetime_s, presented=sent, now=self._clock())
+                with self._lock:
+                    self._tok = state
         log.warning("API token rotated; the previous token is refused from now on")
         for callback in self._on_rotate:
             callback()
@@ -152,18 +164,14 @@ class TokenGuard:
         given = given.lstrip(" ")  # "Bearer  x": any number of spaces may separate scheme and token
         if scheme.lower() != "bearer" or not given:
             raise HTTPException(401, "this call needs 'Authorization: Bearer <token>'", headers={"WWW-Authenticate": "Bearer"})
-        try:
-            # Starlette decodes header bytes as Latin-1, so this gives back the bytes sent; the
-            # stored token is ASCII (token_problem), so both sides are bytes of the same kind.
-            sent = given.encode("latin-1")
-        except UnicodeEncodeError:  # not from a real header; it cannot match an ASCII token
-            sent = b""
-        self._refresh()
-        # the digests of the bytes sent and of the token, compared in constant time
-        with self._lock:
-            ok = hmac.compare_digest(hashlib.sha256(sent).digest(), self._sha)
-            expired = self._expires_at is not None and self._clock() >= self._expires_at
+        sent = _presented_bytes(given)
+        state = self._refresh()
+        # the salted digests of the bytes sent and of the token, compared in constant time
+        ok = state.matches(sent)
+        expired = state.expires_at is not None and self._clock() >= state.expires_at
         if not ok:
+            if state.just_replaced(sent, self._clock()) and getattr(getattr(request, "url", None), "path", None) == ROTATE_PATH:
+                raise HTTPException(409, RACED)  # a rotation from the same token won a moment ago
             raise HTTPException(401, "the bearer token is wrong (or was rotated)", headers={"WWW-Authenticate": "Bearer"})
         if expired:
             raise HTTPException(
@@ -172,6 +180,21 @@ class TokenGuard:
                 headers={"WWW-Authenticate": 'Bearer error="invalid_token"'},
             )
 
+    @staticmethod
+    def presented(request: Request) -> str:
+        """The token a request sent (after ``check`` passed it)."""
+        return request.headers.get("authorization", "").partition(" ")[2].lstrip(" ")
 
-def _digest(token: str) -> bytes:
-    return hashlib.sha256(token.encode("ascii")).digest()
+
+ROTATE_PATH = "/api/token/rotate"
+
+
+def _presented_bytes(given: str | bytes) -> bytes:
+    if isinstance(given, bytes):
+        return given
+    try:
+        # Starlette decodes header bytes as Latin-1, so this gives back the bytes sent; the
+        # stored token is ASCII (token_problem), so both sides are bytes of the same kind.
+        return given.encode("latin-1")
+    except UnicodeEncodeError:  # not from a real header; it cannot match an ASCII token
+        return b"\x00"

@@ -100,7 +100,7 @@ def cmd_serve(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings(args)
-    token = settings.token()
+    token = settings.take_token()  # read, and out of the environment before any process is started
     if not token:
         raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")
     TokenGuard(token, settings.service.token_lifetime_s)  # a bad token stops here, before anything starts
@@ -113,6 +113,10 @@ def cmd_serve(args) -> int:
 
         _, overlay = load_overlay(params, args.model)
     s = settings.service
+    from rig.ports import check_ports_free
+
+    # a taken port is one line naming what chose it, before the rig process starts
+    check_ports_free(s.host, [(s.port, "--port"), (s.estop_port, "[service] estop_port")])
     supervisor = RigSupervisor(settings, params)
     # one token record for every API worker and the rig process's e-stop listener (rig.sweep.token_record)
     guard = TokenGuard(token, s.token_lifetime_s, shared=TokenRecord.in_dir(supervisor.channel_dir))

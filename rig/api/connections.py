@@ -18,6 +18,13 @@ e-stop timed out (issue 15). Here:
   connections close a loop turn later), so ``accept()`` never meets EMFILE; the backlog itself
   shrinks under a small limit; the soft limit is raised to the hard one at start.
 
+- **a reserve the event streams cannot take** (issue 25.2): an SSE stream is a connection busy for
+  good, never evicted for a newcomer; when every connection was one, a newcomer, the e-stop's
+  included, was closed. ``GET /api/events`` is refused (503, ``Retry-After``) once
+  ``max_connections - reserve`` streams are open in this process (``stream_reserve``: an eighth of
+  the cap, at least 8), so that many connections stay for ``POST /api/estop`` and the other
+  short calls. The streams' count is this process's (each API worker has its own cap).
+
 uvicorn's own ``limit_concurrency`` is not used: it answers *every* request, the e-stop's
 included, with 503 once the open connections reach it, which is what an attacker wants.
 """
@@ -75,6 +82,33 @@ def connection_cap(wanted: int, nofile_soft: int) -> int:
         log.warning("open-file limit %d allows only %d HTTP connections (asked for %d); raise `ulimit -n`",
                     nofile_soft, max(room, 8), wanted)
     return max(min(wanted, room), 8)
+
+
+def stream_reserve(max_connections: int) -> int:
+    """Connections that event streams may not take: an eighth of the cap, at least 8 (and at most half)."""
+    return min(max(8, max_connections // 8), max_connections // 2)
+
+
+class StreamBudget:
+    """The event streams open in this process, against ``limit`` (None: no limit, as in the tests' stack)."""
+
+    def __init__(self) -> None:
+        self.limit: int | None = None
+        self.open = 0
+        self.refused = 0
+
+    def acquire(self) -> bool:  # on the event loop: no lock needed
+        if self.limit is not None and self.open >= self.limit:
+            self.refused += 1
+            return False
+        self.open += 1
+        return True
+
+    def release(self) -> None:
+        self.open = max(0, self.open - 1)
+
+
+STREAMS = StreamBudget()
 
 
 class _Registry:
@@ -149,7 +183,9 @@ class GuardedH11Protocol(H11Protocol):
 
 
 def guarded_protocol(limits: ConnectionLimits) -> type[GuardedH11Protocol]:
-    """A protocol class for one server (uvicorn instantiates it per connection)."""
+    """A protocol class for one server (uvicorn instantiates it per connection); it also sets this
+    process's event-stream budget (``STREAMS``) to the cap less the reserve."""
+    STREAMS.limit = max(1, limits.max_connections - stream_reserve(limits.max_connections))
     return type("GuardedH11Protocol", (GuardedH11Protocol,), {"limits": limits, "registry": _Registry()})
 
 

@@ -11,7 +11,7 @@ From the outside in (``install_guards`` registers them in this order):
    ``fetch``. A client that sends no ``Origin`` (curl, a script, a PLC panel) is not a browser
    page of another site, so it always gets its e-stop.
 3. ``SameOrigin``: the ``Host`` header must name this service (``[service] allowed_hosts`` plus
-   the bound address, localhost and 127.0.0.1 at its port), against DNS rebinding; a call that
+   the bound address at its port; not ``localhost``: rig.origins), against DNS rebinding; a call that
    changes anything (any method but GET, HEAD, OPTIONS) from a foreign ``Origin`` is refused.
 4. ``BodyLimit``: bodies over ``max_body_bytes`` get 413 before more than that is read, and a
    body must arrive within ``body_timeout_s``.
@@ -26,7 +26,7 @@ import re
 from collections.abc import Callable
 
 from rig.api.errors import json_safe, safe_text
-from rig.origins import allowed_hosts, host_port, origin_allowed
+from rig.origins import allowed_hosts, host_port, origin_allowed, origin_malformed
 from rig.errors import RigError
 
 log = logging.getLogger(__name__)
@@ -120,6 +120,9 @@ class EstopFirst:
         if scope["type"] != "http" or scope["path"] != ESTOP_PATH or scope["method"] != "POST":
             return await self.app(scope, receive, send)
         origin = _header(scope, b"origin")
+        malformed = origin_malformed(origin) if origin is not None else None
+        if malformed is not None:  # no browser sends it: refused before anything could trip over it
+            return await _answer(send, 400, {"detail": f"{malformed}; send a valid Origin or none"})
         if origin is not None and not origin_allowed(origin, self.hosts):
             log.warning("e-stop refused: a page of the foreign origin %s asked for it", safe_text(origin, 100))
             return await _answer(send, 403, {"detail": f"a page of another site ({safe_text(origin, 100)}) may not "
@@ -154,6 +157,9 @@ class SameOrigin:
                                                        "(DNS rebinding guard); add it to [service] allowed_hosts"})
         if scope["method"] not in SAFE_METHODS:
             origin = _header(scope, b"origin")
+            malformed = origin_malformed(origin) if origin is not None else None
+            if malformed is not None:
+                return await _answer(send, 400, {"detail": f"{malformed}; send a valid Origin or none"})
             if origin is not None and not origin_allowed(origin, self.hosts):
                 return await _answer(send, 403, {"detail": f"a page of another site ({safe_text(origin, 100)}) may not "
                                                            f"call {scope['method']} {safe_text(scope['path'], 100)}"})

@@ -27,10 +27,15 @@ class StartRequest(SweepRequest):
 
     frequencies_hz: list[StrictNumber] = Field(default_factory=list, max_length=100,
                                                description="excitation frequencies [Hz] (default with confirms: the diagnosis' sweep's)")
-    commands_pct: list[StrictNumber] = Field(default_factory=list, max_length=100,
-                                             description="command amplitudes [% of 10 V] (default with confirms: the diagnosis' sweep's)")
+    commands_pct: list[StrictNumber] | None = Field(None, max_length=100,
+                                                    description="command amplitudes [% of 10 V] (default with confirms: the diagnosis' sweep's)")
     periods: StrictCount = Field(8, ge=SETTLING_PERIODS + 1, le=200, description="periods per run (4 of them settle)")
     confirms: StrictCount | None = Field(None, ge=0, le=2**62, description="the model version this sweep confirms on fresh data")
+
+    def check_one_grid(self) -> None:
+        # with confirms the grid may come from the diagnosis' sweep: resolve_start checks the whole request
+        if self.confirms is None:
+            super().check_one_grid()
 
 
 class NewModel(BaseModel):
@@ -60,8 +65,11 @@ def resolve_start(service, req: StartRequest) -> tuple[SweepRequest, int | None]
     """The sweep request to run (the confirmed version's grid filled in) and the version it confirms."""
     values = req.model_dump(exclude={"confirms"}, exclude_unset=True)
     if req.confirms is not None:
+        levels_given = "commands_pct" in values or "amplitudes_mm" in values
         grid = versions_of(service).default_grid(req.confirms) if not (
-            "frequencies_hz" in values and "commands_pct" in values) else {}
+            "frequencies_hz" in values and levels_given) else {}
+        if levels_given:  # a target confirmation of a command sweep's version keeps its own amplitudes
+            grid.pop("commands_pct", None)
         for k, v in grid.items():
             values.setdefault(k, v)
     try:

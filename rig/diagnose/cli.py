@@ -21,7 +21,11 @@ def register(subparsers) -> None:
             "outliers and what to measure next. Exit 0 for a diagnosis, 2 for unusable data."
         ),
     )
-    p.add_argument("folder", metavar="DIR", help="the sweep folder (sweep.csv + VIBXPERT exports)")
+    p.add_argument("folder", metavar="DIR", nargs="?", default=None,
+                   help="the sweep folder (sweep.csv + VIBXPERT exports)")
+    p.add_argument("--summary", metavar="FILE.csv", default=None,
+                   help="instead of a sweep: a summary figure's peak bias gains (frequency_hz, command_pct, "
+                        "peak_bias_gain, uncertainty), e.g. docs/data/paper_measured_bias_gain.csv")
     p.add_argument("--json", action="store_true", help="print only the diagnosis as JSON on stdout")
     p.add_argument("--report", metavar="FILE.html", default=None, help="also write a standalone HTML report")
     p.add_argument("--config", metavar="PATH", default=None, help="rig config file (the baseline); default: the bundled one")
@@ -33,6 +37,52 @@ def register(subparsers) -> None:
                    help="run the candidate fits on this Dask scheduler (tcp://HOST:8786); default: "
                         "$RIG_DASK_SCHEDULER if set, else the local cores")
     p.set_defaults(func=run)
+
+
+class TerminalProgress:
+    """A line on a terminal, rewritten every ``period_s`` while the diagnosis runs: seconds so far
+    and model runs done (a first diagnosis was silent for 30 s). Only when ``stream`` is a
+    terminal: a log file, a pipe or ``--json``'s stdout never gets it. The line is cleared at the end."""
+
+    def __init__(self, stream, what: str, period_s: float = 0.5):
+        import threading
+
+        self.stream, self.what, self.period_s = stream, what, period_s
+        self.on = bool(getattr(stream, "isatty", lambda: False)())
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="progress", daemon=True)
+        self.lines = 0
+
+    def text(self, elapsed_s: float) -> str:
+        from rig.diagnose.evaluate import MODEL_RUNS_DONE
+
+        runs = MODEL_RUNS_DONE[0] - self._runs0
+        doing = f"{runs} model runs" if runs else "preparing the model (the first run in a while compiles it)"
+        return f"{self.what}: {elapsed_s:.0f} s, {doing}"
+
+    def _loop(self) -> None:
+        import time
+
+        t0 = time.monotonic()
+        while not self._stop.wait(self.period_s):
+            self.stream.write("\r\033[K" + self.text(time.monotonic() - t0))
+            self.stream.flush()
+            self.lines += 1
+
+    def __enter__(self) -> "TerminalProgress":
+        from rig.diagnose.evaluate import MODEL_RUNS_DONE
+
+        self._runs0 = MODEL_RUNS_DONE[0]
+        if self.on:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.on:
+            self._stop.set()
+            self._thread.join()
+            self.stream.write("\r\033[K")
+            self.stream.flush()
 
 
 def _human(d) -> str:
@@ -68,13 +118,17 @@ def _human(d) -> str:
 
 
 def _save_model(d, args) -> None:
-    """The diagnosis' fitted parameters as an overlay; none to save is an error (exit 2), not an empty file."""
+    """The diagnosis' fitted parameters as an overlay. With no cause named (``agrees``: the model
+    needs none; ``unexplained``) there is nothing to save: said on stderr after the verdict, no
+    file written (never an empty one), exit 0: the diagnosis itself is the answer."""
     from rig import __version__
-    from rig.errors import ConfigError
     from rig.model.overlay import write_overlay
 
     if d.verdict not in ("explained", "partly_explained") or not d.causes:
-        raise ConfigError(f"--save-model {args.save_model}: the diagnosis ({d.verdict}) names no cause; nothing written")
+        why = ("the baseline model agrees with the sweep: it needs no change" if d.verdict == "agrees"
+               else f"the diagnosis ({d.verdict}) names no cause")
+        print(f"rig diagnose: --save-model {args.save_model}: nothing to save, {why}; no file written", file=sys.stderr)
+        return
     comments = [f"model overlay written by rig {__version__} diagnose {args.folder}",
                 f"verdict {d.verdict}; causes: {', '.join(c['cause'] for c in d.causes)}; "
                 f"validated error reduction {d.gain['error_reduction_pct']:.1f} %"]
@@ -91,20 +145,44 @@ def run(args: argparse.Namespace) -> int:
     if not logging.getLogger().handlers:
         logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="%(message)s")
     params = load_params(args.config)
+    if args.summary is not None:
+        return _run_summary(args, params)
+    if args.folder is None:
+        from rig.errors import ConfigError
+
+        raise ConfigError("rig diagnose: give a sweep folder DIR or --summary FILE.csv")
     log.info("reading %s", args.folder)
     runs = load_sweep(args.folder)
     log.info("diagnosing %d runs", len(runs))
-    d = diagnose(runs, params, causes=args.cause, cluster=args.cluster)
+    with TerminalProgress(sys.stderr, f"diagnosing {len(runs)} runs"):
+        d = diagnose(runs, params, causes=args.cause, cluster=args.cluster)
     log.info("verdict: %s, causes: %s (%.1f s)", d.verdict, ", ".join(c["cause"] for c in d.causes) or "none", d.timing["total_s"])
     if args.report:
         from rig.diagnose.report import write_report
 
         path = write_report(d, args.report, title=f"Diagnosis of {args.folder}")
         log.info("report written to %s", path)
-    if args.save_model:
-        _save_model(d, args)
     if args.json:
         sys.stdout.write(json.dumps(d.to_dict(), indent=2, allow_nan=False) + "\n")
     else:
         sys.stdout.write(_human(d) + "\n")
+    sys.stdout.flush()  # the verdict first, then what --save-model did
+    if args.save_model:
+        _save_model(d, args)
+    return 0
+
+
+def _run_summary(args: argparse.Namespace, params) -> int:
+    from rig.diagnose.summary import diagnose_summary, load_summary, render
+    from rig.errors import ConfigError
+
+    if args.folder is not None:
+        raise ConfigError("rig diagnose: give either a sweep folder or --summary, not both")
+    rows = load_summary(args.summary)
+    log.info("fitting %d summary numbers from %s", len(rows), args.summary)
+    d = diagnose_summary(rows, params)
+    if args.json:
+        sys.stdout.write(json.dumps(d, indent=2, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(render(d) + "\n")
     return 0

@@ -52,6 +52,10 @@ def _key(assignment: dict, runs) -> tuple:
     return (tuple(sorted((k, float(f"{v:.12g}")) for k, v in assignment.items())), None if runs is None else tuple(runs))
 
 
+# model runs done by every Evaluator of this process so far (read, never reset, by the CLI's progress line)
+MODEL_RUNS_DONE = [0]
+
+
 class Evaluator:
     def __init__(self, runs: Sequence[MeasuredRun], params: RigParams, W: np.ndarray):
         self.runs = list(runs)
@@ -101,6 +105,7 @@ class Evaluator:
                 hs = run_batch([s for _, _, s in part], ss)
                 self.calls += 1
                 self.model_runs += len(part)
+                MODEL_RUNS_DONE[0] += len(part)  # what a progress line on a terminal shows (rig.diagnose.cli)
                 for (k, pos, _), h in zip(part, hs):
                     pending[k][1][pos] = h
         for k, (rq, results, p) in pending.items():

@@ -8,7 +8,7 @@ executor=...)``, ``rig diagnose --cluster tcp://HOST:8786`` or
 ``$RIG_DASK_SCHEDULER``), so that a multi-cause search fans out its candidate
 fits over the cluster's workers. Both executors cut the runs into the same
 blocks, so a diagnosis on a cluster gives the very numbers of the local one
-(tests/test_diagnose_executor.py).
+(tests/integration/test_diagnose_executor.py).
 
 ``substeps_for`` takes rig/model's chooser (``rig.model.numerics.substeps_for``,
 which keeps every mode within 0.01 % / 0.01° of 4x the substeps) for every
@@ -29,6 +29,7 @@ from contextlib import contextmanager
 from contextvars import ContextVar
 from typing import Iterator, Sequence
 
+from rig.errors import SimulationError
 from rig.model.executor import Executor, LocalExecutor, make_executor
 from rig.model.numerics import substeps_for as _model_substeps
 from rig.model.params import RigParams
@@ -81,5 +82,22 @@ def using(executor: Executor | None = None, cluster: str | None = None) -> Itera
 
 
 def run_batch(specs: Sequence[RunSpec], substeps: int) -> list:
-    """Simulate ``specs`` at ``substeps``; a failed run gives its SimulationError in its place."""
-    return current_executor().run(list(specs), substeps=substeps, raise_errors=False)
+    """Simulate ``specs`` at ``substeps``; a failed run gives its SimulationError in its place.
+
+    So does a run that cavitated under the spec's clip (``cavitation_clip``, docs/model.md
+    "Cavitation"): the clip forgets the oil that left, so its numbers are set by the clip,
+    and a fit must not choose values that only the clip explains (issue 30). Under the
+    default oil-conserving void model a cavitated run is kept, with its ``cavitated_s``."""
+    specs = list(specs)
+    out = current_executor().run(specs, substeps=substeps, raise_errors=False)
+    return [refuse_cavitated(h) if s.params.cavitation_clip else h for s, h in zip(specs, out)]
+
+
+def refuse_cavitated(h):
+    """A cavitated simulated run as the SimulationError that a fit skips; anything else as it is."""
+    if getattr(h, "cavitated_s", 0.0) > 0.0:
+        return SimulationError(
+            f"the run cavitated (a chamber at 0 Pa for {h.cavitated_s * 1e3:.1f} ms, largest void "
+            f"{h.max_void_m3 * 1e6:.3g} cm^3): its result is set by the cavitation law, not a fit result"
+        )
+    return h

@@ -147,17 +147,48 @@ def _figures(d) -> list[tuple[str, object]]:
     fig.update_layout(title="Peak bias gain: measured (markers), baseline (dotted), extended (solid)", height=480)
     figs.append(("Peak bias gain", fig))
 
-    # Candidates.
+    figs.append(("Candidates", _candidates_figure(d)))
+    return figs
+
+
+CANDIDATE_AXIS_TOP = 10.0  # the candidates' chart ends at this many times the baseline's error
+
+
+def _candidates_figure(d):
+    """Every cause alone, its validated error on a log axis from the best candidate to
+    ``CANDIDATE_AXIS_TOP`` × the baseline's. A cause whose fit is far worse than the baseline
+    (1e25 noise units: a fit that ran away) is drawn to the top, marked "off scale" with its
+    value; before, it stretched the axis to 10^25 and every other bar looked the same."""
+    import plotly.graph_objects as go
+
     names = [c["cause"] for c in d.candidates]
     base_err = d.baseline_error["noise_weighted_rms"]
+    values = [c["validated_error"] for c in d.candidates]
+    finite = [v for v in values if math.isfinite(v) and v > 0]
+    top = CANDIDATE_AXIS_TOP * base_err
+    bottom = min([*finite, 0.7 * base_err]) / 2
+    shown, text = [], []
+    for v in values:
+        if not (math.isfinite(v) and v > 0):
+            shown.append(top)
+            text.append("no result")
+        elif v > top:
+            shown.append(top)
+            text.append(f"{v:.2g} (off scale)")
+        else:
+            shown.append(v)
+            text.append("")
     fig = go.Figure()
-    fig.add_trace(go.Bar(x=names, y=[c["validated_error"] for c in d.candidates], name="validated error (leave one frequency out)"))
+    fig.add_trace(go.Bar(x=names, y=shown, text=text, textposition="inside", customdata=values,
+                         hovertemplate="%{x}: %{customdata:.3g} noise units<extra></extra>",
+                         name="validated error (leave one frequency out)"))
     fig.add_hline(y=base_err, line_dash="dot", annotation_text="baseline")
     fig.add_hline(y=0.7 * base_err, line_dash="dash", annotation_text="30 % reduction")
-    fig.update_yaxes(type="log", title_text="validated RMS residual [noise units]")
-    fig.update_layout(title="Every cause alone: validated (leave-one-frequency-out) error", height=420)
-    figs.append(("Candidates", fig))
-    return figs
+    fig.update_yaxes(type="log", title_text="validated RMS residual [noise units]",
+                     range=[math.log10(bottom), math.log10(top * 1.2)])
+    fig.update_layout(title=f"Every cause alone: validated (leave-one-frequency-out) error; "
+                            f"axis cut at {CANDIDATE_AXIS_TOP:g}× the baseline", height=420)
+    return fig
 
 
 def _per_run(d, which: str) -> list[dict]:
@@ -213,7 +244,7 @@ def _signature_html(sig: dict) -> str:
 
 def _candidates_html(d) -> str:
     head = ("<table><tr><th>rank</th><th>cause</th><th>parameter</th><th>value alone</th>"
-            "<th>validated error</th><th>reduction</th><th>fit</th><th>status</th></tr>")
+            "<th>validated error [noise units]</th><th>reduction</th><th>fit</th><th>status</th></tr>")
     rows = []
     for c in d.candidates:
         rows.append(f"<tr class='{_esc(c['status'])}'><td>{c['rank']}</td><td>{_esc(c['cause'])}</td>"
@@ -273,8 +304,13 @@ def _gain_html(d) -> str:
         x = g[k]
         rows.append(f"<tr><td>{label}</td><td>{_num(x['before_rms'], '.4f')}</td><td>{_num(x['after_rms'], '.4f')}</td>"
                     f"<td>{_num(x['reduction_pct'], '.1f')} %</td><td>{_num(x['before_max'], '.4f')}</td><td>{_num(x['after_max'], '.4f')}</td></tr>")
-    rows.append(f"<tr><td>all residuals (validated)</td><td>{_num(d.baseline_error['residual_rms'], '.4g')}</td>"
-                f"<td>{_num(d.extended_error['validated_residual_rms'], '.4g')}</td><td>{_num(g['error_reduction_pct'], '.1f')} %</td><td></td><td></td></tr>")
+    # the reduction is that of the noise-weighted residuals (rig.diagnose.diagnosis: baseline
+    # against the extended model's leave-one-frequency-out error), so those are its columns; before,
+    # the row showed the tolerance-scaled residuals beside it (98.3 % from its columns, 98.8 % said)
+    rows.append(f"<tr><td>all residuals, noise-weighted [noise units] (extended: validated)</td>"
+                f"<td>{_num(d.baseline_error['noise_weighted_rms'], '.4g')}</td>"
+                f"<td>{_num(d.extended_error.get('validated_noise_weighted_rms', d.baseline_error['noise_weighted_rms']), '.4g')}</td>"
+                f"<td>{_num(g['error_reduction_pct'], '.1f')} %</td><td></td><td></td></tr>")
     rows.append("</table>")
     rows.append("<details><summary>Per point: error before → after</summary><table><tr><th>f [Hz]</th><th>c [%]</th>"
                 "<th>amplitude single [%]</th><th>amplitude dual [%]</th><th>phase single [°]</th><th>phase dual [°]</th>"
@@ -287,17 +323,7 @@ def _gain_html(d) -> str:
     return "".join(rows)
 
 
-_CSS = """
-body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-h1{font-size:1.5em} h2{font-size:1.2em;margin-top:2em;border-bottom:1px solid #ccc}
-.verdict{font-size:1.3em;padding:.6em 1em;background:#eef5ff;border-left:5px solid #1f77b4}
-.para{font-size:1.05em;line-height:1.5}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em} td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
-th{background:#f4f4f4} td:first-child,td:nth-child(2){text-align:left}
-table.sig td{text-align:center} td.off{background:#fff0e0}
-tr.selected{background:#e8f7e8} tr.runner-up{background:#fbfbe8}
-small{color:#666}
-"""
+from rig.report_style import CSS as _CSS  # noqa: E402 - shared with the commissioning report
 
 
 def render_report(d, title: str = "Diagnosis") -> str:

@@ -226,8 +226,10 @@ class Search:
             return None
         starts = []
         for ss, c, z in ranked[: self.per_step]:
-            # only candidates the surrogate puts near the best are worth a joint fit
-            if not math.isfinite(ss) or ss > SURROGATE_FACTOR * ranked[0][0]:
+            # The first ``per_step`` candidates are all fitted: the surrogate is a linearisation, and
+            # look-alike causes (a sensor 5 % low, a supply 10 % low) rank far apart on it while their
+            # joint fits tie; screening may save fits but must not change the answer (issue 27).
+            if not math.isfinite(ss):
                 continue
             z0 = np.concatenate([current.z, [z], [q.start_z() for q in c.params[1:]]])
             starts.append((current.causes + (c,), z0))

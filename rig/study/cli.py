@@ -102,7 +102,7 @@ def register(sub) -> None:
     p.add_argument("--vary", action="append", metavar="NAME=LO:HI:N", required=True,
                    help="a RigParams field (or symbol): N values from LO to HI, or NAME=V1,V2,...; repeatable")
     p.add_argument("--frequencies", required=True, metavar="F1,F2,...", help="Hz")
-    p.add_argument("--commands", required=True, metavar="C1,C2,...", help="% of full command")
+    p.add_argument("--commands", required=True, metavar="C1,C2,...", help="%% of full command")
     p.add_argument("--axes", metavar="X,Y", help="report heatmap axes (default: the first two varied fields)")
     p.add_argument("--threshold", type=float, default=10.0, metavar="PCT",
                    help="report the region where the improvement is at least PCT %% (default 10)")

@@ -3,7 +3,10 @@
 Every grid point (the product of the varied fields' values) is run single and dual at every
 frequency x command; each row holds the varied fields, ``frequency_hz``, ``command_pct``, the
 paper's metrics from ``rig.model.metrics.point_metrics`` and a ``status`` ("ok", or why the
-metrics are NaN: an end stop, a diverged run).
+metrics are NaN: an end stop, a diverged run), and ``reachable_single_mm`` /
+``reachable_dual_mm``: the harmonic-1 amplitude that grid point reaches at that frequency
+with 100 % command (NaN where that run fails), the most a target-amplitude sweep can ask
+for there (rig.model.target; docs/service.md, "Target amplitudes").
 """
 
 from __future__ import annotations
@@ -14,8 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.model.params import RigParams
+from rig.model.target import full_command_amplitudes
 from rig.study.runner import METRICS, Progress, run_pairs
 from rig.study.spec import Axis, PointSpecs, check_axes, params_at
+
+REACHABLE = ("reachable_single_mm", "reachable_dual_mm")
 
 
 @dataclass
@@ -25,17 +31,19 @@ class EnvelopeResult:
     grid: list[tuple[float, ...]]  # the varied fields' values of every grid point
     values: np.ndarray  # (grid points, points, METRICS)
     status: list[str]  # per (grid point, point), row order
+    reachable: np.ndarray | None = None  # (grid points, points, 2): single, dual h1 amplitude at 100 % [mm]
 
     @property
     def columns(self) -> list[str]:
-        return [a.name for a in self.axes] + ["frequency_hz", "command_pct", *METRICS, "status"]
+        return [a.name for a in self.axes] + ["frequency_hz", "command_pct", *METRICS, *REACHABLE, "status"]
 
     def rows(self) -> list[list]:
         out = []
         k = 0
-        for g, vals in zip(self.grid, self.values):
-            for (f, c), m in zip(self.points, vals):
-                out.append([*g, f, c, *(float(x) for x in m), self.status[k]])
+        reach = self.reachable if self.reachable is not None else np.full(self.values.shape[:2] + (2,), np.nan)
+        for g, vals, rs in zip(self.grid, self.values, reach):
+            for (f, c), m, r in zip(self.points, vals, rs):
+                out.append([*g, f, c, *(float(x) for x in m), *(float(x) for x in r), self.status[k]])
                 k += 1
         return out
 
@@ -63,4 +71,7 @@ def envelope(base: RigParams, axes: list[Axis], frequencies: list[float], comman
     values, status = run_pairs(executor, params, specs_of, substeps, prog)
     if prog is not None:
         prog.done()
-    return EnvelopeResult(list(axes), points, grid, values, status)
+    full = full_command_amplitudes(params, list(dict.fromkeys(frequencies)), periods)  # (sets, freqs, 2)
+    col = {f: i for i, f in enumerate(dict.fromkeys(frequencies))}
+    reachable = full[:, [col[f] for f, _ in points], :]
+    return EnvelopeResult(list(axes), points, grid, values, status, reachable)

@@ -15,7 +15,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from rig.errors import ConfigError, RigError
-from rig.model.params import RigParams, canonical_name
+from rig.model.params import RigParams, canonical_name, check_range
 from rig.model.simulate import Mode, RunSpec, run_spec
 
 
@@ -78,7 +78,14 @@ def parse_grid_axis(item: str, option: str = "--vary") -> Axis:
             raise ConfigError(f"{option} {item!r}: no values")
         if len(set(values)) != len(values):
             raise ConfigError(f"{option} {item!r}: a value is repeated")
+    _in_range(field, values, option, item)
     return Axis(field, min(values), max(values), values)
+
+
+def _in_range(field: str, values: Sequence[float], option: str, item: str) -> None:
+    """Every value of an axis within the parameter's physical range (a wrong unit is refused, issue 24)."""
+    for v in values:
+        check_range(field, v, f"{option} {item!r}")
 
 
 def parse_range(item: str, option: str = "--vary") -> Axis:
@@ -91,6 +98,7 @@ def parse_range(item: str, option: str = "--vary") -> Axis:
     lo, hi = _number(parts[0], option, item), _number(parts[1], option, item)
     if not hi > lo:
         raise ConfigError(f"{option} {item!r}: the range {lo:g}:{hi:g} is empty (HI must exceed LO)")
+    _in_range(field, (lo, hi), option, item)
     return Axis(field, lo, hi, (lo, hi))
 
 

@@ -144,6 +144,8 @@ def parse_manifest(text: str, source: str = MANIFEST) -> list[SweepRun]:
             or name in (".", "..")
         ):
             raise fail(n, f"file {name!r} must be a plain name inside the sweep folder")
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in name):  # a newline, a tab, ...: the store refuses them too
+            raise fail(n, f"file {name!r} has a control character in its name; rename the file and its sweep.csv line")
         f = _number(cell["frequency_hz"], n, "frequency_hz", fail)
         if not f > 0:
             raise fail(n, f"frequency_hz {cell['frequency_hz']!r} must be positive")

@@ -17,10 +17,10 @@ $("token-save").addEventListener("click", () => {
   showToken();
 });
 
-function message(text, ok = false) {
+function message(text, ok = false) {  // ok: true (green), "warn" (amber: an e-stop is no success), false (red)
   const m = $("message");
   m.textContent = text;
-  m.className = ok ? "ok" : "";
+  m.className = ok === true ? "ok" : ok || "";
   m.hidden = !text;
 }
 
@@ -69,9 +69,10 @@ $("start-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   let body;
   try {
+    const targets = $("f-targets").value.trim();
     body = {
       frequencies_hz: parseList($("f-frequencies").value, "frequencies"),
-      commands_pct: parseList($("f-commands").value, "commands"),
+      ...(targets ? { amplitudes_mm: parseList(targets, "targets") } : { commands_pct: parseList($("f-commands").value, "commands") }),
       periods: Number($("f-periods").value),
       label: $("f-label").value,
     };
@@ -90,7 +91,7 @@ function sweepCall(verb) {
 $("pause").addEventListener("click", sweepCall("pause"));
 $("resume").addEventListener("click", sweepCall("resume"));
 $("abort").addEventListener("click", sweepCall("abort"));
-$("reset").addEventListener("click", () => act(() => api("POST", "/api/reset"), "PLC reset"));
+$("reset").addEventListener("click", async () => { await act(() => api("POST", "/api/reset"), "PLC reset"); refreshHealth(); });
 
 // The e-stop first goes to the rig process's own listener (POST /estop on its own port, with the
 // token; no queue of reads before it), then, if that fails or there is no token, to /api/estop
@@ -104,17 +105,26 @@ async function estopDirect() {
     return r.ok ? await r.json() : null;
   } catch (err) { return null; }
 }
+// A 200 alone proves nothing (issue 25.3: a local user's server answered one): the e-stop counts
+// once the rig's health says the PLC's e-stop is active; else /api/estop, else the hardware e-stop.
+async function estopConfirmed(ms) {
+  for (const end = Date.now() + ms; Date.now() < end; await new Promise(r => setTimeout(r, 100))) {
+    try { if ((await api("GET", "/api/health")).plc?.estop_active) return true; } catch (err) { /* retry */ }
+  }
+  return false;
+}
 $("estop").addEventListener("click", async () => {
-  const direct = await estopDirect();
-  if (direct) {
-    message(`E-STOP: outputs at 0 V${direct.aborted_sweep ? `, sweep ${direct.aborted_sweep} aborted` : ""}`, true);
-  } else {
+  let data = await estopDirect(), ok = !!data && await estopConfirmed(1500), why = "the PLC does not confirm it";
+  if (!ok) {
     try {
       const r = await fetch("/api/estop", { method: "POST" });
-      const data = await r.json();
-      message(r.ok ? `E-STOP: outputs at 0 V${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}` : `E-STOP failed: ${data.detail}`, r.ok);
-    } catch (err) { message(`E-STOP: the service did not answer (${err}). Use the hardware e-stop.`); }
+      data = await r.json();
+      ok = r.ok && await estopConfirmed(3000);
+      if (!r.ok) why = data.detail;
+    } catch (err) { why = `the service did not answer (${err})`; }
   }
+  message(ok ? `E-STOP: outputs at 0 V (confirmed by the PLC)${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}`
+    : `E-STOP failed: ${why}. Use the hardware e-stop.`, ok && "warn");  // never green: the rig is stopped
   refreshHealth();
   scheduleRefresh();
 });
@@ -139,13 +149,47 @@ async function refreshHealth() {
   $("plc-mode").textContent = p.connected ? (p.mode || "?")
     : p.program_problem ? `not the rig's program, nothing written: ${p.program_problem}`
     : `not connected${why ? ": " + why : ""}`;
-  $("plc-mode").className = p.connected && p.mode === "RUN" ? "good" : "bad";
-  $("plc-state").textContent = p.state ? `${p.state}${p.fault && p.fault !== "none" ? " (" + p.fault + ")" : ""}` : "–";
-  $("plc-heartbeat").textContent = p.heartbeat !== undefined ? `${p.heartbeat}${p.watchdog_tripped ? " · watchdog tripped" : ""}` : "–";
+  // An e-stop or a fault stays until a person's Reset (issue 24): a red banner, Start disabled, Mode not green.
+  const latched = !!p.connected && (!!p.estop_active || p.state === "fault" || !!p.blocked);
+  $("estop-banner").hidden = !latched;
+  $("estop-banner").textContent = !latched ? "" : (p.estop_active || p.fault === "estop") ? "E-STOP ACTIVE — press Reset to clear"
+    : `PLC FAULT (${p.fault || "?"}) — press Reset to clear`;
+  $("estop-banner").title = p.blocked || "";
+  $("start").disabled = latched || !p.connected;
+  $("start").title = latched ? p.blocked || "the PLC is e-stopped or in fault: press Reset first" : p.connected ? "" : "the PLC is not connected";
+  $("plc-mode").className = !p.connected || p.mode !== "RUN" ? "bad" : latched ? "" : "good";
+  $("plc-state").textContent = plcStateText(p, h.active_sweep);
+  $("plc-heartbeat").textContent = heartbeatText(p);
+  $("plc-heartbeat").className = p.heartbeat === undefined ? "" : p.heartbeat_running ? "good" : "bad";
+  // the hardwired e-stop chain (I0.2) and the valve enable (Q4.2), as the PLC reads and drives them
+  $("plc-chain").textContent = p.estop_chain_open === undefined ? "–"
+    : `${p.estop_chain_open ? "OPEN (close it, then reset)" : "closed"} · valve enable ${p.valve_enable ? "on" : "off"}`;
+  $("plc-chain").className = p.estop_chain_open ? "bad" : "";
   const e = h.export_folder || {};
   $("export-folder").textContent = `${e.path || "–"}${e.exists === false ? " (missing)" : ""}${e.quarantined ? ` · ${e.quarantined} quarantined` : ""}`;
   $("export-last").textContent = e.last_file || "–";
   if (h.active_sweep && h.active_sweep !== state.sweepId) openSweep(h.active_sweep);
+}
+
+// The PLC's state word is its last run's: between the single and the dual run of a point, and
+// while the exports arrive, it says "done" though the sweep's point is still being measured.
+function plcStateText(p, activeSweep) {
+  if (!p.state) return "–";
+  const fault = p.fault && p.fault !== "none" ? ` (${p.fault})` : "";
+  const cur = state.sweep && state.sweep.id === activeSweep && state.sweep.progress ? state.sweep.progress.current : null;
+  if (cur && !fault && ["done", "idle"].includes(p.state)) return `between runs of point #${cur.index} (PLC ${p.state})`;
+  return `${p.state}${fault}`;
+}
+
+// The heartbeat as its age: "OK" while its count moves, how long it has not, or "stopped".
+function heartbeatText(p) {
+  if (p.heartbeat === undefined) return "–";
+  const now = Date.now(), hb = state.heartbeat || (state.heartbeat = { count: null, at: now });
+  if (p.heartbeat !== hb.count) { hb.count = p.heartbeat; hb.at = now; }
+  const age = (now - hb.at) / 1000;
+  const word = p.heartbeat_running === false ? "stopped"
+    : age < 5 ? "OK" : `no beat for ${Math.round(age)} s`;
+  return `${word}${p.watchdog_tripped ? " · watchdog tripped" : ""}`;
 }
 
 // ---------------------------------------------------------------- sweep view
@@ -201,12 +245,13 @@ function renderSweep(s) {
   $("sweep-id").textContent = s.id;
   $("sweep-label").textContent = s.label ? `“${s.label}”` : "";
   $("sweep-state").textContent = s.state;
-  $("sweep-state").className = ["failed", "aborted", "interrupted"].includes(s.state) ? "bad" : s.state === "done" ? "good" : "";
+  $("sweep-state").className = sweepClass(s.state);
   $("sweep-reason").textContent = s.reason || "";
   const pr = s.progress || {};
   $("sweep-progress").max = pr.total || 1;
   $("sweep-progress").value = (pr.done || 0) + (pr.failed || 0);
   $("sweep-count").textContent = `${pr.done || 0} / ${pr.total || 0}${pr.failed ? ` (${pr.failed} failed)` : ""}`;
+  syncHistoryRow(s);
   $("sweep-eta").textContent = etaText(pr);
   const cur = pr.current;
   $("sweep-current").textContent = cur ? `#${cur.index} ${cur.frequency_hz} Hz ${cur.command_pct} % ${cur.run || ""}` : "–";
@@ -221,6 +266,13 @@ function renderSweep(s) {
   if (window.rigModels) rigModels.onSweep(s);  // models.js: a confirmation's before/after table
 }
 
+// A target sweep's point: achieved / aimed [mm], the error and which run of its target it was.
+function targetCell(t) {
+  if (!t) return "–";
+  const err = t.error_pct === null ? "" : ` (${t.error_pct >= 0 ? "+" : ""}${t.error_pct.toFixed(2)} %)`;
+  return `${fmt(t.achieved_mm)} / ${fmt(t.amplitude_mm)}${err} · run ${t.attempt} of ≤${t.max_runs} · ${t.outcome}`;
+}
+
 function renderTable(s) {
   const tb = $("points-table").querySelector("tbody");
   tb.innerHTML = "";
@@ -231,8 +283,11 @@ function renderTable(s) {
     if (p.index === state.selected) tr.className = "selected";
     const cells = [p.index, p.frequency_hz, p.command_pct, p.state + (p.reason ? ": " + p.reason : ""),
       `${fmt(m.amp_single_mm)} / ${fmt(q.amp_single_mm)}`, `${fmt(m.amp_dual_mm)} / ${fmt(q.amp_dual_mm)}`,
-      `${pct(m.improvement)} / ${pct(q.improvement)}`, `${fmt(m.peak_bias_gain)} / ${fmt(q.peak_bias_gain)}`];
+      `${pct(m.improvement)} / ${pct(q.improvement)}`, `${fmt(m.peak_bias_gain)} / ${fmt(q.peak_bias_gain)}`,
+      targetCell(p.target)];
     for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
+    if (p.target && (p.target.outcome === "missed" || p.target.outcome === "failed")) tr.lastChild.className = "bad";
+    else if (p.target && p.target.outcome === "reached") tr.lastChild.className = "good";
     tr.addEventListener("click", () => { state.selected = p.index; state.pinned = true; renderSweep(state.sweep); });
     tb.appendChild(tr);
   }
@@ -250,14 +305,17 @@ function renderPoint(p, detail) {
   const traces = { wave: [], bias: [], gains: [] };
   if (m && q) {
     const ph = (c) => c.t_s.map((t) => t * p.frequency_hz * 360);
-    const line = (dash) => ({ dash: dash ? "dash" : "solid" });
+    // measured: wide and translucent, underneath; simulated: dashed and narrow, on top, so that
+    // both stay visible where they coincide
+    const line = (dash) => (dash ? { dash: "dash", width: 2 } : { dash: "solid", width: 6 });
     for (const [src, name, dash] of [[m, "measured", false], [q, "simulated", true]]) {
       const x = ph(src);
-      traces.wave.push({ x, y: src.x_single_mm, name: `${name} single`, line: { ...line(dash), color: "#2563eb" } });
-      traces.wave.push({ x, y: src.x_dual_mm, name: `${name} dual`, line: { ...line(dash), color: "#dc2626" } });
-      traces.bias.push({ x, y: src.bias_gain, name: `${name} bias gain`, line: { ...line(dash), color: "#16a34a" } });
-      traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, line: { ...line(dash), color: "#2563eb" } });
-      traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, line: { ...line(dash), color: "#f59e0b" } });
+      const o = dash ? 1 : 0.35;
+      traces.wave.push({ x, y: src.x_single_mm, name: `${name} single`, opacity: o, line: { ...line(dash), color: "#2563eb" } });
+      traces.wave.push({ x, y: src.x_dual_mm, name: `${name} dual`, opacity: o, line: { ...line(dash), color: "#dc2626" } });
+      traces.bias.push({ x, y: src.bias_gain, name: `${name} bias gain`, opacity: o, line: { ...line(dash), color: "#16a34a" } });
+      traces.gains.push({ x, y: src.gain_s, name: `${name} gain_s`, opacity: o, line: { ...line(dash), color: "#2563eb" } });
+      traces.gains.push({ x, y: src.gain_d, name: `${name} gain_d`, opacity: o, line: { ...line(dash), color: "#f59e0b" } });
     }
     if (window.rigModels) rigModels.addPointTraces(p, traces);  // models.js: the baseline and the active version
   }
@@ -283,25 +341,33 @@ function seriesBy(points, groupKey, xKey, yKey) {
     const color = PALETTE[i++ % PALETTE.length];
     const unit = groupKey === "command_pct" ? "%" : "Hz";
     const x = ps.map((p) => p[xKey]);
-    traces.push({ x, y: ps.map((p) => p.measured[yKey]), name: `measured ${g} ${unit}`, mode: "lines+markers", line: { color } });
-    traces.push({ x, y: ps.map((p) => p.simulated[yKey]), name: `simulated ${g} ${unit}`, mode: "lines+markers", line: { color, dash: "dash" }, marker: { symbol: "circle-open" } });
+    // one legend entry per group (a click hides both of its lines): 10 for Fig. 10's frequencies, not 20;
+    // measured wide and translucent underneath, simulated dashed on top (the legend's title says which)
+    const group = `${groupKey}-${g}`;
+    traces.push({ x, y: ps.map((p) => p.measured[yKey]), name: `measured ${g} ${unit}`, legendgroup: group, mode: "lines+markers",
+      opacity: 0.45, line: { color, width: 6 }, marker: { size: 9 } });
+    traces.push({ x, y: ps.map((p) => p.simulated[yKey]), name: `simulated ${g} ${unit}`, legendgroup: group, showlegend: false,
+      mode: "lines+markers", line: { color, dash: "dash", width: 2 }, marker: { symbol: "circle-open" } });
   }
   return traces;
 }
+
+const SWEEP_LEGEND = { font: { size: 9 }, title: { text: "wide: measured · dashed: simulated", font: { size: 9 } } };
+const sweepLayout = (title, x, y) => ({ ...layoutBase(title, x, y), legend: SWEEP_LEGEND });
 
 function renderSweepPlots(s) {
   const peakF = seriesBy(s.points, "command_pct", "frequency_hz", "peak_bias_gain");
   if (window.rigModels) rigModels.addSweepTraces(s, peakF);  // models.js: the baseline and the active version
   Plotly.react("plot-peak-frequency", peakF,
-    layoutBase("Peak bias gain vs frequency (Fig. 8)", "frequency [Hz]", "peak bias gain [–]"));
+    sweepLayout("Peak bias gain vs frequency (Fig. 8)", "frequency [Hz]", "peak bias gain [–]"));
   const peakC = seriesBy(s.points, "frequency_hz", "command_pct", "peak_bias_gain");
   if (window.rigModels) rigModels.addSweepTraces(s, peakC, "frequency_hz", "command_pct", "peak_bias_gain");
   Plotly.react("plot-peak-command", peakC,
-    layoutBase("Peak bias gain vs command (Fig. 10)", "command [%]", "peak bias gain [–]"));
+    sweepLayout("Peak bias gain vs command (Fig. 10)", "command [%]", "peak bias gain [–]"));
   const gain = seriesBy(s.points, "command_pct", "frequency_hz", "improvement");
   if (window.rigModels) rigModels.addSweepTraces(s, gain, "command_pct", "frequency_hz", "improvement");
   Plotly.react("plot-improvement", gain,
-    layoutBase("Improvement added by valve 2", "frequency [Hz]", "a_dual / a_single − 1"));
+    sweepLayout("Improvement added by valve 2", "frequency [Hz]", "a_dual / a_single − 1"));
 }
 
 function renderDiagnosis(d) {
@@ -369,6 +435,7 @@ async function refreshHistory() {
   tb.innerHTML = "";
   for (const s of list) {
     const tr = document.createElement("tr");
+    tr.dataset.sweepId = s.id;
     for (const c of [s.id, s.label || "", s.state, `${s.progress.done}/${s.progress.total}`]) {
       const td = document.createElement("td"); td.textContent = c; tr.appendChild(td);
     }
@@ -384,8 +451,27 @@ async function refreshHistory() {
   if (state.sweepId === null && list.length) openSweep(list[0].id);
 }
 
+// The shown sweep's row follows the sweep card (it was fetched only when a sweep changed state,
+// so it lagged: 4/50 beside 24/50).
+function syncHistoryRow(s) {
+  const tr = document.querySelector(`#history-table tr[data-sweep-id="${s.id}"]`);
+  if (!tr || !s.progress) return;
+  tr.children[2].textContent = s.state;
+  tr.children[3].textContent = `${s.progress.done || 0}/${s.progress.total || 0}`;
+}
+
 // ---------------------------------------------------------------- live events
-// The kinds come from the service (/api/events/kinds), not from a list kept here.
+// The sweep and point states and the event kinds come from the service (GET /api/protocol:
+// rig/protocol/states.py, rig/sweep/events.py), not from lists kept here. Until it has
+// answered, every sweep counts as live (no model run is asked for) and none is coloured.
+let protocol = null;
+function sweepLive(st) { return !protocol || protocol.states.sweep.live.includes(st); }
+function sweepClass(st) {
+  if (!protocol) return "";
+  const sw = protocol.states.sweep;
+  return st === sw.success ? "good" : sw.terminal.includes(st) ? "bad" : "";
+}
+
 // Point events are applied to the shown sweep at once; the lean sweep resource is then
 // revalidated (a 304 when nothing else changed).
 function applyPointEvent(k, data) {
@@ -393,28 +479,35 @@ function applyPointEvent(k, data) {
   if (!s || data.sweep_id !== s.id) return;
   const p = s.points.find((x) => x.index === data.index);
   if (!p) return;
-  if (k === "point_started") { p.state = "running"; s.progress.current = { index: p.index, frequency_hz: p.frequency_hz, command_pct: p.command_pct, run: "single" }; }
-  if (k === "run_started" && s.progress.current) s.progress.current.run = data.valves;
-  if (k === "point_done") {
-    p.state = "done"; p.reason = null; p.measured = data.measured; p.simulated = data.simulated;
-    s.progress.done = s.points.filter((x) => x.state === "done").length;
+  const roles = protocol.events.roles;
+  const announced = roles.point_state[k];  // the point state this kind announces
+  if (announced !== undefined) {
+    p.state = announced;
+    p.reason = data.reason === undefined ? null : data.reason;
+    if (data.measured !== undefined) { p.measured = data.measured; p.simulated = data.simulated; }
+    if (protocol.states.point.live.includes(announced)) {
+      s.progress.current = { index: p.index, frequency_hz: p.frequency_hz, command_pct: p.command_pct, run: "single" };
+    }
+    // The progress counts (done, failed) are named after the point states they count (rig/sweep/views.py).
+    if (typeof s.progress[announced] === "number") s.progress[announced] = s.points.filter((x) => x.state === announced).length;
   }
-  if (k === "point_failed") { p.state = "failed"; p.reason = data.reason; s.progress.failed = s.points.filter((x) => x.state === "failed").length; }
+  if (roles.run_started.includes(k) && s.progress.current) s.progress.current.run = data.valves;
   renderSweep(s);
 }
 
 async function connectEvents() {
-  let kinds;
-  try { kinds = (await api("GET", "/api/events/kinds")).kinds; } catch (err) { message(err.message); setTimeout(connectEvents, 2000); return; }
+  try { protocol = await api("GET", "/api/protocol"); } catch (err) { message(err.message); setTimeout(connectEvents, 2000); return; }
+  if (state.sweep) renderSweep(state.sweep);  // drawn before the states were known
+  const roles = protocol.events.roles;
   const es = new EventSource("/api/events");
-  for (const k of kinds) {
+  for (const k of protocol.events.kinds) {
     es.addEventListener(k, (ev) => {
       state.lastEventId = Number(ev.lastEventId) || state.lastEventId;
       const data = JSON.parse(ev.data);
-      if (k === "sweep_created") { openSweep(data.sweep_id); return; }
-      if (["point_started", "run_started", "point_done", "point_failed"].includes(k)) applyPointEvent(k, data);
+      if (roles.new_sweep.includes(k)) { openSweep(data.sweep_id); return; }
+      if (k in roles.point_state || roles.run_started.includes(k)) applyPointEvent(k, data);
       if (data.sweep_id === undefined || data.sweep_id === state.sweepId || data.sweep_id === null) scheduleRefresh();
-      if (k === "sweep_state" || k === "estop") { refreshHistory(); refreshHealth(); }
+      if (roles.sweep_list.includes(k)) { refreshHistory(); refreshHealth(); }
     });
   }
   // Sent by the stream itself: "dropped" (this page fell too far behind; the browser reconnects and

@@ -70,23 +70,32 @@ async function confirmModel(id) {
   if (r) { message(`sweep ${r.id} started: it confirms model version ${id}`, true); openSweep(r.id); }
 }
 
-const LIVE = ["queued", "running", "paused"];
-
 // The re-simulated point (its curves and figures) against version ``id``, cached per point and stored state.
 // Not asked for while the sweep runs: the service runs no model beside a sweep (409).
 function resimulated(p, id) {
-  if (!state.sweep || LIVE.includes(state.sweep.state)) return null;
+  if (!state.sweep || sweepLive(state.sweep.state)) return null;  // app.js: the states the service serves
   const key = `${state.sweepId}/${p.index}/${id}/${p.runs.length}`;
   if (models.resim.has(key)) return models.resim.get(key);
   if (!models.loading.has(key)) {
     models.loading.add(key);
-    api("GET", `/api/sweeps/${state.sweepId}/points/${p.index}?model=${id}`).then((d) => {
-      models.resim.set(key, d.model);
-      models.loading.delete(key);
-      if (state.sweep) renderSweep(state.sweep);
-    }).catch((err) => { models.loading.delete(key); message(err.message); });
+    resimQueue.push({ key, url: `/api/sweeps/${state.sweepId}/points/${p.index}?model=${id}` });
+    pumpResim();
   }
   return null;
+}
+
+// One re-simulation request at a time: the service computes one at a time and refuses a crowd (409).
+const resimQueue = [];
+let resimBusy = false;
+function pumpResim() {
+  if (resimBusy || !resimQueue.length) return;
+  const { key, url } = resimQueue.shift();
+  resimBusy = true;
+  api("GET", url).then((d) => {
+    models.resim.set(key, d.model);
+    if (state.sweep) renderSweep(state.sweep);
+  }).catch((err) => message(err.message))
+    .finally(() => { models.loading.delete(key); resimBusy = false; pumpResim(); });
 }
 
 // Which versions to draw beside what the sweep's live simulation ran: the baseline, the active one.
@@ -117,7 +126,7 @@ function addPointTraces(p, traces) {
 // version, grouped as the measured traces are (finished sweeps only: a live sweep's CPU is the
 // heartbeat's and the live simulation's). groupKey/xKey: "command_pct" or "frequency_hz".
 function addSweepTraces(s, traces, groupKey = "command_pct", xKey = "frequency_hz", yKey = "peak_bias_gain") {
-  if (!s || LIVE.includes(s.state) || s.points.length > 60) return;
+  if (!s || sweepLive(s.state) || s.points.length > 60) return;
   const done = s.points.filter((p) => p.measured && p.simulated);
   const unit = groupKey === "command_pct" ? "%" : "Hz";
   for (const [id, name, color] of extraVersions(s)) {
