@@ -26,12 +26,15 @@ demo: $(STAMP)
 # those hold the product's wall-clock bounds (heartbeat, watchdog, e-stop), which the suite's own
 # parallel load must not be what decides.
 TEST_WORKERS ?= 3
+# rig.model.warmup first: numba compiles the kernels into its cache once, not in every worker at once.
 test: $(STAMP) lint
+	$(PY) -m rig.model.warmup
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
 	$(PY) -m pytest -q -m serial
 
 # The unit tier only (tests/unit: no sockets, no processes, no sleeps), on both cores.
 test-fast: $(STAMP)
+	$(PY) -m rig.model.warmup
 	$(PY) -m pytest -q -n 2 -m unit tests/unit
 
 # Lint (ruff: pyflakes, statement errors, bugbear) and type-check rig/ (mypy); config in pyproject.toml.

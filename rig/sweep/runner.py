@@ -45,7 +45,7 @@ from rig.sweep.lease import DEFAULT_BOUND_S as DEFAULT_LEASE_S
 from rig.sweep.lease import Lease
 from rig.sweep.request import SweepRequest
 from rig.sweep.simulator import LiveSimulator
-from rig.sweep.targets import CommandQueue, TargetQueue, plan_targets
+from rig.sweep.targets import CommandQueue, TargetQueue, check_command_grid, plan_targets
 from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
 
 log = logging.getLogger(__name__)
@@ -179,11 +179,14 @@ class SweepRunner:
             model = model() if model is not None else None
             self.driver.check_ready()  # in the rig process: the API's view of the PLC may be stale
         # the model's inversion takes a second or so a target: outside the lock, which status reads take
-        plans = plan_targets(model.params if model is not None else self.params, request) if request.is_target else None
+        # the envelope check (the end stop over the whole run) likewise, for a command grid
+        params = model.params if model is not None else self.params
+        plans = plan_targets(params, request) if request.is_target else None
+        if plans is None:
+            check_command_grid(params, request)
         with self._lock:
             self._check_idle()
-            if plans is not None:
-                self.driver.check_ready()  # again: an e-stop may have come while the targets were planned
+            self.driver.check_ready()  # again: an e-stop may have come while the model ran
             identity = {**self._identity(), "commissioning": self.store.latest_commissioning()}  # the rig's last check
             sweep_id = self.store.create_sweep(
                 request.label, request.model_dump(), config_snapshot, software_version, identity,

@@ -81,6 +81,7 @@ class RigService:
     RIG_STATUS_TTL_S = 0.1
     RIG_STATUS_STALE_S = 2.0  # while one call to the rig process is under way, others get an answer this old at most
     ABORT_WAIT_S = ABORT_WAIT_S
+    START_WAIT_S = 300.0  # a start's model runs (target plan, end-stop check) are the rig process's
     VIEW_CACHE = 16
     POINT_CACHE = 64
 
@@ -266,7 +267,9 @@ class RigService:
     def start_sweep(self, request: SweepRequest, confirms: int | None = None) -> int:
         call = wire.StartSweep(request=request, confirms=confirms)  # confirms: a model version (issue 12)
         try:
-            return wire.StartResult.model_validate(self.channel.call(call, timeout=30.0)).id
+            # the rig process runs the model before it answers (the target plan, the end-stop check
+            # over whole runs: ~15 s for 200-period runs on the paper grid): a long grid waits for it
+            return wire.StartResult.model_validate(self.channel.call(call, timeout=self.START_WAIT_S)).id
         finally:
             self._expire_status()
 

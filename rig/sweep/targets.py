@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from rig.model.params import RigParams
-from rig.model.target import Plan, Unreachable, correct, local_model, plan
+from rig.model.target import Plan, Unreachable, correct, end_stop_runs, local_model, plan
 from rig.sweep.request import SweepRequest, SweepRequestError
 
 TARGET_OUTCOMES = ("pending", "reached", "corrected", "missed", "failed")
@@ -38,6 +38,20 @@ def plan_targets(params: RigParams, request: SweepRequest) -> list[Plan]:
         except (ValueError, ArithmeticError) as err:
             raise SweepRequestError(f"target {i} ({a:g} mm at {f:g} Hz): the model cannot plan it: {err}") from None
     return plans
+
+
+def check_command_grid(params: RigParams, request: SweepRequest) -> None:
+    """A command sweep's envelope check, before anything moves: the model runs the largest
+    command of each frequency, single and dual, for the whole run (``periods``: the asymmetric
+    cylinder's mean drifts, so a long run reaches the end cap where a short one does not).
+    A grid that the model drives into the end stop refuses the whole request (422), naming
+    every such run; the rig's own end-stop trip stays the last guard, not the plan."""
+    hits = end_stop_runs(params, request.points(), request.periods)
+    if hits:
+        runs = "; ".join(f"{f:g} Hz {c:g} % {valves}" for f, c, valves, _ in hits)
+        raise SweepRequestError(
+            f"the model drives {len(hits)} run(s) of this grid into the end stop with {request.periods} "
+            f"periods a run: {runs} ({hits[0][3]}); use fewer periods or a lower command there")
 
 
 @dataclass

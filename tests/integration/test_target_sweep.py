@@ -83,3 +83,17 @@ def test_bad_target_requests_are_422(tmp_path, body, needle):
     with rig_stack(tmp_path, seed=3) as st:
         r = st.post("/api/sweeps", body)
         assert r.status_code == 422 and needle in r.text, r.text
+
+
+def test_a_command_grid_that_runs_into_the_end_stop_is_refused_and_nothing_moves(tmp_path):
+    """Issue 25: the asymmetric cylinder's mean drifts over a long run; a 200-period run at 5 Hz and
+    100 % reaches the end cap in the model, so the envelope check refuses the grid before anything
+    is stored or played (the rig's own end-stop trip stays the last guard, not the plan)."""
+    with rig_stack(tmp_path, seed=3) as st:
+        before = st.http.get("/api/sweeps").json()
+        table, runs = bytes(st.emulator._wave), len(st.emulator.runs)
+        r = st.post("/api/sweeps", {"frequencies_hz": [5, 50], "commands_pct": [50, 100], "periods": 200})
+        assert r.status_code == 422, r.text
+        assert "end stop" in r.text and "5 Hz 100 %" in r.text and "50 Hz" not in r.text.split("end stop")[1].split("(")[0], r.text
+        assert st.http.get("/api/sweeps").json() == before  # nothing stored
+        assert bytes(st.emulator._wave) == table and len(st.emulator.runs) == runs  # nothing written, nothing played

@@ -691,7 +691,7 @@ def test_a_point_is_not_prepared_while_the_rig_is_not_ready():
 
     def check_ready():
         asked.append(len(asked))
-        if len(asked) == 3:  # the start, point 0, then point 1
+        if len(asked) == 4:  # the start (before and after the model's envelope check), point 0, then point 1
             raise NotReady("the PLC is e-stopped; only a person's reset clears it")
 
     driver.check_ready = check_ready
@@ -700,3 +700,21 @@ def test_a_point_is_not_prepared_while_the_rig_is_not_ready():
     assert store.final(P1)[0] == "failed" and "e-stopped" in store.final(P1)[1]
     assert store.sweep_states[-1][0] == "failed" and "recovery refused" in store.sweep_states[-1][1]
     assert P2 not in store.point_states  # never started
+
+
+def test_an_estop_while_the_model_checks_the_grid_refuses_the_start_and_stores_nothing():
+    """The envelope check runs the model outside the lock for a while (issue 25): the runner asks
+    the PLC again after it, so an e-stop pressed meanwhile refuses the start before anything is stored."""
+    runner, store, driver, calls, bus = make()
+    asked = []
+
+    def check_ready():
+        asked.append(len(asked))
+        if len(asked) == 2:  # after the model's check
+            raise NotReady("the PLC is e-stopped; only a person's reset clears it")
+
+    driver.check_ready = check_ready
+    with pytest.raises(NotReady, match="e-stopped"):
+        runner.start(REQUEST, {}, "test")
+    assert ("store.create_sweep",) not in calls and "driver.prepare" not in calls.names()
+    assert runner.active_id is None
