@@ -26,12 +26,12 @@ from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional
 from rig.api.guards import install_guards
 from rig.api.models import StartRequest, model_router, resolve_start
 from rig.errors import RigError
-from rig.plc.errors import PlcConnectionError, PlcTimeout
+from rig.protocol.errors import catalogue as errors_catalogue
+from rig.protocol.errors import http_status
 from rig.protocol.states import catalogue as states_catalogue
-from rig.store import StoreError
-from rig.store.errors import NotFoundError
 from rig.sweep.events import event_catalogue, event_roles, sse_control
-from rig.sweep.service import NotFound, PathOutsideRoot, RigService, etag_of
+from rig.sweep.service import RigService, etag_of
+from rig.sweep.wire import error_kind
 from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
 log = logging.getLogger(__name__)
@@ -44,20 +44,8 @@ PointIndex = Annotated[int, PathParam(ge=0, le=2**31 - 1, description="point ind
 
 
 def _status_of(err: RigError) -> int:
-    """HTTP status of a refused call: 4xx when the request or the rig's state is the reason, 5xx when the server is."""
-    if isinstance(err, (NotFound, NotFoundError)):
-        return 404
-    if isinstance(err, PathOutsideRoot):
-        return 403
-    if isinstance(err, StoreError):
-        return 507 if err.sqlite_error == "SQLITE_FULL" else 503
-    if isinstance(err, (PlcConnectionError, PlcTimeout)):
-        return 503  # the rig cannot be reached: try again later
-    if isinstance(err, ValueError):  # TableError, ConfigError, IngestError, PlcValueError, BadPath, ...
-        return 422
-    # SweepConflict, PlcStopMode, PlcFault, PlcCommandRejected, "a sweep is active", "nothing to export":
-    # the call does not fit the rig's present state.
-    return 409
+    """HTTP status of a refused call: its kind's, from the one table (rig.protocol.errors)."""
+    return http_status(error_kind(err), getattr(err, "sqlite_error", None))
 
 
 class ImportRequest(BaseModel):
@@ -219,8 +207,10 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     def protocol() -> dict:
         """The vocabulary the dashboard reads instead of lists of its own: the sweep and point
         states with their transitions (rig/protocol/states.py), the event kinds with their
-        payloads, and what each kind means to a client (rig/sweep/events.py)."""
-        return {"states": states_catalogue(), "events": {**event_catalogue(), "roles": event_roles()}}
+        payloads, and what each kind means to a client (rig/sweep/events.py), the kinds of refusal
+        with their HTTP status (rig/protocol/errors.py)."""
+        return {"states": states_catalogue(), "events": {**event_catalogue(), "roles": event_roles()},
+                "errors": errors_catalogue()}
 
     @app.get("/api/events")
     async def events(request: Request, after: Annotated[int, Query(ge=0, le=2**63 - 1)] = 0) -> StreamingResponse:

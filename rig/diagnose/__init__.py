@@ -16,7 +16,7 @@ def __getattr__(name: str):
 
         return getattr(diagnosis, name)
     if name == "DiagnosisInputError":
-        from rig.diagnose.residuals import DiagnosisInputError
+        from rig.protocol.errors import DiagnosisInputError
 
         return DiagnosisInputError
     if name == "load_sweep":

@@ -28,7 +28,8 @@ from rig.diagnose.executor import using
 from rig.diagnose.joint import JointFit, lm, lofo, profile
 from rig.diagnose.noise import weights
 from rig.diagnose.outliers import confirm, suspects
-from rig.diagnose.residuals import CHAIN, TOLERANCE, DiagnosisInputError, MeasuredRun, check_runs, measured_runs
+from rig.diagnose.residuals import CHAIN, TOLERANCE, MeasuredRun, check_runs, measured_runs
+from rig.protocol.errors import DiagnosisInputError
 from rig.diagnose.search import Search, bic
 from rig.diagnose.signatures import describe, run_discrepancy, signature_table
 from rig.diagnose.words import candidates_table, cause_entry, summary_paragraph, unexplained_words

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rig.diagnose.residuals import DiagnosisInputError
+from rig.protocol.errors import DiagnosisInputError
 from rig.vibxpert.sweep_folder import SweepRun, read_sweep
 
 

@@ -27,6 +27,7 @@ from rig.errors import RigError
 from rig.model.metrics import Harmonics
 from rig.model.params import RigParams
 from rig.model.table import DEFAULT_PERIODS, command_table
+from rig.protocol.errors import DiagnosisInputError
 
 # Tolerances of one residual unit (the issue's "accuracy of the measurement chain").
 TOL_AMPLITUDE = 0.005  # 0.5 % amplitude
@@ -45,10 +46,6 @@ CHAIN = np.array([CHAIN_AMPLITUDE / TOL_AMPLITUDE, CHAIN_PHASE_DEG / TOL_PHASE_D
 # A model run that fails (end stop) or barely moves gets this residual on every
 # component: far worse than any real fit, but finite so the fit stays defined.
 PENALTY = 1.0e3
-
-
-class DiagnosisInputError(RigError, ValueError):
-    """The sweep cannot be diagnosed (missing runs, unusable records)."""
 
 
 @dataclass(frozen=True)

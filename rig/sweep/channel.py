@@ -27,6 +27,7 @@ from pydantic import ValidationError
 from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError
 from rig.store.errors import StoreError
+from rig.protocol.errors import ErrorKind
 from rig.sweep import wire
 
 log = logging.getLogger(__name__)
@@ -64,23 +65,26 @@ class RemoteInternalError(RuntimeError):
     """The rig process failed unexpectedly while handling the call."""
 
 
-def raise_remote(e: wire.WireError) -> None:
+def remote_error(e: wire.WireError) -> Exception:
+    """The exception of the API side that stands for the rig's refusal ``e``: of the same kind
+    (``wire.error_kind`` of it is ``e.kind``), so its HTTP status is the table's
+    (rig.protocol.errors), and with the rig's own message."""
     from rig.sweep.paths import NotFound, PathOutsideRoot
 
-    kind = e.kind
-    if kind == wire.ErrorKind.not_found:
-        raise NotFound(e.message)
-    if kind == wire.ErrorKind.outside_root:
-        raise PathOutsideRoot(e.message)
-    if kind == wire.ErrorKind.invalid:
-        raise RemoteInvalid(e.message)
-    if kind == wire.ErrorKind.store:
-        raise RemoteStoreError(e.message, e.sqlite_error)
-    if kind == wire.ErrorKind.unreachable:
-        raise PlcConnectionError(e.message)
-    if kind == wire.ErrorKind.conflict:
-        raise RemoteConflict(e.message)
-    raise RemoteInternalError(e.message)
+    made: dict[ErrorKind, Callable[[], Exception]] = {
+        ErrorKind.not_found: lambda: NotFound(e.message),
+        ErrorKind.outside_root: lambda: PathOutsideRoot(e.message),
+        ErrorKind.invalid: lambda: RemoteInvalid(e.message),
+        ErrorKind.store: lambda: RemoteStoreError(e.message, e.sqlite_error),
+        ErrorKind.unreachable: lambda: PlcConnectionError(e.message),
+        ErrorKind.conflict: lambda: RemoteConflict(e.message),
+        ErrorKind.internal: lambda: RemoteInternalError(e.message),
+    }
+    return made[e.kind]()
+
+
+def raise_remote(e: wire.WireError) -> None:
+    raise remote_error(e)
 
 
 # ------------------------------------------------------------------ line I/O
@@ -231,7 +235,7 @@ class CommandServer:
             first = err.errors(include_url=False)[0] if err.error_count() else {"loc": (), "msg": str(err)}
             where = ".".join(str(x) for x in first.get("loc", ()))
             text = f"a malformed call on the rig channel: {where}: {first.get('msg', '')}".replace("\n", " ").replace("\r", " ")
-            reply = wire.Reply(ok=False, error=wire.WireError(kind=wire.ErrorKind.invalid, type="ValidationError",
+            reply = wire.Reply(ok=False, error=wire.WireError(kind=ErrorKind.invalid, type="ValidationError",
                                                               message=text[:500]))
         except BaseException as err:  # noqa: BLE001 - every refusal goes back to the caller
             if not isinstance(err, RigError):
@@ -291,7 +295,7 @@ class EstopServer:
                     wire.EstopCall.model_validate_json(_read_line(conn, 4096))
                 except (OSError, ConnectionError, ValidationError) as err:
                     _safe_send(conn, wire.Reply(ok=False, error=wire.WireError(
-                        kind=wire.ErrorKind.invalid, type=type(err).__name__, message=f"not an e-stop call: {err}")))
+                        kind=ErrorKind.invalid, type=type(err).__name__, message=f"not an e-stop call: {err}")))
                     continue
                 try:
                     result = self._act()

@@ -16,6 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 from rig import __version__
 from rig.errors import RigError
 from rig.model.params import RigParams
+from rig.protocol.errors import DiagnosisInputError
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
@@ -34,10 +35,6 @@ log = logging.getLogger(__name__)
 
 ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
 INTERRUPT_WAIT_S = 10.0  # how long a stop of the rig process waits for the active sweep's end to be stored
-
-
-class DiagnosisInputError(RigError, ValueError):
-    """The stored sweep cannot be diagnosed (too few frequencies, no runs, ...)."""
 
 
 class DiagnosisFailed(RigError):

@@ -61,6 +61,7 @@ from concurrent.futures import ThreadPoolExecutor
 import h11
 
 from rig.origins import origin_allowed, origin_malformed
+from rig.protocol.errors import ErrorKind, http_status
 from rig.sweep import wire
 from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable, TokenState
 
@@ -381,7 +382,8 @@ class EstopListener:
         except Exception as err:  # noqa: BLE001 - the caller must learn that it failed
             log.exception("e-stop (listener) failed")
             e = wire.wire_error(err)
-            status = 503 if e.kind == wire.ErrorKind.unreachable else 500
+            # an unreachable PLC has the table's status (rig.protocol.errors); any other failure of the e-stop is ours
+            status = http_status(e.kind) if e.kind == ErrorKind.unreachable else 500
             return self._finish(conns, c, status, {
                 "detail": f"the e-stop failed ({e.message}); the PLC watchdog zeroes the outputs within 500 ms "
                           "of a silent rig process", "error": e.type}, cors)

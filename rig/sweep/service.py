@@ -28,7 +28,7 @@ from rig.store.errors import NotFoundError
 from rig.store.models import live_sweep
 from rig.sweep import wire
 from rig.sweep.channel import RigChannel, RigUnavailable
-from rig.sweep.core import ABORT_WAIT_S, DiagnosisFailed, DiagnosisInputError  # noqa: F401 (re-exported)
+from rig.sweep.core import ABORT_WAIT_S
 from rig.sweep.confirmation import with_model_versions
 from rig.sweep.events import EventBus, StoreTail
 from rig.sweep.models import ModelVersions, check_overlay

@@ -5,7 +5,8 @@ The rig process owns the PLC client, its heartbeat, the e-stop, the runner and t
 writable store; an API process reads the store and sends these commands. A call is one
 ``Call`` line (its ``command`` is one of the records below, told apart by ``op``), answered by
 one ``Reply`` line. A refusal travels as a ``WireError``: its ``kind`` says what the HTTP status
-is, its ``type`` and ``message`` what the rig said, so the engineer reads the rig's own words.
+is (the table in rig.protocol.errors), its ``type`` and ``message`` what the rig said, so the
+engineer reads the rig's own words.
 
 The e-stop has a socket and a thread of its own in the rig process (``EstopCall``); no queue of
 commands or reads stands before it.
@@ -13,12 +14,12 @@ commands or reads stands before it.
 
 from __future__ import annotations
 
-from enum import StrEnum
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from rig.errors import RigError
+from rig.protocol.errors import ErrorKind
 from rig.sweep.request import SweepRequest
 
 PROTOCOL = 1
@@ -116,16 +117,6 @@ class EstopCall(_Record):
 # ------------------------------------------------------------------ answers
 
 
-class ErrorKind(StrEnum):
-    not_found = "not_found"          # 404
-    outside_root = "outside_root"    # 403
-    invalid = "invalid"              # 422
-    conflict = "conflict"            # 409: the call does not fit the rig's state
-    store = "store"                  # 503 / 507 (sqlite_error SQLITE_FULL)
-    unreachable = "unreachable"      # 503: the PLC (or the rig process) cannot be reached
-    internal = "internal"            # 500
-
-
 class WireError(_Record):
     kind: ErrorKind
     type: str
@@ -170,7 +161,7 @@ class RigStatus(_Record):
 
 
 def error_kind(err: BaseException) -> ErrorKind:
-    """On the rig side: which kind of refusal an exception is (the API maps it to a status)."""
+    """Which kind of refusal an exception is; ``rig.protocol.errors.http_status`` gives its status."""
     from rig.plc.errors import PlcConnectionError, PlcTimeout
     from rig.store.errors import NotFoundError, StoreError
     from rig.sweep.paths import NotFound, PathOutsideRoot
