@@ -28,8 +28,9 @@ from rig.api.models import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.protocol.errors import catalogue as errors_catalogue
 from rig.protocol.errors import http_status
+from rig.protocol.events import event_catalogue, event_roles
 from rig.protocol.states import catalogue as states_catalogue
-from rig.sweep.events import event_catalogue, event_roles, sse_control
+from rig.sweep.events import sse_control
 from rig.sweep.service import RigService, etag_of
 from rig.sweep.wire import error_kind
 from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
@@ -200,14 +201,14 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.get("/api/events/kinds")
     def event_kinds() -> dict:
-        """The kinds of event the stream sends, with what each carries (rig/sweep/events.py)."""
+        """The kinds of event the stream sends, with what each carries (rig/protocol/events.py)."""
         return event_catalogue()
 
     @app.get("/api/protocol")
     def protocol() -> dict:
         """The vocabulary the dashboard reads instead of lists of its own: the sweep and point
         states with their transitions (rig/protocol/states.py), the event kinds with their
-        payloads, and what each kind means to a client (rig/sweep/events.py), the kinds of refusal
+        payloads, and what each kind means to a client (rig/protocol/events.py), the kinds of refusal
         with their HTTP status (rig/protocol/errors.py)."""
         return {"states": states_catalogue(), "events": {**event_catalogue(), "roles": event_roles()},
                 "errors": errors_catalogue()}

@@ -15,13 +15,17 @@ from __future__ import annotations
 
 import os
 import sqlite3
-from enum import StrEnum
 
-# The states are rig.protocol.states' (one table with their transitions); re-exported here.
+# The states are rig.protocol.states' (one table with their transitions), the valve modes and metric
+# kinds rig.protocol.runs'; re-exported here.
 from rig.protocol.states import POINT_STATES as POINT_STATES
 from rig.protocol.states import SWEEP_STATES as SWEEP_STATES
 from rig.protocol.states import PointState as PointState
 from rig.protocol.states import SweepState as SweepState
+from rig.protocol.runs import METRIC_KINDS as METRIC_KINDS
+from rig.protocol.runs import VALVES as VALVES
+from rig.protocol.runs import MetricKind as MetricKind
+from rig.protocol.runs import Valves as Valves
 from rig.store.errors import StoreError
 
 # "RIG1": marks the file as a rig store (PRAGMA application_id).
@@ -29,18 +33,6 @@ APPLICATION_ID = 0x52494731
 
 
 
-class Valves(StrEnum):
-    single = "single"
-    dual = "dual"
-
-
-class MetricKind(StrEnum):
-    measured = "measured"
-    simulated = "simulated"
-
-
-VALVES = tuple(v.value for v in Valves)
-METRIC_KINDS = tuple(k.value for k in MetricKind)
 
 
 def check_in(column: str, values) -> str:

@@ -36,6 +36,7 @@ from rig.model.table import DEFAULT_PERIODS, SETTLING_PERIODS
 # The states and their transitions are one table (rig.protocol.states): a sweep in a terminal
 # state is finished for good; one in a live state when the service stopped is interrupted.
 from rig.protocol import states
+from rig.protocol.events import LogKind
 from rig.protocol.states import TERMINAL_SWEEP_STATES as TERMINAL_SWEEP_STATES
 from rig.store import schema
 from rig.store.errors import NotFoundError, StoreError
@@ -387,7 +388,7 @@ class Store:
             (label, state, request_json, config_json, software_version, plc_json, now, now),
         )
         sweep_id = int(cur.lastrowid)
-        self._event(conn, sweep_id, "sweep_state", {"state": state, "previous": None, "reason": None}, now)
+        self._event(conn, sweep_id, LogKind.sweep_state, {"state": state, "previous": None, "reason": None}, now)
         return sweep_id
 
     def set_sweep_state(self, sweep_id: int, state: str, reason: str | None = None) -> None:
@@ -415,7 +416,7 @@ class Store:
                 " WHERE id = ?",
                 (state, reason, now, state, now, state, *TERMINAL_SWEEP_STATES, now, sweep_id),
             )
-            self._event(conn, sweep_id, "sweep_state", {"state": state, "previous": previous, "reason": reason}, now)
+            self._event(conn, sweep_id, LogKind.sweep_state, {"state": state, "previous": previous, "reason": reason}, now)
 
     def mark_interrupted_on_startup(self) -> list[int]:
         """Call once when the service starts: every sweep left in a live state (``queued``,
@@ -437,7 +438,7 @@ class Store:
                     (reason, now, sweep_id),
                 )
                 self._event(
-                    conn, sweep_id, "sweep_state", {"state": "interrupted", "previous": previous, "reason": reason}, now
+                    conn, sweep_id, LogKind.sweep_state, {"state": "interrupted", "previous": previous, "reason": reason}, now
                 )
                 points = conn.execute(
                     "SELECT id, idx FROM points WHERE sweep_id = ? AND state = 'running' ORDER BY idx", (sweep_id,)
@@ -454,7 +455,7 @@ class Store:
                     self._event(
                         conn,
                         sweep_id,
-                        "point_state",
+                        LogKind.point_state,
                         {"point_id": point_id, "index": idx, "state": "incomplete", "previous": "running",
                          "reason": preason},
                         now,
@@ -537,7 +538,7 @@ class Store:
             self._event(
                 conn,
                 sweep_id,
-                "point_state",
+                LogKind.point_state,
                 {"point_id": point_id, "index": idx, "state": state, "previous": previous, "reason": reason},
                 now,
             )
@@ -1009,7 +1010,7 @@ class Store:
                 "UPDATE sweeps SET started_at = ?, finished_at = ?, updated_at = ? WHERE id = ?",
                 (now, now, now, sweep_id),
             )
-            self._event(conn, sweep_id, "imported", {"runs": len(runs), "points": len(points)}, now)
+            self._event(conn, sweep_id, LogKind.imported, {"runs": len(runs), "points": len(points)}, now)
             return sweep_id
 
     # ------------------------------------------------------------ checks

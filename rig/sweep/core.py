@@ -17,6 +17,7 @@ from rig import __version__
 from rig.errors import RigError
 from rig.model.params import RigParams
 from rig.protocol.errors import DiagnosisInputError
+from rig.protocol.events import LogKind
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
@@ -219,7 +220,7 @@ class RigCore:
             if "__error__" in result:
                 cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
                 raise cls(result["message"])
-            result = {"id": self.store.log_event(sweep_id, "diagnosis", result), **result}  # its id: issue 12
+            result = {"id": self.store.log_event(sweep_id, LogKind.diagnosis, result), **result}  # its id: issue 12
         except BaseException as err:  # noqa: BLE001 - handed to the caller
             error = err
             if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like

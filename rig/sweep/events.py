@@ -1,9 +1,9 @@
-"""The service's events: their kinds and payloads (one schema), and their fan-out to live
-listeners (the SSE stream).
+"""The service's events and their fan-out to live listeners (the SSE stream). Their kinds and
+payloads are the protocol's (rig.protocol.events, one schema).
 
 Every event is published through ``EventBus.publish``, which checks its payload against the
-model of its kind, so what the stream carries is what ``/api/events/kinds`` documents and the
-dashboard subscribes to those kinds, not to a hand-kept list.
+model of its kind (``rig.protocol.events.checked_payload``), so what the stream carries is what
+``/api/events/kinds`` documents and the dashboard subscribes to those kinds, not to a hand-kept list.
 
 Publishers are threads (the sweep runner); listeners are asyncio tasks (one per SSE client).
 Each listener has a bounded queue (``QUEUE_LIMIT``): a listener that falls that far behind is
@@ -23,147 +23,8 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from enum import StrEnum
 
-from pydantic import BaseModel, ConfigDict
-
-from rig.store.schema import PointState, SweepState, Valves
-
-QUEUE_LIMIT = 1000  # events a listener may have unread before it is dropped
-
-
-class EventKind(StrEnum):
-    sweep_created = "sweep_created"
-    sweep_state = "sweep_state"
-    point_started = "point_started"
-    run_started = "run_started"
-    run_done = "run_done"
-    point_done = "point_done"
-    point_failed = "point_failed"
-    estop = "estop"
-    pause_requested = "pause_requested"
-    resume_requested = "resume_requested"
-    abort_requested = "abort_requested"
-    diagnosis_done = "diagnosis_done"
-
-
-class ControlKind(StrEnum):
-    """Sent by the stream itself, to one listener, without an id."""
-
-    resync = "resync"
-    dropped = "dropped"
-
-
-class _Payload(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class SweepCreated(_Payload):
-    sweep_id: int
-    total: int
-    label: str
-
-
-class SweepStateChanged(_Payload):
-    sweep_id: int
-    state: SweepState
-    reason: str | None
-    recorded: bool = True  # False: the store refused to record it (disk full, read-only)
-
-
-class PointStarted(_Payload):
-    sweep_id: int
-    index: int
-    frequency_hz: float
-    command_pct: float
-
-
-class RunStarted(_Payload):
-    sweep_id: int
-    index: int
-    valves: Valves
-
-
-class RunDone(RunStarted):
-    run_id: int
-    file: str
-
-
-class PointDone(PointStarted):
-    measured: dict
-    simulated: dict
-    simulation_lead_s: float
-    progress: dict | None
-
-
-class PointFailed(PointStarted):
-    reason: str
-
-
-class Estop(_Payload):
-    sweep_id: int | None
-
-
-class SweepRequestDone(_Payload):
-    sweep_id: int
-
-
-class AbortRequested(SweepRequestDone):
-    reason: str
-
-
-class DiagnosisDone(_Payload):
-    sweep_id: int
-    cause: str | None
-    error: str | None = None
-
-
-PAYLOADS: dict[EventKind, type[_Payload]] = {
-    EventKind.sweep_created: SweepCreated,
-    EventKind.sweep_state: SweepStateChanged,
-    EventKind.point_started: PointStarted,
-    EventKind.run_started: RunStarted,
-    EventKind.run_done: RunDone,
-    EventKind.point_done: PointDone,
-    EventKind.point_failed: PointFailed,
-    EventKind.estop: Estop,
-    EventKind.pause_requested: SweepRequestDone,
-    EventKind.resume_requested: SweepRequestDone,
-    EventKind.abort_requested: AbortRequested,
-    EventKind.diagnosis_done: DiagnosisDone,
-}
-
-
-# What a kind means to a client that shows sweeps; the dashboard reads these (GET /api/protocol)
-# instead of kind names of its own: the point state a point event announces, the kind that
-# names a run being measured, the kind that makes a new sweep, the kinds after which the sweep
-# list and the rig's state are read again.
-POINT_STATE_OF: dict[EventKind, PointState] = {
-    EventKind.point_started: PointState.running,
-    EventKind.point_done: PointState.done,
-    EventKind.point_failed: PointState.failed,
-}
-ROLES: dict[str, tuple[EventKind, ...]] = {
-    "run_started": (EventKind.run_started,),
-    "new_sweep": (EventKind.sweep_created,),
-    "sweep_list": (EventKind.sweep_state, EventKind.estop),
-}
-
-
-def event_roles() -> dict:
-    """``POINT_STATE_OF`` and ``ROLES`` as JSON."""
-    return {"point_state": {k.value: v.value for k, v in POINT_STATE_OF.items()},
-            **{role: [k.value for k in kinds] for role, kinds in ROLES.items()}}
-
-
-def event_catalogue() -> dict:
-    """Every kind the stream sends, with the JSON schema of its data (for ``/api/events/kinds``)."""
-    return {
-        "kinds": [k.value for k in EventKind],
-        "control": [k.value for k in ControlKind],
-        "payloads": {k.value: PAYLOADS[k].model_json_schema() for k in EventKind},
-        "queue_limit": QUEUE_LIMIT,
-    }
+from rig.protocol.events import QUEUE_LIMIT, ControlKind, checked_payload
 
 
 def sse_control(kind: str, data: dict) -> str:
@@ -231,8 +92,7 @@ class EventBus:
 
     def publish(self, kind: str, data: dict) -> Event:
         """The one place events are emitted: the payload is checked against its kind's model."""
-        k = EventKind(kind)
-        payload = PAYLOADS[k].model_validate(data).model_dump(mode="json")
+        k, payload = checked_payload(kind, data)
         with self._lock:  # the id and the history's order are taken together
             ev = Event(next(self._ids), k.value, payload)
             listeners = self._keep(ev)
@@ -306,11 +166,6 @@ class EventBus:
 
 
 # ------------------------------------------------------------------ across the process boundary
-
-
-def checked_payload(kind: str, data: dict) -> tuple[EventKind, dict]:
-    k = EventKind(kind)
-    return k, PAYLOADS[k].model_validate(data).model_dump(mode="json")
 
 
 class StoreEventLog:

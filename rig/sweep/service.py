@@ -22,6 +22,7 @@ import pydantic_core
 from rig import __version__
 from rig.errors import RigError
 from rig.model.params import RigParams
+from rig.protocol.events import LogKind
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
@@ -355,7 +356,7 @@ class RigService:
         return d
 
     def stored_diagnosis(self, sweep_id: int) -> dict | None:
-        found = self.store.last_event(sweep_id, "diagnosis")
+        found = self.store.last_event(sweep_id, LogKind.diagnosis)
         return None if found is None else {"id": found["id"], **found["payload"]}
 
     # ------------------------------------------------------------ sweep folders

@@ -14,9 +14,9 @@ from datetime import datetime, timedelta
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from rig.protocol.states import LIVE_SWEEP_STATES
+from rig.protocol.runs import Valves
+from rig.protocol.states import LIVE_SWEEP_STATES, PointState, SweepState
 from rig.sweep.eta import eta_s, nominal_point_s
-from rig.store.schema import PointState, SweepState, Valves
 
 METRIC_KEYS = ("amp_single_mm", "amp_dual_mm", "improvement", "peak_bias_gain")
 CURVE_KEYS = ("t_s", "x_single_mm", "x_dual_mm", "bias_gain", "gain_s", "gain_d")

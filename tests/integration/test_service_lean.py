@@ -157,7 +157,7 @@ def test_openapi_documents_the_responses(stack):
 def test_the_protocol_is_served_without_a_token_and_is_the_table(stack, finished):
     """Issue 28: the dashboard reads the states and what each event kind means from here."""
     from rig.protocol.states import catalogue
-    from rig.sweep.events import event_catalogue, event_roles
+    from rig.protocol.events import event_catalogue, event_roles
 
     r = stack.http.get("/api/protocol")  # no Authorization header: a read like the other GETs
     assert r.status_code == 200, r.text

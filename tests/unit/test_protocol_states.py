@@ -218,7 +218,7 @@ def test_the_views_the_confirmation_and_the_live_query_use_the_live_set(tmp_path
 
 
 def test_the_dashboard_keeps_no_list_of_states_or_event_kinds():
-    from rig.sweep.events import POINT_STATE_OF, ROLES, EventKind, event_roles
+    from rig.protocol.events import POINT_STATE_OF, ROLES, EventKind, event_roles
 
     # names that are nothing but a sweep or point state, and every event kind ("estop" is also the
     # e-stop button's id and a PLC fault name, so it is left out)

@@ -5,7 +5,8 @@ import asyncio
 import pytest
 from pydantic import ValidationError
 
-from rig.sweep.events import QUEUE_LIMIT, EventBus, EventKind, event_catalogue
+from rig.protocol.events import QUEUE_LIMIT, EventKind, event_catalogue
+from rig.sweep.events import EventBus
 
 
 def _point_started(i):

@@ -462,7 +462,7 @@ function syncHistoryRow(s) {
 
 // ---------------------------------------------------------------- live events
 // The sweep and point states and the event kinds come from the service (GET /api/protocol:
-// rig/protocol/states.py, rig/sweep/events.py), not from lists kept here. Until it has
+// rig/protocol/states.py, rig/protocol/events.py), not from lists kept here. Until it has
 // answered, every sweep counts as live (no model run is asked for) and none is coloured.
 let protocol = null;
 function sweepLive(st) { return !protocol || protocol.states.sweep.live.includes(st); }
