@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 
 from rig.store.errors import NotFoundError
-from rig.store.store import Store, utc_now
+from rig.store.encoding import utc_now
+from rig.store.store import Store
 
 _COLS = "id, plc, started_at, passed, failed_stage, model_version, software_version, created_at"
 
@@ -29,25 +30,25 @@ def record_commissioning(store: Store, report: dict, software_version: str, mode
         raise ValueError(f"model version {model_version!r} must be a whole number >= 0 (0 is the baseline)")
     failed = next((s["name"] for s in report["stages"] if s.get("passed") is False), None)
     text = json.dumps(report, allow_nan=False)
-    with store._write("store a commissioning record") as conn:
+    with store.db.write("store a commissioning record") as conn:
         cur = conn.execute(
             "INSERT INTO commissioning (plc, started_at, passed, failed_stage, model_version, software_version,"
             " report_json, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
             (str(report["plc"]), str(report["started"]), int(bool(report["passed"])), failed, model_version,
              software_version, text, utc_now()))
-        return int(cur.lastrowid)
+        return int(cur.lastrowid or 0)
 
 
 def list_commissioning(store: Store) -> list[dict]:
     """Every record, newest first, without the reports."""
-    with store._read("list commissioning records") as conn:
+    with store.db.read("list commissioning records") as conn:
         return [_row(r) for r in conn.execute(f"SELECT {_COLS} FROM commissioning ORDER BY id DESC")]
 
 
 def get_commissioning(store: Store, record_id: int) -> dict:
     """One record with its full report."""
     op = f"read commissioning record {record_id}"
-    with store._read(op) as conn:
+    with store.db.read(op) as conn:
         r = conn.execute(f"SELECT {_COLS}, report_json FROM commissioning WHERE id = ?", (int(record_id),)).fetchone()
     if r is None:
         raise NotFoundError(store.path, op, f"there is no commissioning record {record_id}")
@@ -56,7 +57,7 @@ def get_commissioning(store: Store, record_id: int) -> dict:
 
 def latest_commissioning(store: Store) -> dict:
     """What a sweep records at its start: the latest record's id, verdict and date, or that there is none."""
-    with store._read("read the latest commissioning record") as conn:
+    with store.db.read("read the latest commissioning record") as conn:
         r = conn.execute(f"SELECT {_COLS} FROM commissioning ORDER BY id DESC LIMIT 1").fetchone()
     if r is None:
         return {"id": None, "passed": None, "note": "this rig has no commissioning record in this store (run `rig commission`)"}

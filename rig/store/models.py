@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rig.protocol.states import LIVE_SWEEP_STATES
+from rig.store.encoding import decode_array, dumps, utc_now
 from rig.store.errors import NotFoundError, StoreError
-from rig.store.store import Store, _dumps, decode_array, utc_now
+from rig.store.store import Store
 
 BASELINE_ID = 0
 SOURCES = ("baseline", "diagnosis", "manual", "file")
@@ -66,24 +67,24 @@ def create_version(store: Store, *, label: str, source: str, parameters: dict, b
     """Store a new version (never active by itself); returns its id."""
     if source not in SOURCES[1:]:
         raise ValueError(f"model version source {source!r} is not one of {', '.join(SOURCES[1:])}")
-    p_json, b_json = _dumps(parameters, "model parameters"), _dumps(baseline, "baseline parameters")
+    p_json, b_json = dumps(parameters, "model parameters"), dumps(baseline, "baseline parameters")
     op = f"create model version {label!r}"
-    with store._write(op) as conn:
+    with store.db.write(op) as conn:
         if sweep_id is not None:
-            store._one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
+            store.db.one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (sweep_id,), op, f"sweep {sweep_id}")
         cur = conn.execute(
             f"INSERT INTO model_versions ({_COLS}) VALUES ((SELECT max(id) + 1 FROM model_versions),"
             " ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (str(label), source, p_json, b_json, sweep_id, diagnosis_event_id, utc_now(), str(created_by),
              str(software_version)),
         )
-        return int(cur.lastrowid)
+        return int(cur.lastrowid or 0)
 
 
 def get_version(store: Store, model_id: int) -> ModelVersion:
     op = f"read model version {model_id}"
-    with store._read(op) as conn:
-        row = store._one(conn, f"SELECT {_COLS} FROM model_versions WHERE id = ?", (int(model_id),), op,
+    with store.db.read(op) as conn:
+        row = store.db.one(conn, f"SELECT {_COLS} FROM model_versions WHERE id = ?", (int(model_id),), op,
                          f"model version {model_id} (GET /api/models lists them)")
         acts = [a for (a,) in conn.execute(
             "SELECT activated_at FROM model_activations WHERE model_id = ? ORDER BY id", (int(model_id),))]
@@ -92,7 +93,7 @@ def get_version(store: Store, model_id: int) -> ModelVersion:
 
 def list_versions(store: Store) -> list[ModelVersion]:
     """Every version, oldest first."""
-    with store._read("list model versions") as conn:
+    with store.db.read("list model versions") as conn:
         rows = conn.execute(f"SELECT {_COLS} FROM model_versions ORDER BY id").fetchall()
         acts: dict[int, list[str]] = {}
         for mid, at in conn.execute("SELECT model_id, activated_at FROM model_activations ORDER BY id"):
@@ -102,7 +103,7 @@ def list_versions(store: Store) -> list[ModelVersion]:
 
 def active_id(store: Store) -> int:
     """The active version: the latest activation, or the baseline when none was ever made."""
-    with store._read("read the active model version") as conn:
+    with store.db.read("read the active model version") as conn:
         row = conn.execute("SELECT model_id FROM model_activations ORDER BY id DESC LIMIT 1").fetchone()
     return BASELINE_ID if row is None else int(row[0])
 
@@ -110,8 +111,8 @@ def active_id(store: Store) -> int:
 def activate(store: Store, model_id: int, activated_by: str) -> None:
     """Make ``model_id`` the active version (logged with when and by whom). An unknown id changes nothing."""
     op = f"activate model version {model_id}"
-    with store._write(op) as conn:
-        store._one(conn, "SELECT 1 FROM model_versions WHERE id = ?", (int(model_id),), op,
+    with store.db.write(op) as conn:
+        store.db.one(conn, "SELECT 1 FROM model_versions WHERE id = ?", (int(model_id),), op,
                    f"model version {model_id} (GET /api/models lists them)")
         conn.execute("INSERT INTO model_activations (model_id, activated_at, activated_by) VALUES (?, ?, ?)",
                      (int(model_id), utc_now(), str(activated_by)))
@@ -119,7 +120,7 @@ def activate(store: Store, model_id: int, activated_by: str) -> None:
 
 def stamp(store: Store) -> str:
     """Changes whenever a version is made or activated (a cache key for readers)."""
-    with store._read("read model versions' stamp") as conn:
+    with store.db.read("read model versions' stamp") as conn:
         row = conn.execute("SELECT (SELECT max(id) FROM model_versions), (SELECT max(id) FROM model_activations)").fetchone()
     return f"{row[0]}|{row[1]}"
 
@@ -127,15 +128,15 @@ def stamp(store: Store) -> str:
 def sweep_models(store: Store, sweep_id: int) -> tuple[int | None, int | None]:
     """(model_id, confirms_model_id) of a sweep; (None, None) for a sweep older than model versions."""
     op = f"read the model version of sweep {sweep_id}"
-    with store._read(op) as conn:
-        row = store._one(conn, "SELECT model_id, confirms_model_id FROM sweeps WHERE id = ?", (int(sweep_id),), op,
+    with store.db.read(op) as conn:
+        row = store.db.one(conn, "SELECT model_id, confirms_model_id FROM sweeps WHERE id = ?", (int(sweep_id),), op,
                          f"sweep {sweep_id}")
     return row[0], row[1]
 
 
 def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict] | None:
     """(sweep id, diagnosis) of the diagnosis stored as event ``event_id``, or None."""
-    with store._read(f"read diagnosis {event_id}") as conn:
+    with store.db.read(f"read diagnosis {event_id}") as conn:
         row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = 'diagnosis'",
                            (int(event_id),)).fetchone()
     return None if row is None else (int(row[0]), json.loads(row[1]))
@@ -144,7 +145,7 @@ def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict] | None:
 def live_sweep(store: Store) -> int | None:
     """The sweep the store shows in a live state (queued, running, paused: the rig's CPU is busy
     with it), or None."""
-    with store._read("read the live sweep") as conn:
+    with store.db.read("read the live sweep") as conn:
         row = conn.execute(f"SELECT id FROM sweeps WHERE state IN ({', '.join('?' * len(LIVE_SWEEP_STATES))})"
                            " ORDER BY id DESC LIMIT 1", LIVE_SWEEP_STATES).fetchone()
     return None if row is None else int(row[0])
@@ -153,8 +154,8 @@ def live_sweep(store: Store) -> int | None:
 def run_tables(store: Store, sweep_id: int) -> dict[tuple[int, str], np.ndarray]:
     """{(point index, valves): the INT command table that was sent} for the runs that stored one."""
     op = f"read the command tables of sweep {sweep_id}"
-    with store._read(op) as conn:
-        store._one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (int(sweep_id),), op, f"sweep {sweep_id}")
+    with store.db.read(op) as conn:
+        store.db.one(conn, "SELECT 1 FROM sweeps WHERE id = ?", (int(sweep_id),), op, f"sweep {sweep_id}")
         rows = conn.execute(
             "SELECT p.idx, r.valves, r.table_counts FROM runs r JOIN points p ON p.id = r.point_id"
             " WHERE p.sweep_id = ? AND r.table_counts IS NOT NULL", (int(sweep_id),)).fetchall()

@@ -27,6 +27,7 @@ from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
 from rig.store.models import live_sweep
+from rig.store.records import EventRecord
 from rig.sweep import wire
 from rig.sweep.channel import RigChannel, RigUnavailable
 from rig.sweep.core import ABORT_WAIT_S
@@ -258,7 +259,7 @@ class RigService:
                 self._point_views.pop(next(iter(self._point_views)))
         return body, etag
 
-    def events(self, sweep_id: int) -> list[dict]:
+    def events(self, sweep_id: int) -> list[EventRecord]:
         self._version(sweep_id)  # 404 for an unknown id
         return self.store.events(sweep_id)
 

@@ -10,7 +10,9 @@ for a sweep of another process, and after a restart.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from datetime import datetime, timedelta
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -213,7 +215,7 @@ def point_summary(p: dict) -> PointSummary:
     )
 
 
-def point_detail(sweep_id: int, p: dict) -> PointDetail:
+def point_detail(sweep_id: int, p: Mapping[str, Any]) -> PointDetail:
     return PointDetail(
         sweep_id=sweep_id, index=p["index"], frequency_hz=p["frequency_hz"], command_pct=p["command_pct"],
         state=p["state"], reason=p["reason"], updated_at=p["updated_at"], runs=_runs(p["runs"]),
@@ -221,7 +223,7 @@ def point_detail(sweep_id: int, p: dict) -> PointDetail:
     )
 
 
-def progress_of(raw: dict, plc_period: float) -> Progress:
+def progress_of(raw: Mapping[str, Any], plc_period: float) -> Progress:
     """Progress from what is stored: counts of the points, the point being measured (a live
     sweep's ``running`` point; its single run stored means the dual one is on) and, from the
     pace of the finished points, the time left."""
@@ -271,7 +273,7 @@ def diagnosis_summary(d: dict | None) -> dict | None:
     return out
 
 
-def sweep_view(raw: dict, plc_period: float, diagnosis: dict | None, overlay: tuple[str, str] | None = None) -> SweepView:
+def sweep_view(raw: Mapping[str, Any], plc_period: float, diagnosis: dict | None, overlay: tuple[str, str] | None = None) -> SweepView:
     """``overlay``: (state, reason) of a sweep that ended while the store refused to record it."""
     state, reason = raw["state"], raw["reason"]
     if overlay is not None and state in LIVE_SWEEP_STATES:
@@ -286,7 +288,7 @@ def sweep_view(raw: dict, plc_period: float, diagnosis: dict | None, overlay: tu
     )
 
 
-def list_item(s: dict) -> SweepListItem:
+def list_item(s: Mapping[str, Any]) -> SweepListItem:
     counts = s["points"]
     return SweepListItem(
         **{k: s[k] for k in ("id", "label", "state", "reason", "software_version", "created_at", "started_at",

@@ -20,14 +20,16 @@ def finished(tmp_path_factory):
 
 def _count_queries(monkeypatch, store) -> list[str]:
     calls: list[str] = []
-    for name in ("sweep_version", "get_sweep", "get_point", "list_sweeps", "_read"):
-        original = getattr(store, name)
+    # the facade's reads, and every read transaction of the connection layer under them
+    for target, name in [(store, n) for n in ("sweep_version", "get_sweep", "get_point", "list_sweeps")] + [
+            (store.db, "read")]:
+        original = getattr(target, name)
 
         def counted(*a, _name=name, _original=original, **kw):
             calls.append(_name)
             return _original(*a, **kw)
 
-        monkeypatch.setattr(store, name, counted)
+        monkeypatch.setattr(target, name, counted)
     return calls
 
 

@@ -30,11 +30,11 @@ CHILD_PRELUDE = """
 import sys, time
 import numpy as np
 from rig.store import FolderRun, Store
-from rig.store import store as store_module
+from rig.store import runs as store_module
 from rig.vibxpert.record import ExportRecord
 
 KILL_AT = int(sys.argv[2])
-_insert_run = store_module.Store._insert_run
+_insert_run = store_module.Runs.insert
 inserted = 0
 
 
@@ -48,7 +48,7 @@ def hooked(self, *args):
     return rid
 
 
-store_module.Store._insert_run = hooked
+store_module.Runs.insert = hooked
 s = Store(sys.argv[1])
 s._conn.execute("PRAGMA cache_size = 8")
 """

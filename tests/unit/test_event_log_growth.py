@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 from rig.model.params import load_params
 from rig.store import Store
-from rig.store import store as store_mod
+from rig.store import eventlog as store_mod
 from rig.sweep.core import RigCore
 from rig.sweep.events import EventBus
 from rig.sweep.runner import SweepRunner

@@ -14,7 +14,7 @@ from rig.errors import RigError
 from rig.model.metrics import Harmonics, point_metrics
 from rig.store import SCHEMA_VERSION, FolderRun, NotFoundError, Store, StoreError
 from rig.store import schema
-from rig.store.store import decode_array, encode_array
+from rig.store.encoding import decode_array, encode_array
 from rig.vibxpert.record import ExportRecord
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -757,6 +757,6 @@ def test_the_lean_outline_shows_what_the_full_read_shows(tmp_path):
         full, lean = store.get_sweep(sid, curves=False), store.sweep_outline(sid)
         assert sweep_view(lean, 0.001, None) == sweep_view(full, 0.001, None)
         assert [[r["valves"] for r in p["runs"]] for p in lean["points"]] == [["single", "dual"], ["single"], []]
-        plan = " ".join(str(r) for r in store._connection("plan").execute(
+        plan = " ".join(str(r) for r in store.db.connection("plan").execute(
             "EXPLAIN QUERY PLAN SELECT max(updated_at) FROM metrics WHERE point_id = ?", (p0,)).fetchall())
         assert "COVERING INDEX metrics_by_point_time" in plan
