@@ -19,7 +19,7 @@ def default_db() -> Path:
     return Path(load_settings().service.database)
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "export",
         help="write a stored sweep as a sweep folder (export files + sweep.csv)",

@@ -8,6 +8,7 @@ A record is never changed once written. A sweep stores a reference to the latest
 from __future__ import annotations
 
 import json
+from typing import Any
 
 from rig.store.errors import NotFoundError
 from rig.store.encoding import utc_now
@@ -16,12 +17,12 @@ from rig.store.store import Store
 _COLS = "id, plc, started_at, passed, failed_stage, model_version, software_version, created_at"
 
 
-def _row(r: tuple) -> dict:
+def _row(r: tuple[Any, ...]) -> dict[str, Any]:
     return {"id": r[0], "plc": r[1], "started_at": r[2], "passed": bool(r[3]), "failed_stage": r[4],
             "model_version": r[5], "software_version": r[6], "created_at": r[7]}
 
 
-def record_commissioning(store: Store, report: dict, software_version: str, model_version: int = 0) -> int:
+def record_commissioning(store: Store, report: dict[str, Any], software_version: str, model_version: int = 0) -> int:
     """Store a commissioning report (the dict of ``CommissionReport.to_json``); returns its record id."""
     for key in ("plc", "started", "passed", "stages"):
         if key not in report:
@@ -39,13 +40,13 @@ def record_commissioning(store: Store, report: dict, software_version: str, mode
         return int(cur.lastrowid or 0)
 
 
-def list_commissioning(store: Store) -> list[dict]:
+def list_commissioning(store: Store) -> list[dict[str, Any]]:
     """Every record, newest first, without the reports."""
     with store.db.read("list commissioning records") as conn:
         return [_row(r) for r in conn.execute(f"SELECT {_COLS} FROM commissioning ORDER BY id DESC")]
 
 
-def get_commissioning(store: Store, record_id: int) -> dict:
+def get_commissioning(store: Store, record_id: int) -> dict[str, Any]:
     """One record with its full report."""
     op = f"read commissioning record {record_id}"
     with store.db.read(op) as conn:
@@ -55,7 +56,7 @@ def get_commissioning(store: Store, record_id: int) -> dict:
     return {**_row(r[:-1]), "report": json.loads(r[-1])}
 
 
-def latest_commissioning(store: Store) -> dict:
+def latest_commissioning(store: Store) -> dict[str, Any]:
     """What a sweep records at its start: the latest record's id, verdict and date, or that there is none."""
     with store.db.read("read the latest commissioning record") as conn:
         r = conn.execute(f"SELECT {_COLS} FROM commissioning ORDER BY id DESC LIMIT 1").fetchone()

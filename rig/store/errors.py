@@ -15,7 +15,7 @@ class StoreError(RigError):
     holds its name (``"SQLITE_FULL"``, ``"SQLITE_READONLY"``, ...), else None.
     """
 
-    def __init__(self, path: str | os.PathLike, operation: str, detail: str, sqlite_error: str | None = None):
+    def __init__(self, path: str | os.PathLike[str], operation: str, detail: str, sqlite_error: str | None = None):
         self.path = os.fspath(path)
         self.operation = operation
         self.detail = detail

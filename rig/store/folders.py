@@ -12,6 +12,7 @@ import os
 import secrets
 import shutil
 from pathlib import Path
+from typing import Any
 
 from rig import __version__
 from rig.errors import RigError
@@ -20,7 +21,7 @@ from rig.store.store import Store
 from rig.vibxpert.sweep_folder import MANIFEST, SweepRun, read_sweep, write_sweep
 
 
-def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike) -> tuple[Path, list[SweepRun]]:
+def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike[str]) -> tuple[Path, list[SweepRun]]:
     """Write sweep ``sweep_id`` as a sweep folder; returns the manifest's path and the runs written.
 
     ``folder`` must not exist or be empty: an export never overwrites files.
@@ -59,10 +60,10 @@ def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike) -> tupl
 
 def import_folder(
     store: Store,
-    folder: str | os.PathLike,
+    folder: str | os.PathLike[str],
     *,
     label: str | None = None,
-    config: dict | None = None,
+    config: dict[str, Any] | None = None,
     software_version: str = __version__,
 ) -> int:
     """Store the sweep folder as a new ``done`` sweep (all of it, or nothing); returns its id.

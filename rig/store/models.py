@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -33,8 +34,8 @@ class ModelVersion:
     id: int
     label: str
     source: str  # baseline | diagnosis | manual | file
-    parameters: dict  # {RigParams field: value} on top of the baseline config
-    baseline: dict  # the baseline's values when the version was made ({} for version 0)
+    parameters: dict[str, Any]  # {RigParams field: value} on top of the baseline config
+    baseline: dict[str, Any]  # the baseline's values when the version was made ({} for version 0)
     sweep_id: int | None
     diagnosis_event_id: int | None
     created_at: str
@@ -42,7 +43,7 @@ class ModelVersion:
     software_version: str
     activated_at: list[str] = field(default_factory=list)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "id": self.id, "label": self.label, "source": self.source, "parameters": self.parameters,
             "provenance": {"sweep_id": self.sweep_id, "diagnosis_event_id": self.diagnosis_event_id,
@@ -56,13 +57,13 @@ _COLS = ("id, label, source, parameters_json, baseline_json, sweep_id, diagnosis
          " software_version")
 
 
-def _version(row, activations: list[str]) -> ModelVersion:
+def _version(row: tuple[Any, ...], activations: list[str]) -> ModelVersion:
     vid, label, source, p_json, b_json, sweep_id, event_id, created, by, sw = row
     return ModelVersion(vid, label, source, json.loads(p_json), json.loads(b_json), sweep_id, event_id, created, by, sw,
                         activations)
 
 
-def create_version(store: Store, *, label: str, source: str, parameters: dict, baseline: dict, created_by: str,
+def create_version(store: Store, *, label: str, source: str, parameters: dict[str, Any], baseline: dict[str, Any], created_by: str,
                    software_version: str, sweep_id: int | None = None, diagnosis_event_id: int | None = None) -> int:
     """Store a new version (never active by itself); returns its id."""
     if source not in SOURCES[1:]:
@@ -134,7 +135,7 @@ def sweep_models(store: Store, sweep_id: int) -> tuple[int | None, int | None]:
     return row[0], row[1]
 
 
-def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict] | None:
+def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict[str, Any]] | None:
     """(sweep id, diagnosis) of the diagnosis stored as event ``event_id``, or None."""
     with store.db.read(f"read diagnosis {event_id}") as conn:
         row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = 'diagnosis'",
