@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from rig.protocol.events import LogKind
 from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.store.encoding import decode_array, dumps, utc_now
 from rig.store.errors import NotFoundError, StoreError
@@ -138,8 +139,8 @@ def sweep_models(store: Store, sweep_id: int) -> tuple[int | None, int | None]:
 def diagnosis_event(store: Store, event_id: int) -> tuple[int, dict[str, Any]] | None:
     """(sweep id, diagnosis) of the diagnosis stored as event ``event_id``, or None."""
     with store.db.read(f"read diagnosis {event_id}") as conn:
-        row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = 'diagnosis'",
-                           (int(event_id),)).fetchone()
+        row = conn.execute("SELECT sweep_id, payload_json FROM events WHERE id = ? AND kind = ?",
+                           (int(event_id), LogKind.diagnosis)).fetchone()
     return None if row is None else (int(row[0]), json.loads(row[1]))
 
 
