@@ -16,6 +16,8 @@ from concurrent.futures import ProcessPoolExecutor
 from rig import __version__
 from rig.errors import RigError
 from rig.model.params import RigParams
+from rig.protocol.errors import DiagnosisInputError
+from rig.protocol.events import LogKind
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
@@ -34,10 +36,6 @@ log = logging.getLogger(__name__)
 
 ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
 INTERRUPT_WAIT_S = 10.0  # how long a stop of the rig process waits for the active sweep's end to be stored
-
-
-class DiagnosisInputError(RigError, ValueError):
-    """The stored sweep cannot be diagnosed (too few frequencies, no runs, ...)."""
 
 
 class DiagnosisFailed(RigError):
@@ -222,7 +220,7 @@ class RigCore:
             if "__error__" in result:
                 cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
                 raise cls(result["message"])
-            result = {"id": self.store.log_event(sweep_id, "diagnosis", result), **result}  # its id: issue 12
+            result = {"id": self.store.log_event(sweep_id, LogKind.diagnosis, result), **result}  # its id: issue 12
         except BaseException as err:  # noqa: BLE001 - handed to the caller
             error = err
             if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like

@@ -22,13 +22,15 @@ import pydantic_core
 from rig import __version__
 from rig.errors import RigError
 from rig.model.params import RigParams
+from rig.protocol.events import LogKind
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
 from rig.store.models import live_sweep
+from rig.store.records import EventRecord
 from rig.sweep import wire
 from rig.sweep.channel import RigChannel, RigUnavailable
-from rig.sweep.core import ABORT_WAIT_S, DiagnosisFailed, DiagnosisInputError  # noqa: F401 (re-exported)
+from rig.sweep.core import ABORT_WAIT_S
 from rig.sweep.confirmation import with_model_versions
 from rig.sweep.events import EventBus, StoreTail
 from rig.sweep.models import ModelVersions, check_overlay
@@ -258,7 +260,7 @@ class RigService:
                 self._point_views.pop(next(iter(self._point_views)))
         return body, etag
 
-    def events(self, sweep_id: int) -> list[dict]:
+    def events(self, sweep_id: int) -> list[EventRecord]:
         self._version(sweep_id)  # 404 for an unknown id
         return self.store.events(sweep_id)
 
@@ -358,7 +360,7 @@ class RigService:
         return d
 
     def stored_diagnosis(self, sweep_id: int) -> dict | None:
-        found = self.store.last_event(sweep_id, "diagnosis")
+        found = self.store.last_event(sweep_id, LogKind.diagnosis)
         return None if found is None else {"id": found["id"], **found["payload"]}
 
     # ------------------------------------------------------------ sweep folders
