@@ -15,7 +15,7 @@ import time
 
 from rig.model.params import RigParams
 from rig.model.simulate import Mode, run_spec, simulate_batch
-from rig.model.target import correct, local_model, plan
+from rig.model.target import correct, end_stop_runs, local_model, plan
 
 FREQUENCIES = (5.0, 20.0, 50.0)
 AMPLITUDES_MM = (0.2, 0.4)
@@ -65,6 +65,26 @@ def run() -> None:
                 f", {missed} missed" if missed else "")
         print(f"{name:36s} {row['baseline']:>22s} {row['adopted']:>22s}")
     print(f"({time.perf_counter() - t0:.1f} s)")
+    envelope_check_cost(base)
+
+
+PAPER_GRID = [(f, c) for f in (5, 10, 15, 20, 25, 30, 35, 40, 45, 50) for c in (20, 40, 60, 80, 100)]
+
+
+def envelope_check_cost(p: RigParams, repeats: int = 3) -> None:
+    """What the start's envelope check (rig.sweep.targets.check_command_grid) costs on the paper grid:
+    median of ``repeats`` wall times, with the 8-period check as the baseline of the ratio."""
+    end_stop_runs(p, PAPER_GRID[:1], periods=8)  # compiled / cache loaded
+    medians = {}
+    for periods in (8, 50, 200):
+        times, hits = [], []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            hits = end_stop_runs(p, PAPER_GRID, periods=periods)
+            times.append(time.perf_counter() - t)
+        medians[periods] = sorted(times)[len(times) // 2]
+        print(f"envelope check, paper grid, {periods:3d} periods: median {medians[periods]:.2f} s "
+              f"({medians[periods] / medians[8]:.1f}x the 8-period check), {len(hits)} run(s) into the end stop")
 
 
 if __name__ == "__main__":
