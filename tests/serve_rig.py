@@ -86,6 +86,13 @@ def rig_serve(tmp: Path, workers: int = 1, service: dict | None = None, estop_po
             assert proc.poll() is None, log_path.read_text()
         yield Served(proc, url, port, estop_port, emu, log_path)
     finally:
+        stop_served(proc, log, emu if emulator is None else None)
+
+
+def stop_served(proc: subprocess.Popen, log, emu=None) -> None:
+    """End a `rig serve` started by a test: SIGTERM (its own clean shutdown), SIGKILL after 30 s;
+    then close its log and stop the emulated PLC it drove (when the test owns it)."""
+    try:
         if proc.poll() is None:
             proc.terminate()
             try:
@@ -93,8 +100,9 @@ def rig_serve(tmp: Path, workers: int = 1, service: dict | None = None, estop_po
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(10)
+    finally:
         log.close()
-        if emulator is None:
+        if emu is not None:
             emu.stop()
 
 

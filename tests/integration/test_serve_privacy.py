@@ -14,6 +14,7 @@ import httpx
 import pytest
 
 from rig.sim.testing import wait_until
+from tests.serve_rig import stop_served
 from tests.stack import TOKEN, free_port
 
 
@@ -76,11 +77,4 @@ def test_no_process_of_rig_serve_holds_the_token_and_the_database_is_private(tmp
             if f.exists():
                 assert stat.S_IMODE(os.stat(f).st_mode) & 0o077 == 0, f"{f.name} is {oct(os.stat(f).st_mode)}"
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
-        emu.stop()
+        stop_served(proc, log, emu)

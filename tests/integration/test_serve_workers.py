@@ -17,6 +17,7 @@ import httpx
 import pytest
 
 from rig.sim.testing import wait_until
+from tests.serve_rig import stop_served
 from tests.stack import TOKEN, free_port
 
 NEW_TOKEN = "rotated-token-abcdefgh"
@@ -129,14 +130,7 @@ def two_workers(tmp_path):
         assert proc.poll() is None, (tmp_path / "serve.log").read_text()
         yield proc, url, estop_port, emu, db
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
-        emu.stop()
+        stop_served(proc, log, emu)
 
 
 def test_two_workers_share_the_token_serve_a_sweep_and_survive_a_sigkill(two_workers):
