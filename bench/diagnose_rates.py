@@ -4,6 +4,12 @@
 [--cases NAME ...] [--out FILE]``; ``python -m bench.diagnose_rates --summarize FILE`` prints the
 Markdown table of docs/diagnosis.md §8 from the JSON lines of earlier runs.
 
+``--source independent [--size small|full]`` measures the sweeps on the independent generator
+(tests/independent: its own physics, integrator, measurement chain and file writer, no code shared
+with rig/) instead of the emulator: singles on all three record quantities, pairs, triples and
+chain effects (tests/independent/cases.py), on the small grid. ``--size small`` (each cause once,
+the quantity rotating; 2 pairs, 1 triple, 4 chain cases) runs in a few minutes per seed.
+
 Every case of tests/diagnose_cases.py (each single cause, the pairs, the
 triples, an effect outside the catalogue, a bad run, 3 % noise) is measured
 on the emulated rig for each seed and diagnosed; a line per case and seed
@@ -51,7 +57,7 @@ def _with_chain_bias(seed: int):
     return biased, {"gain": gain, "delay_s": delay}
 
 
-KINDS = ("pair", "triple", "special", "single")
+KINDS = ("pair", "triple", "special", "chain", "single")
 
 
 def kind(case) -> str:
@@ -66,7 +72,11 @@ def summarize(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|"]
     groups: dict = {}
     for r in rows:
-        k = (KINDS.index(r.get("kind", "single")), r.get("kind", "single"), r["chain_bias"] is not None)
+        kd = r.get("kind", "single")
+        label = f"{kd} ({r['quantity']})" if kd == "single" and r.get("quantity") else kd
+        if r.get("source") == "independent":
+            label += ", independent"
+        k = (KINDS.index(kd), label, r["chain_bias"] is not None)
         groups.setdefault(k, []).append(r)
     for (_, k, biased), rs in sorted(groups.items()):
         seeds = sorted({r["seed"] for r in rs})
@@ -96,11 +106,16 @@ def main(argv=None) -> int:
     ap.add_argument("--kinds", nargs="*", choices=KINDS, default=None, help="kinds of truth to run (default: all)")
     ap.add_argument("--out", default="diagnose_rates.jsonl")
     ap.add_argument("--summarize", metavar="FILE", default=None, help="only print the table of FILE's results")
+    ap.add_argument("--source", choices=("emulator", "independent"), default="emulator",
+                    help="who measures the sweeps: the emulated rig (default) or tests/independent's generator")
+    ap.add_argument("--size", choices=("small", "full"), default="full", help="independent source: how many cases")
     a = ap.parse_args(argv)
     if a.summarize:
         with open(a.summarize, encoding="utf-8") as fh:
             print(summarize([json.loads(line) for line in fh if line.strip()]))
         return 0
+    if a.source == "independent":
+        return run_independent(a)
     params = load_params()
     kinds = a.kinds or list(KINDS)
     cases = [c for c in dc.all_cases() if (not a.cases or c.name in a.cases) and kind(c) in kinds]
@@ -150,6 +165,58 @@ def main(argv=None) -> int:
           + (f" ({100 * covered / intervals:.0f} %)" if intervals else ""))
     for m in misses:
         print("  miss:", m)
+    print()
+    print(summarize(rows))
+    return 0
+
+
+def _coverage(d: dict, effects: dict) -> list[bool]:
+    cov = []
+    for c in d["causes"]:
+        for fld, (lo, hi) in c["interval"].items():
+            if fld in effects:
+                cov.append(bool(lo is not None and hi is not None and lo <= effects[fld] <= hi))
+    return cov
+
+
+def run_independent(a) -> int:
+    """Every case of tests/independent/cases.py for each seed, measured on the independent generator."""
+    from tests.independent import cases as ic
+
+    kinds = a.kinds or list(KINDS)
+    cases = [c for c in ic.all_cases(a.size) if (not a.cases or c.name in a.cases) and c.kind in kinds]
+    points = sf.grid(**ic.SMALL_GRID) if a.grid == "small" else sf.grid()
+    rows = []
+    with open(a.out, "a", encoding="utf-8") as out:
+        for case in cases:
+            params = load_params(overrides=case.diagnose_overrides or None)
+            check_case = dc.Case(case.name, case.causes, None, case.expect)
+            for seed in a.seeds:
+                with tempfile.TemporaryDirectory() as tmp:
+                    t0 = time.perf_counter()
+                    truth = ic.make_case_sweep(case, Path(tmp) / "sweep", seed, points=points)
+                    t1 = time.perf_counter()
+                    d = diagnose(load_sweep(Path(tmp) / "sweep"), params).to_dict()
+                    t2 = time.perf_counter()
+                effects = truth["effects"]
+                problems = dc.check(check_case, d, effects)
+                row = {"case": case.name, "kind": case.kind, "source": "independent", "quantity": case.quantity,
+                       "chain": case.chain, "seed": seed, "grid": a.grid, "chain_bias": None, "effects": effects,
+                       "verdict": d["verdict"], "causes": [c["cause"] for c in d["causes"]],
+                       "ambiguous": [[c["cause"] for c in x["causes"]] for x in d["ambiguous"]],
+                       "outliers": [o["file"] for o in d["outliers"]], "ok": not problems, "problems": problems,
+                       "covered": _coverage(d, effects), "sweep_s": t1 - t0, "diagnose_s": t2 - t1}
+                rows.append(row)
+                out.write(json.dumps(row) + "\n")
+                out.flush()
+                print(f"{case.name:55s} seed {seed}: {'OK  ' if not problems else 'MISS'} {d['verdict']:16s} "
+                      f"{'+'.join(row['causes']) or '-':40s} gen {t1 - t0:4.1f} s diag {t2 - t1:5.1f} s "
+                      f"{problems if problems else ''}", flush=True)
+    hits = sum(r["ok"] for r in rows)
+    wrong = sum(1 for r in rows if not r["ok"] and r["verdict"] == "explained")
+    cov = [c for r in rows for c in r["covered"]]
+    print(f"\nindependent source, size {a.size}: hit rate {hits}/{len(rows)}; confident and wrong {wrong}; "
+          f"intervals holding the truth {sum(cov)}/{len(cov)}" + (f" ({100 * sum(cov) / len(cov):.0f} %)" if cov else ""))
     print()
     print(summarize(rows))
     return 0

@@ -255,3 +255,26 @@ def test_seeded_magnitudes_are_reproducible_and_given_values_kept():
 def test_end_stop_is_an_error_not_a_record(tmp_path):
     with pytest.raises(ValueError, match="end stop"):
         make_sweep(tmp_path / "s", grid=[(5.0, 100.0, "single")], causes={"leakage": 1e-9}, noise=QUIET)
+
+
+def test_generator_covers_the_projects_catalogue():
+    # the project's names (read, not imported into the generator): a cause added to rig/diagnose
+    # without a counterpart here fails this test
+    from rig.diagnose.causes import catalogue
+    from rig.model.params import RigParams
+
+    project = {c.name: set(c.fields) for c in catalogue(RigParams())}
+    ours = {name: {fld for fld, _, _ in entries} for name, entries in CAUSES.items()}
+    assert ours == project
+
+
+def test_cases_cover_every_cause_on_every_quantity():
+    from tests.independent.cases import QUANTITIES, all_cases
+
+    full = all_cases("full")
+    singles = {(c.causes[0], c.quantity) for c in full if c.kind == "single"}
+    assert singles == {(name, q) for name in CAUSES for q in QUANTITIES}
+    assert {c.kind for c in full} == {"single", "pair", "triple", "chain"}
+    small = all_cases("small")
+    assert {c.causes[0] for c in small if c.kind == "single"} == set(CAUSES)
+    assert len({c.name for c in full}) == len(full)
