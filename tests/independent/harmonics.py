@@ -14,7 +14,7 @@ def fit(t: np.ndarray, y: np.ndarray, frequency_hz: float, duration: float, peri
         sample_rate: float | None = None) -> np.ndarray:
     """Complex harmonics h_k (k = 1..10) of the periodic displacement, x~(t) = Re(sum h_k e^{jkwt})."""
     w = 2 * math.pi * frequency_hz
-    t0 = duration * SETTLING_PERIODS / periods
+    t0 = duration - (periods - SETTLING_PERIODS) / frequency_hz  # the last N - 4 periods (spec §5)
     sel = (t >= t0 - 1e-12) & (t <= duration + 1e-12)
     if sample_rate is not None:
         # the window [t0, duration) of whole periods: drop a sample at the closing instant
