@@ -55,7 +55,10 @@ def chain_cases() -> list[ICase]:
         ICase("chain_dac_none", (), chain={"dac": DAC}, expect="agrees", kind="chain", diagnose_overrides=DAC_KNOWN),
         ICase("chain_dac_junction_loss", ("junction_loss",), chain={"dac": DAC}, kind="chain", diagnose_overrides=DAC_KNOWN),
         ICase("chain_hum_valve_mismatch", ("valve_mismatch",), chain={"hum": hum}, kind="chain"),
-        ICase("chain_hum_none", (), chain={"hum": hum}, expect="agrees", kind="chain"),
+        # hum within the chain's accuracy (0.3 % of the run's std: <= 0.2 % of harmonic 1 in the 50 Hz
+        # runs, where it lands on the drive) must give `agrees`; 2 % (1.4 % there) must not be `explained`
+        ICase("chain_hum_small_none", (), chain={"hum": {**hum, "relative": 0.003}}, expect="agrees", kind="chain"),
+        ICase("chain_hum_large_none", (), chain={"hum": {**hum, "relative": 0.02}}, expect="not_explained", kind="chain"),
         ICase("chain_creep_friction", ("friction",), "displacement",
               chain={"creep": {"rate": 5e-5, "settle": 2e-5, "tau": 0.1}}, kind="chain"),
         ICase("chain_clock_leakage", ("leakage",), chain={"clock_ppm": 50.0}, kind="chain"),
