@@ -7,6 +7,13 @@ the generator's own fit) and in rig.model's simulate_batch, on 8 and 50 Hz x 30 
 modes, and the worst difference between the two. A large difference is a disagreement about the
 physics (or its reading of the spec), not a diagnosis fault: look at it before blaming the
 diagnosis for a miss on the independent source.
+
+``python -m bench.independent_vs_model --absolute [--quantity Q] [--dac PHASE_S]`` instead compares
+harmonic 1 itself on the small grid (8, 20, 35, 50 Hz x 30, 100 % x both modes): the generator's
+noiseless record read and fitted by rig (``ExportRecord.harmonics``, what the diagnosis uses)
+against ``simulate_batch``; with ``--dac`` both have the SM332 stage (0.8 ms, 2 channels), the
+generator's module at the given phase (the project's model takes 0.1 ms) or, with ``--dac free``,
+at a phase drawn per run.
 """
 
 from __future__ import annotations
@@ -57,11 +64,44 @@ def _model_h1(points, effects: dict) -> list[complex]:
             for h in hs]
 
 
+def _c(h) -> complex:
+    return h.amplitude(1) * complex(math.cos(math.radians(h.phase_deg(1))), math.sin(math.radians(h.phase_deg(1))))
+
+
+def absolute(quantity: str, dac: str | None) -> None:
+    points = grid(frequencies=(8, 20, 35, 50), commands=(30, 100))
+    chain = {}
+    over = {"output_conversion_time": 0.0}
+    if dac is not None:
+        chain = {"dac": {"conversion_time": 8e-4, "channels": 2, "phase": None if dac == "free" else float(dac)}}
+        over = {"output_conversion_time": 8e-4, "output_channels": 2}
+    m = [_c(h) for h in simulate_batch([run_spec(load_params(overrides=over), f, c, md) for f, c, md in points])]
+    with tempfile.TemporaryDirectory() as tmp:
+        make_sweep(Path(tmp) / "s", grid=points, noise=(0.0, 0.0), chain=chain, quantity=quantity, seed=1)
+        g = []
+        for r in load_sweep(Path(tmp) / "s"):
+            dur = round(r.periods / (r.frequency_hz * 1e-3)) * 1e-3
+            g.append(_c(r.record.harmonics(r.frequency_hz, dur, r.periods)))
+    print(f"{quantity} record, D/A {dac or 'ideal hold'}: generator over rig.model, harmonic 1")
+    print("| f [Hz] | c [%] | mode | amplitude [%] | phase [deg] |")
+    print("|---|---|---|---|---|")
+    for (f, c, md), gi, mi in zip(points, g, m):
+        r = gi / mi
+        print(f"| {f:g} | {c:g} | {md} | {100 * (abs(r) - 1):+.3f} | {math.degrees(np.angle(r)):+.3f} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.independent_vs_model")
     ap.add_argument("--points", choices=("small", "wide"), default="small")
     ap.add_argument("--causes", nargs="*", default=None)
+    ap.add_argument("--absolute", action="store_true", help="compare harmonic 1 itself, not each cause's change")
+    ap.add_argument("--quantity", choices=("acceleration", "velocity", "displacement"), default="acceleration")
+    ap.add_argument("--dac", default=None, help="with --absolute: the SM332 stage on both sides; the generator's "
+                    "module phase in s, or 'free' (drawn per run)")
     a = ap.parse_args(argv)
+    if a.absolute:
+        absolute(a.quantity, a.dac)
+        return 0
     points = grid(frequencies=(8, 50), commands=(30, 100)) if a.points == "small" else grid(frequencies=(5, 20, 50), commands=(20, 60, 100))
     with tempfile.TemporaryDirectory() as tmp:
         g0 = _generator_h1(points, {}, Path(tmp) / "base")
