@@ -3,8 +3,9 @@
 Nothing here is imported from rig/: parameters, the command table, the valves, the tees, the
 cylinder and the integrator are this module's own. The integrator is a classical fixed-step RK4
 run on a whole batch of runs at once (numpy arrays over runs), with the valve commands evaluated
-at each stage's own time (left limit at the step's end), so a command edge that falls inside a
-step (the free-running D/A module) is taken where it is, not snapped to a grid.
+at each stage's own time (left limit at the step's end). The caller lays the grid so that every
+command edge is on a step boundary (sweep.simulate: h divides T_s for the ideal hold; for the
+D/A module h divides t_c and each run's grid starts on the module's phase).
 
 State per run: x, v, p1, p2, xv1, xv2, pS. The spool states move only where that valve's lag is
 > 0 (otherwise the spool is the command), the supply only where the pump flow is finite.
@@ -13,7 +14,7 @@ State per run: x, v, p1, p2, xv1, xv2, pS. The spool states move only where that
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -72,9 +73,6 @@ class Physics:
     @property
     def Ap(self) -> float:
         return math.pi * self.dp**2 / 4
-
-
-PHYSICS_FIELDS = tuple(f.name for f in fields(Physics))
 
 
 def table_counts(frequency_hz: float, command_pct: float, Ts: float = 1e-3) -> np.ndarray:
