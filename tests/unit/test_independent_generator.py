@@ -278,3 +278,18 @@ def test_cases_cover_every_cause_on_every_quantity():
     small = all_cases("small")
     assert {c.causes[0] for c in small if c.kind == "single"} == set(CAUSES)
     assert len({c.name for c in full}) == len(full)
+
+
+def test_supply_relief_ideal_by_default_and_spec_law_on_request():
+    # docs/model.md: with the ideal relief a pump above the peak demand (Q_p = 5e-4 m³/s) is the
+    # baseline; the spec's law q_r = 1e-8 (p_S - p_s)+ lifts the supply instead (+1.7 % at 2e-3)
+    pts = [(50.0, 100.0, "dual")]
+
+    def h1(p):
+        s = simulate(pts, p)
+        return abs(H.fit(s.traj.t[:, 0], s.traj.x[:, 0], 50.0, s.durations[0], 8)[0])
+
+    base = h1(Physics())
+    assert h1(Physics(Qp=5e-4)) == pytest.approx(base, rel=1e-9)
+    assert h1(Physics(Qp=3e-4)) < 0.99 * base  # a weak pump droops
+    assert h1(Physics(Qp=2e-3, relief="spec")) / base - 1 == pytest.approx(0.017, abs=0.004)
