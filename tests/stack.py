@@ -26,10 +26,10 @@ from rig.api.auth import TokenGuard
 from rig.api.cli import build_service, close_service
 from rig.model.params import load_params
 from rig.settings import Settings, PlcSettings, ServiceSettings, SweepSettings
-from rig.sweep.channel import RigChannel, socket_dir
+from rig.api.channel import RigChannel, socket_dir
 from rig.sweep.plc_driver import PlcDriver
 from rig.sweep.rig_process import RigEndpoints, build_rig
-from rig.sweep.service import RigService
+from rig.api.service import RigService
 from rig.sim.emulator import EmulatedPlc
 
 TOKEN = "test-token-0123456789"

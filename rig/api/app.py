@@ -31,9 +31,9 @@ from rig.protocol.errors import http_status
 from rig.protocol.events import event_catalogue, event_roles
 from rig.protocol.states import catalogue as states_catalogue
 from rig.sweep.events import sse_control
-from rig.sweep.service import RigService, etag_of
-from rig.sweep.wire import error_kind
-from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
+from rig.api.service import RigService, etag_of
+from rig.protocol.wire import error_kind
+from rig.api.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
 log = logging.getLogger(__name__)
 SSE_PING_S = 15.0
@@ -269,7 +269,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
 
 def _resimulated(request: Request, service: RigService, sweep_id: int, index: int, model: int) -> Response:
-    from rig.sweep.confirmation import resimulated_point
+    from rig.api.confirmation import resimulated_point
 
     body = pydantic_core.to_json(resimulated_point(service, sweep_id, index, model))
     return _conditional(request, body, etag_of(body))

@@ -20,9 +20,9 @@ def build_service(settings, params, driver=None, supervisor=None):
     sends commands over the local channel. ``driver`` is not used here (the rig process makes its
     own from ``settings.plc``); it is accepted for the callers of the one-process layout.
     ``supervisor``: one made (not started) by the caller, e.g. to write the token record first."""
-    from rig.sweep.channel import RigChannel
-    from rig.sweep.service import RigService
-    from rig.sweep.supervisor import RigSupervisor
+    from rig.api.channel import RigChannel
+    from rig.api.service import RigService
+    from rig.api.supervisor import RigSupervisor
 
     supervisor = (supervisor or RigSupervisor(settings, params)).start()
     try:
@@ -95,7 +95,7 @@ def cmd_serve(args) -> int:
     from rig.api.auth import TokenGuard
     from rig.model.params import load_params
     from rig.sweep.plc_driver import PlcDriver
-    from rig.sweep.supervisor import RigSupervisor
+    from rig.api.supervisor import RigSupervisor
     from rig.sweep.token_record import TokenRecord
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from rig.model.table import SETTLING_PERIODS
 from rig.sweep.models import ModelInvalid, ModelVersions, token_label
-from rig.sweep.request import StrictCount, StrictNumber, SweepRequest
+from rig.protocol.request import StrictCount, StrictNumber, SweepRequest
 
 ModelId = Annotated[int, PathParam(ge=0, le=2**62, description="model version id (0 = the baseline)")]
 

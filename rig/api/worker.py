@@ -77,9 +77,9 @@ def create_worker_app():
     """The app of one API worker (uvicorn calls it in the worker: ``factory=True``)."""
     from rig.api.app import create_app
     from rig.api.auth import TokenGuard
-    from rig.sweep.channel import RigChannel
-    from rig.sweep.service import RigService
-    from rig.sweep.supervisor import SupervisorView
+    from rig.api.channel import RigChannel
+    from rig.api.service import RigService
+    from rig.api.supervisor import SupervisorView
     from rig.sweep.token_record import TokenRecord
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -100,8 +100,8 @@ def serve_workers(settings: Settings, params: RigParams, supervisor, overlay: di
     from uvicorn.supervisors import Multiprocess
 
     from rig.api.connections import server_config
-    from rig.sweep import wire
-    from rig.sweep.channel import RigChannel
+    from rig.protocol import wire
+    from rig.api.channel import RigChannel
     from rig.sweep.plc_driver import PlcDriver
 
     s = settings.service

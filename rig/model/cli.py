@@ -37,7 +37,7 @@ def _harmonics_row(h) -> dict:
     }
 
 
-# The service's sweeps allow the same (rig.sweep.request); more would only fill memory.
+# The service's sweeps allow the same (rig.protocol.request); more would only fill memory.
 MAX_PERIODS = 200
 
 

@@ -1,15 +1,18 @@
 """The kinds of refusal and their HTTP status: one table (issue 28).
 
 A refusal crosses the channel between the rig process and the API process as a kind
-(``rig.sweep.wire.WireError.kind``); the API answers it with the status this table gives. Every
+(``rig.protocol.wire.WireError.kind``); the API answers it with the status this table gives. Every
 user reads the table, so they cannot disagree:
 
-- the rig process: ``rig.sweep.wire.error_kind`` says which kind an exception is,
+- the rig process: ``rig.protocol.wire.error_kind`` says which kind an exception is,
 - the API process: ``rig.api.app.status_of`` answers a refused call with ``http_status(kind)``,
-  and ``rig.sweep.channel.raise_remote`` turns a kind back into an exception of that kind,
+  and ``rig.protocol.channel.raise_remote`` turns a kind back into an exception of that kind,
 - the rig's own e-stop listener (``rig.sweep.estop_http``) answers an unreachable PLC with the
   table's status,
 - ``GET /api/protocol`` serves ``catalogue()``.
+
+``SweepConflict`` (a sweep is already active) is here because the rig process raises it and the
+API process's model versions and re-simulation refuse with kinds of it.
 
 ``DiagnosisInputError`` is here because both processes need it and the diagnosis package
 (which raises it) loads the model: defined once, raised by ``rig.diagnose`` in the diagnosis
@@ -22,6 +25,10 @@ from collections.abc import Mapping
 from enum import StrEnum
 
 from rig.errors import RigError
+
+
+class SweepConflict(RigError):
+    """A sweep is already active."""
 
 
 class ErrorKind(StrEnum):

@@ -25,7 +25,7 @@ def cmd_demo(args) -> int:
     from rig.sim.cli import check_port, check_seed, parse_effect
     from rig.sim.emulator import EmulatedPlc
     from rig.settings import load_settings, with_overrides
-    from rig.sweep.request import SweepRequest
+    from rig.protocol.request import SweepRequest
 
     # Every argument is checked before anything starts, so a bad one is a one-line error
     # and leaves no emulator or server behind.
@@ -63,7 +63,7 @@ def cmd_demo(args) -> int:
     service = None
     try:
         settings = with_overrides(settings, "plc", {"host": "127.0.0.1", "port": emulator.port})
-        service = build_service(settings, params)  # the rig process beside this one (rig.sweep.supervisor)
+        service = build_service(settings, params)  # the rig process beside this one (rig.api.supervisor)
         app = create_app(service, guard)
         url = f"http://{args.host}:{args.port}/"
 

@@ -250,7 +250,7 @@ class Sweeps:
         return sweep, by_id
 
     def outline(self, sweep_id: int) -> SweepRecord:
-        """What the sweep resource shows (rig.sweep.views.sweep_view), read lean: ``get``'s record
+        """What the sweep resource shows (rig.api.views.sweep_view), read lean: ``get``'s record
         with each run's columns up to ``n_samples`` only and each metric's ``summary`` only. The
         columns after a large BLOB in a row (a run's ``created_at`` and ``periods`` after its
         samples, a metric's ``updated_at`` after its curves) cost a walk over the BLOB's overflow

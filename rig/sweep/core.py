@@ -1,7 +1,7 @@
 """The rig process's side of the service: the one object that owns the writable store, the rig
 driver (the PLC client with its heartbeat), the export inbox, the live simulator, the sweep
 runner and the diagnosis worker, and carries out the commands of the wire protocol
-(rig.sweep.wire). It serves no reads: the API processes read the store themselves.
+(rig.protocol.wire). It serves no reads: the API processes read the store themselves.
 """
 
 from __future__ import annotations
@@ -18,23 +18,23 @@ from rig.errors import RigError
 from rig.model.params import RigParams
 from rig.protocol.errors import DiagnosisInputError
 from rig.protocol.events import LogKind
+from rig.protocol.wire import ABORT_WAIT_S
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
-from rig.sweep import wire
+from rig.protocol import wire
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import StoreEventLog
 from rig.sweep.inbox import ExportInbox
 from rig.sweep.models import ModelVersions
 from rig.sweep.paths import NotFound, check_folder_in_root, resolve_in_root
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 from rig.sweep.simulator import LiveSimulator
 from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
 
 log = logging.getLogger(__name__)
 
-ABORT_WAIT_S = 10.0  # how long an abort call waits for the sweep to have ended
 INTERRUPT_WAIT_S = 10.0  # how long a stop of the rig process waits for the active sweep's end to be stored
 
 

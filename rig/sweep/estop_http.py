@@ -62,7 +62,7 @@ import h11
 
 from rig.origins import origin_allowed, origin_malformed
 from rig.protocol.errors import ErrorKind, http_status
-from rig.sweep import wire
+from rig.protocol import wire
 from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable, TokenState
 
 log = logging.getLogger(__name__)

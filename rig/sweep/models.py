@@ -29,7 +29,7 @@ from rig.store import models as stored
 from rig.store.errors import NotFoundError
 from rig.store.store import Store
 from rig.sweep.paths import NotFound
-from rig.sweep.runner import SweepConflict
+from rig.protocol.errors import SweepConflict
 
 # Never part of a version: the PLC's cycle time is a property of the rig's program, not a fit.
 FIXED_PARAMETERS = ("plc_period",)

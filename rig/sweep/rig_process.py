@@ -2,9 +2,9 @@
 
 It owns the PLC client (heartbeat thread, e-stop), the sweep runner and the writable store, and
 serves no HTTP: the API process(es) read the store and send commands over the local channel
-(rig.sweep.channel), the e-stop over a socket and a thread of its own.
+(rig.sweep.channel, rig.protocol.channel), the e-stop over a socket and a thread of its own.
 
-``python -m rig.sweep.rig_process`` is started by the API process (rig.sweep.supervisor): its
+``python -m rig.sweep.rig_process`` is started by the API process (rig.api.supervisor): its
 first stdin line is the configuration (``{"settings", "params", "channel_dir"}``), and it
 answers ``ready`` on stdout once the store is open (interrupted sweeps marked) and both
 sockets listen. Its stdin stays open for as long as the API process lives: at end of file (the
@@ -28,8 +28,9 @@ from pathlib import Path
 from rig.model.params import RigParams
 from rig.settings import Settings
 from rig.origins import allowed_hosts
-from rig.sweep import wire
-from rig.sweep.channel import COMMANDS, ESTOP, CommandServer, EstopServer
+from rig.protocol import wire
+from rig.protocol.channel import COMMANDS, ESTOP
+from rig.sweep.channel import CommandServer, EstopServer
 from rig.sweep.core import RigCore
 from rig.sweep.estop_http import EstopListener
 from rig.sweep.token_record import TokenRecord

@@ -34,6 +34,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 
 from rig.errors import RigError
+from rig.protocol.errors import SweepConflict
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.table import command_table
@@ -43,16 +44,12 @@ from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
 from rig.sweep.lease import DEFAULT_BOUND_S as DEFAULT_LEASE_S
 from rig.sweep.lease import Lease
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.simulator import LiveSimulator
 from rig.sweep.targets import CommandQueue, TargetQueue, check_command_grid, plan_targets
 from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
 
 log = logging.getLogger(__name__)
-
-
-class SweepConflict(RigError):
-    """A sweep is already active."""
 
 
 class _Abort(Exception):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from rig.model.params import RigParams
 from rig.model.target import Plan, Unreachable, correct, end_stop_runs, local_model, plan
-from rig.sweep.request import SweepRequest, SweepRequestError
+from rig.protocol.request import SweepRequest, SweepRequestError
 
 TARGET_OUTCOMES = ("pending", "reached", "corrected", "missed", "failed")
 

@@ -1,6 +1,6 @@
 """The API token as every process of one service sees it (issue 14: several API workers).
 
-``rig serve`` keeps one record in its private channel directory (0700, rig.sweep.channel): the
+``rig serve`` keeps one record in its private channel directory (0700, rig.api.channel.socket_dir): the
 token's SHA-256 and its absolute expiry (``time.time()``; None = never), never the token. Every
 API worker's guard (rig.api.auth.TokenGuard) and the rig process's e-stop listener
 (rig.sweep.estop_http) check the same record, so a rotation through one worker is honoured, and

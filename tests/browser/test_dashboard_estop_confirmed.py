@@ -7,7 +7,7 @@ server does; the page must then fall back to /api/estop, and the PLC must be e-s
 from __future__ import annotations
 
 from rig.sim.testing import wait_until
-from rig.sweep import wire
+from rig.protocol import wire
 from tests.browser.test_dashboard import _enter_token, browser, page, pytestmark, served  # noqa: F401 - fixtures
 
 

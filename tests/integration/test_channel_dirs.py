@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import os
 
-from rig.sweep.channel import OWNER_FILE, remove_stale_socket_dirs, socket_dir
+from rig.api.channel import OWNER_FILE, remove_stale_socket_dirs, socket_dir
 
 
 def test_only_the_directories_of_dead_owners_are_removed(tmp_path):

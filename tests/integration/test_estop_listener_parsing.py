@@ -8,7 +8,7 @@ import socket
 
 import pytest
 
-from rig.sweep import wire
+from rig.protocol import wire
 from rig.sweep.estop_http import MAX_HEAD_BYTES, EstopListener, token_sha256
 
 TOKEN = "parsing-token-1"

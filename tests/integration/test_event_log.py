@@ -10,9 +10,9 @@ import asyncio
 import pytest
 
 from rig.model.params import load_params
-from rig.sweep.channel import RigChannel
-from rig.sweep.request import SweepRequest
-from rig.sweep.service import RigService
+from rig.api.channel import RigChannel
+from rig.protocol.request import SweepRequest
+from rig.api.service import RigService
 from rig.sim.testing import wait_until as poll_until
 from tests.stack import rig_stack
 

@@ -117,7 +117,7 @@ def test_health_answers_from_the_last_status_while_the_rig_process_is_busy(finis
     import threading
     import time
 
-    from rig.sweep import wire
+    from rig.protocol import wire
 
     st, _ = finished
     svc = st.service
@@ -153,7 +153,7 @@ def test_health_answers_from_the_last_status_while_the_rig_process_is_busy(finis
 def test_after_an_estop_health_shows_the_new_state_not_the_cached_one(finished, monkeypatch):
     """A command of this process (here the e-stop) expires the cached status: the next health
     poll asks the rig process instead of answering from the status before the command."""
-    from rig.sweep import wire
+    from rig.protocol import wire
 
     st, _ = finished
     svc = st.service

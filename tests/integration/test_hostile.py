@@ -20,7 +20,7 @@ from rig.api.auth import TokenGuard
 from rig.errors import ConfigError
 from rig.store import Store
 from rig.store.folders import export_sweep
-from rig.sweep.request import MAX_POINTS, SweepRequest, SweepRequestError
+from rig.protocol.request import MAX_POINTS, SweepRequest, SweepRequestError
 from tests.stack import TOKEN, rig_stack
 
 pytestmark = pytest.mark.timeout(300)

@@ -14,8 +14,8 @@ from rig.model.params import DEFAULT_CONFIG, load_params
 from rig.sim.testing import wait_until
 from rig.store import Store
 from rig.store import models as stored
-from rig.sweep import confirmation as conf
-from rig.sweep.confirmation import ResimulationBusy, ResimulationFailed, resimulated_point
+from rig.api import confirmation as conf
+from rig.api.confirmation import ResimulationBusy, ResimulationFailed, resimulated_point
 
 BASE = load_params(DEFAULT_CONFIG)
 

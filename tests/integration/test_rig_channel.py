@@ -1,4 +1,4 @@
-"""The channel between the API process and the rig process (rig.sweep.channel, rig.sweep.wire):
+"""The channel between the API process and the rig process (rig.protocol.channel, rig.api.channel, rig.sweep.channel, rig.protocol.wire):
 typed calls, the rig's refusals arriving as the same kind of error with the rig's own words, and
 an e-stop that no queue of commands can hold up."""
 
@@ -12,11 +12,12 @@ import pytest
 
 from rig.api.app import _status_of
 from rig.store.errors import NotFoundError, StoreError
-from rig.sweep import wire
-from rig.sweep.channel import (COMMANDS, ESTOP, CommandServer, EstopServer, RemoteConflict, RemoteInvalid,
-                               RigChannel, RigUnavailable, socket_dir)
+from rig.protocol import wire
+from rig.api.channel import RigChannel, socket_dir
+from rig.protocol.channel import COMMANDS, ESTOP, RemoteConflict, RemoteInvalid, RigUnavailable
+from rig.sweep.channel import CommandServer, EstopServer
 from rig.sweep.paths import NotFound, PathOutsideRoot
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.runner import SweepConflict
 
 pytestmark = pytest.mark.timeout(120)
@@ -109,7 +110,7 @@ def test_a_malformed_line_is_refused_as_invalid(served, channel_dir):
         reply = wire.Reply.model_validate_json(s.makefile("rb").readline())
     assert not reply.ok and reply.error.kind == wire.ErrorKind.invalid and "malformed" in reply.error.message
     with pytest.raises(RemoteInvalid):
-        from rig.sweep.channel import raise_remote
+        from rig.protocol.channel import raise_remote
 
         raise_remote(reply.error)
 

@@ -13,7 +13,7 @@ from rig.model.numerics import substeps_for
 from rig.model.params import DEFAULT_CONFIG, RigParams, load_params
 from rig.store import Store
 from rig.store import models as stored
-from rig.sweep.confirmation import confirmation
+from rig.api.confirmation import confirmation
 from rig.sweep.models import ModelInvalid, ModelVersions
 
 BASE = load_params(DEFAULT_CONFIG)
@@ -103,7 +103,7 @@ def test_a_resimulation_waits_for_another_api_workers_lock_file(tmp_path):
     import fcntl
     import os
 
-    from rig.sweep import confirmation as conf
+    from rig.api import confirmation as conf
 
     db = tmp_path / "rig.db"
     fd = os.open(f"{db}.resim.lock", os.O_RDWR | os.O_CREAT, 0o600)

@@ -1,7 +1,7 @@
 """The kinds of refusal and their HTTP status are one table (rig/protocol/errors.py, issue 28):
 every kind has one status, and the three users agree with it: the rig process's classification
 (``wire.error_kind``), the API's status (``rig.api.app._status_of``) and the API side's exception
-for a refusal that crossed the channel (``rig.sweep.channel.remote_error``).
+for a refusal that crossed the channel (``rig.protocol.channel.remote_error``).
 
 Unit tier: no sockets; the exceptions are made in-process."""
 
@@ -18,8 +18,8 @@ from rig.plc.errors import PlcConnectionError, PlcFault, PlcTimeout, PlcValueErr
 from rig.protocol import errors
 from rig.protocol.errors import ERRORS, HTTP_STATUS, STORE_SQLITE_STATUS, DiagnosisInputError, ErrorKind, http_status
 from rig.store.errors import NotFoundError, StoreError
-from rig.sweep import wire
-from rig.sweep.channel import RemoteInternalError, remote_error
+from rig.protocol import wire
+from rig.protocol.channel import RemoteInternalError, remote_error
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot
 
 RIG = Path(__file__).resolve().parents[2] / "rig"
@@ -68,7 +68,7 @@ def test_the_samples_cover_every_kind():
 
 def test_the_wire_carries_the_protocols_kinds():
     assert wire.WireError.model_fields["kind"].annotation is ErrorKind
-    assert not hasattr(wire, "ERRORS") and "class ErrorKind" not in (RIG / "sweep" / "wire.py").read_text()
+    assert not hasattr(wire, "ERRORS") and "class ErrorKind" not in (RIG / "protocol" / "wire.py").read_text()
 
 
 @pytest.mark.parametrize("err, kind, status", SAMPLES, ids=lambda v: type(v).__name__ if isinstance(v, BaseException) else str(v))
@@ -105,8 +105,9 @@ def test_no_other_module_maps_errors_to_statuses():
     """The status of a refusal is the table's: no module writes its own chain of isinstance to 4xx/5xx."""
     app = (RIG / "api" / "app.py").read_text()
     assert "507" not in app and "isinstance(err, StoreError)" not in app
-    channel = (RIG / "sweep" / "channel.py").read_text()
-    assert "wire.ErrorKind" not in channel
+    for part in ("protocol", "api", "sweep"):  # the channel's shared part, its client and its servers
+        channel = (RIG / part / "channel.py").read_text()
+        assert "wire.ErrorKind" not in channel
     estop = (RIG / "sweep" / "estop_http.py").read_text()
     assert "http_status(e.kind)" in estop
 

@@ -199,8 +199,8 @@ def test_a_sweep_crashed_in_any_live_state_is_terminal_with_a_reason_after_a_res
 
 def test_the_views_the_confirmation_and_the_live_query_use_the_live_set(tmp_path):
     from rig.store import models as stored
-    from rig.sweep import views
-    from rig.sweep.confirmation import confirmation
+    from rig.api import views
+    from rig.api.confirmation import confirmation
 
     with Store(tmp_path / "v.db") as store:
         for s in SweepState:

@@ -742,7 +742,7 @@ def test_the_lean_outline_shows_what_the_full_read_shows(tmp_path):
     """The sweep resource is built from ``sweep_outline`` (columns before the BLOBs only): the view
     made from it equals the one made from the full ``get_sweep``, and the versions read the
     metrics' times from the v6 index, not from the rows behind the curves."""
-    from rig.sweep.views import sweep_view
+    from rig.api.views import sweep_view
 
     with Store(tmp_path / "outline.db") as store:
         sid = store.create_sweep("s", {"periods": 8}, {}, "v", {})

@@ -8,7 +8,7 @@ from datetime import datetime, timedelta, timezone
 import pytest
 
 from rig.sweep.eta import eta_s, nominal_point_s
-from rig.sweep.views import progress_of
+from rig.api.views import progress_of
 
 PLC = 0.001
 FREQS = [5.0 * k for k in range(1, 11)]

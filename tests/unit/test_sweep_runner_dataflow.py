@@ -26,7 +26,7 @@ from rig.store.errors import StoreError
 from rig.sweep import runner as runner_mod
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import Arrival
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepRunner
 
 pytestmark = pytest.mark.timeout(60)

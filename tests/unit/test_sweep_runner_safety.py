@@ -24,7 +24,7 @@ from rig.store.errors import StoreError
 from rig.sweep import runner as runner_mod
 from rig.sweep.events import EventBus
 from rig.sweep.inbox import Arrival
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
 
 pytestmark = pytest.mark.timeout(60)

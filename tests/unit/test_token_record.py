@@ -185,7 +185,7 @@ def test_a_worker_without_a_record_does_not_start(tmp_path):
 
 def test_without_a_record_the_listener_keeps_the_hash_it_was_sent(tmp_path):
     """The layout of the tests' stack and `rig demo`: the hash travels over the channel."""
-    from rig.sweep import wire
+    from rig.protocol import wire
 
     estop = listener_auth(tmp_path)  # no token.json there
     assert estop.check(f"Bearer {OLD}")[0] == 503

@@ -488,7 +488,7 @@ function applyPointEvent(k, data) {
     if (protocol.states.point.live.includes(announced)) {
       s.progress.current = { index: p.index, frequency_hz: p.frequency_hz, command_pct: p.command_pct, run: "single" };
     }
-    // The progress counts (done, failed) are named after the point states they count (rig/sweep/views.py).
+    // The progress counts (done, failed) are named after the point states they count (rig/api/views.py).
     if (typeof s.progress[announced] === "number") s.progress[announced] = s.points.filter((x) => x.state === announced).length;
   }
   if (roles.run_started.includes(k) && s.progress.current) s.progress.current.run = data.valves;

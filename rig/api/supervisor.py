@@ -24,7 +24,7 @@ from collections.abc import Callable
 from rig.errors import RigError
 from rig.model.params import RigParams
 from rig.settings import Settings
-from rig.sweep.channel import remove_stale_socket_dirs, socket_dir
+from rig.api.channel import remove_stale_socket_dirs, socket_dir
 
 log = logging.getLogger("rig.supervisor")
 
@@ -123,8 +123,8 @@ class RigSupervisor:
         now = self.estop_auth() if self.estop_auth is not None else None
         if now is None or (sent is not None and now["sha256"] == sent["sha256"]):
             return
-        from rig.sweep import wire
-        from rig.sweep.channel import RigChannel
+        from rig.protocol import wire
+        from rig.api.channel import RigChannel
 
         try:
             RigChannel(self.channel_dir).call(wire.EstopAuth(**now), timeout=5.0)

@@ -20,9 +20,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from rig.errors import RigError
 from rig.protocol.errors import ErrorKind
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 
 PROTOCOL = 1
+ABORT_WAIT_S = 10.0  # how long an abort call waits (in the rig process) for the sweep to have ended
 MAX_LINE_BYTES = 64 * 1024 * 1024  # a diagnosis result is the largest answer (a few hundred KB)
 
 
@@ -149,12 +150,12 @@ class RigStatus(_Record):
     """What the rig process tells of itself, for ``GET /api/health``."""
 
     pid: int
-    plc: dict
-    export_folder: dict
+    plc: dict[Any, Any]
+    export_folder: dict[Any, Any]
     active_sweep: int | None
     diagnosing: int | None
     interrupted_on_startup: list[int]
-    estop_listener: dict | None = None  # {"port", "path", "error"} of rig.sweep.estop_http
+    estop_listener: dict[Any, Any] | None = None  # {"port", "path", "error"} of rig.sweep.estop_http
 
 
 # ------------------------------------------------------------------ errors both ways

@@ -30,7 +30,7 @@ from collections import OrderedDict
 import numpy as np
 
 from rig.errors import RigError
-from rig.sweep.runner import SweepConflict
+from rig.protocol.errors import SweepConflict
 from rig.model.params import RigParams
 from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.model.simulate import Mode, RunSpec, simulate_batch
@@ -218,7 +218,7 @@ def _keep(key, value) -> None:
 def resimulated_point(service, sweep_id: int, index: int, model_id: int) -> dict:
     """The point's resource with ``model``: its single and dual runs simulated against version
     ``model_id`` from the INT table that was sent (stored with its runs; rebuilt before them)."""
-    from rig.sweep.views import point_detail
+    from rig.api.views import point_detail
 
     store = service.store
     try:

@@ -1,6 +1,6 @@
 """The API process's side of the service: it reads the store (read-only, SQLite in WAL mode) to
 answer every GET, follows the store's live event log for the SSE listeners, and sends each command
-to the rig process over the local channel (rig.sweep.channel, rig.sweep.wire). It holds no PLC
+to the rig process over the local channel (rig.protocol.channel, rig.protocol.wire). It holds no PLC
 client, no runner and no writable store, so several API processes may run side by side.
 """
 
@@ -28,16 +28,17 @@ from rig.store import Store
 from rig.store.errors import NotFoundError
 from rig.store.models import live_sweep
 from rig.store.records import EventRecord
-from rig.sweep import wire
-from rig.sweep.channel import RigChannel, RigUnavailable
-from rig.sweep.core import ABORT_WAIT_S
-from rig.sweep.confirmation import with_model_versions
+from rig.protocol import wire
+from rig.api.channel import RigChannel
+from rig.protocol.channel import RigUnavailable
+from rig.protocol.wire import ABORT_WAIT_S
+from rig.api.confirmation import with_model_versions
 from rig.sweep.events import EventBus, StoreTail
 from rig.sweep.models import ModelVersions, check_overlay
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
-from rig.sweep.request import SweepRequest
+from rig.protocol.request import SweepRequest
 from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
-from rig.sweep.views import PointDetail, SweepView, list_item, point_detail, sweep_view
+from rig.api.views import PointDetail, SweepView, list_item, point_detail, sweep_view
 
 log = logging.getLogger(__name__)
 
@@ -320,7 +321,7 @@ class RigService:
         return listener.get("port")
 
     def estop(self) -> dict:
-        """Over the e-stop's own socket to its own thread in the rig process (rig.sweep.channel)."""
+        """Over the e-stop's own socket to its own thread in the rig process (rig.sweep.channel.EstopServer)."""
         try:
             return self.channel.estop().model_dump()
         finally:
