@@ -45,7 +45,7 @@ class ServiceSettings(BaseModel):
     max_body_bytes: int = Field(65536, ge=1024, le=10_000_000)
     # rig serve: API worker processes (rig.api.worker); 1 = the API in rig serve's own process
     api_workers: int = Field(1, ge=1, le=32, description="uvicorn worker processes serving the API (1 = in rig serve's process)")
-    # who may call (rig.api.guards): Host names besides the bound address (never localhost by default: rig.origins)
+    # who may call (rig.api.guards): Host names besides the bound address (never localhost by default: rig.auth.origins)
     allowed_hosts: list[Annotated[str, Field(min_length=1, max_length=260)]] = Field(
         default_factory=list, max_length=100,
         description="extra names the service answers to, as 'name' (at the service's port) or 'name:port'")
@@ -59,7 +59,7 @@ class ServiceSettings(BaseModel):
     @field_validator("allowed_hosts")
     @classmethod
     def _hosts(cls, values: list[str]) -> list[str]:
-        from rig.origins import host_port
+        from rig.auth.origins import host_port
 
         for v in values:
             if host_port(v, 80) is None:

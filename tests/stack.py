@@ -22,7 +22,7 @@ import httpx
 import uvicorn
 
 from rig.api.app import create_app
-from rig.api.auth import TokenGuard
+from rig.auth.token_guard import TokenGuard
 from rig.api.cli import build_service, close_service
 from rig.model.params import load_params
 from rig.settings import Settings, PlcSettings, ServiceSettings, SweepSettings

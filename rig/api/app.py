@@ -19,7 +19,7 @@ from starlette.background import BackgroundTask
 from pydantic import BaseModel, Field
 
 from rig import __version__
-from rig.api.auth import TokenGuard
+from rig.auth.token_guard import TokenGuard
 from rig.api.connections import STREAMS
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
@@ -99,7 +99,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     app.state.service = service
     app.state.guard = guard
     # the e-stop listener of the rig process checks the same token, as its hash (rig.sweep.estop_http):
-    # the shared token record under `rig serve` (rig.sweep.token_record), else sent over the channel
+    # the shared token record under `rig serve` (rig.auth.token_record), else sent over the channel
     if guard.shared is None:
         service.share_estop_auth(guard.estop_auth)
         guard.on_rotate(lambda: service.share_estop_auth(guard.estop_auth))

@@ -92,11 +92,11 @@ def _settings(args):
 
 def cmd_serve(args) -> int:
     from rig.api.app import create_app
-    from rig.api.auth import TokenGuard
+    from rig.auth.token_guard import TokenGuard
     from rig.model.params import load_params
     from rig.sweep.plc_driver import PlcDriver
     from rig.api.supervisor import RigSupervisor
-    from rig.sweep.token_record import TokenRecord
+    from rig.auth.token_record import TokenRecord
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings(args)
@@ -118,7 +118,7 @@ def cmd_serve(args) -> int:
     # a taken port is one line naming what chose it, before the rig process starts
     check_ports_free(s.host, [(s.port, "--port"), (s.estop_port, "[service] estop_port")])
     supervisor = RigSupervisor(settings, params)
-    # one token record for every API worker and the rig process's e-stop listener (rig.sweep.token_record)
+    # one token record for every API worker and the rig process's e-stop listener (rig.auth.token_record)
     guard = TokenGuard(token, s.token_lifetime_s, shared=TokenRecord.in_dir(supervisor.channel_dir))
     if s.api_workers > 1:
         from rig.api.worker import serve_workers

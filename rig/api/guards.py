@@ -11,7 +11,7 @@ From the outside in (``install_guards`` registers them in this order):
    ``fetch``. A client that sends no ``Origin`` (curl, a script, a PLC panel) is not a browser
    page of another site, so it always gets its e-stop.
 3. ``SameOrigin``: the ``Host`` header must name this service (``[service] allowed_hosts`` plus
-   the bound address at its port; not ``localhost``: rig.origins), against DNS rebinding; a call that
+   the bound address at its port; not ``localhost``: rig.auth.origins), against DNS rebinding; a call that
    changes anything (any method but GET, HEAD, OPTIONS) from a foreign ``Origin`` is refused.
 4. ``BodyLimit``: bodies over ``max_body_bytes`` get 413 before more than that is read, and a
    body must arrive within ``body_timeout_s``.
@@ -26,7 +26,7 @@ import re
 from collections.abc import Callable
 
 from rig.api.errors import json_safe, safe_text
-from rig.origins import allowed_hosts, host_port, origin_allowed, origin_malformed
+from rig.auth.origins import allowed_hosts, host_port, origin_allowed, origin_malformed
 from rig.errors import RigError
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,7 @@
 
 The ``rig serve`` main process starts the rig process once (``RigSupervisor``: PLC client,
 heartbeat, e-stop, runner, the only writable store), writes the service's token record in the
-channel directory (rig.sweep.token_record), then runs uvicorn's own process manager
+channel directory (rig.auth.token_record), then runs uvicorn's own process manager
 (``uvicorn.supervisors.Multiprocess``) on one listening socket. Each worker is a spawned process
 that builds its app here (``create_worker_app``, an app factory): its own read-only store, its own
 change check and caches (rig.api.fast_reads), its own tail of the store's event log for its SSE
@@ -76,11 +76,11 @@ def _exit_with_parent(parent: int) -> None:
 def create_worker_app():
     """The app of one API worker (uvicorn calls it in the worker: ``factory=True``)."""
     from rig.api.app import create_app
-    from rig.api.auth import TokenGuard
+    from rig.auth.token_guard import TokenGuard
     from rig.api.channel import RigChannel
     from rig.api.service import RigService
     from rig.api.supervisor import SupervisorView
-    from rig.sweep.token_record import TokenRecord
+    from rig.auth.token_record import TokenRecord
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cfg = _worker_config()

@@ -18,7 +18,7 @@ DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
 
 def cmd_demo(args) -> int:
     from rig.api.app import create_app
-    from rig.api.auth import TokenGuard
+    from rig.auth.token_guard import TokenGuard
     from rig.model.params import load_params
     from rig.ports import check_ports_free
     from rig.api.cli import _serve, build_service, close_service

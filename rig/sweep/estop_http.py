@@ -10,7 +10,7 @@ arrived and passed the checks.
   process; the rig process holds only its (salted) SHA-256 and its expiry (``wire.EstopAuth``, sent over
   the channel at start, after every ``POST /api/token/rotate``, and in the configuration line of
   a restarted rig process). Under ``rig serve`` both come from the service's token record in the
-  channel directory instead (rig.sweep.token_record), which every API worker rotates and checks
+  channel directory instead (rig.auth.token_record), which every API worker rotates and checks
   too. No token shared yet: 503, use ``/api/estop``.
 - **Browsers**: a request with an ``Origin`` that is not the dashboard's (the API's allowed
   hosts) is refused; the dashboard's origin gets CORS headers for this one path (a preflight
@@ -47,7 +47,6 @@ arrived and passed the checks.
 from __future__ import annotations
 
 import errno
-import hashlib
 import json
 import logging
 import os
@@ -60,10 +59,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import h11
 
-from rig.origins import origin_allowed, origin_malformed
+from rig.auth.origins import origin_allowed, origin_malformed
 from rig.protocol.errors import ErrorKind, http_status
 from rig.protocol import wire
-from rig.sweep.token_record import TokenRecord, TokenRecordUnreadable, TokenState
+from rig.auth.listener import ListenerAuth
 
 log = logging.getLogger(__name__)
 
@@ -79,60 +78,6 @@ PREFLIGHT_MAX_AGE_S = 600
 ACT_TRIES = 3  # the PLC e-stop write, when the client found both links busy
 REASONS = {200: "OK", 204: "No Content", 400: "Bad Request", 401: "Unauthorized", 403: "Forbidden",
            404: "Not Found", 405: "Method Not Allowed", 500: "Internal Server Error", 503: "Service Unavailable"}
-
-
-def token_sha256(token: str) -> str:
-    return hashlib.sha256(token.encode("ascii")).hexdigest()
-
-
-class _Auth:
-    """The API token's SHA-256 and when it expires: from the service's token record when there
-    is one (``rig serve``: rig.sweep.token_record, shared with every API worker; its expiry is
-    ``time.time()``), else as the API last sent it (``wire.EstopAuth``; time.monotonic; None = never)."""
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._state: TokenState | None = None
-        self.record: TokenRecord | None = None
-
-    def set(self, auth: wire.EstopAuth) -> None:
-        expires_at = None if auth.expires_in_s is None else time.monotonic() + auth.expires_in_s
-        with self._lock:
-            self._state = TokenState(bytes.fromhex(auth.sha256), expires_at, None, bytes.fromhex(auth.salt))
-
-    def _current(self) -> tuple[TokenState | None, float] | str:
-        """(the token's state, now on its expiry's clock), or why there is none to check against."""
-        if self.record is not None:
-            try:
-                state = self.record.current()
-            except TokenRecordUnreadable as err:
-                return f"{err}; use POST /api/estop"
-            if state is not None:
-                return state, time.time()
-        with self._lock:
-            return self._state, time.monotonic()
-
-    def check(self, authorization: str | None) -> tuple[int, str] | None:
-        """None when the header carries the shared token, else (status, why)."""
-        current = self._current()
-        if isinstance(current, str):
-            return 503, current
-        state, now = current
-        if state is None:
-            return 503, "the API has not shared its token with the rig process yet; use POST /api/estop"
-        scheme, _, given = (authorization or "").partition(" ")
-        given = given.lstrip(" ")
-        if scheme.lower() != "bearer" or not given:
-            return 401, "this e-stop needs 'Authorization: Bearer <token>' (POST /api/estop needs none)"
-        try:
-            sent = given.encode("latin-1")
-        except UnicodeEncodeError:
-            sent = b"\x00"  # matches no ASCII token
-        if not state.matches(sent):
-            return 401, "the bearer token is wrong (or was rotated)"
-        if state.expires_at is not None and now >= state.expires_at:
-            return 401, "the bearer token has expired; restart the service with a new token"
-        return None
 
 
 def _head_size(request: h11.Request) -> int:
@@ -173,7 +118,7 @@ class EstopListener:
         self.host, self.requested_port = host, port
         self._act, self._after = act, after
         self.allowed_hosts = allowed_hosts
-        self.auth = _Auth()
+        self.auth = ListenerAuth()
         self.port: int | None = None
         self.error: str | None = None
         self.served = 0

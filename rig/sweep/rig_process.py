@@ -27,13 +27,13 @@ from pathlib import Path
 
 from rig.model.params import RigParams
 from rig.settings import Settings
-from rig.origins import allowed_hosts
+from rig.auth.origins import allowed_hosts
 from rig.protocol import wire
 from rig.protocol.channel import COMMANDS, ESTOP
 from rig.sweep.channel import CommandServer, EstopServer
 from rig.sweep.core import RigCore
 from rig.sweep.estop_http import EstopListener
-from rig.sweep.token_record import TokenRecord
+from rig.auth.token_record import TokenRecord
 
 log = logging.getLogger("rig.rig_process")
 

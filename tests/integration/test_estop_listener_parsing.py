@@ -9,7 +9,8 @@ import socket
 import pytest
 
 from rig.protocol import wire
-from rig.sweep.estop_http import MAX_HEAD_BYTES, EstopListener, token_sha256
+from rig.auth.listener import token_sha256
+from rig.sweep.estop_http import MAX_HEAD_BYTES, EstopListener
 
 TOKEN = "parsing-token-1"
 

@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from rig.api.auth import TokenGuard
+from rig.auth.token_guard import TokenGuard
 from rig.errors import ConfigError
 from rig.store import Store
 from rig.store.folders import export_sweep
@@ -269,7 +269,7 @@ def test_a_foreign_origin_cannot_estop(stack):
 
 
 def test_an_origin_with_unicode_digits_in_its_port_is_foreign_not_a_crash():
-    from rig.origins import host_port
+    from rig.auth.origins import host_port
 
     assert host_port("127.0.0.1:8080", 80) == "127.0.0.1:8080"
     for netloc in ("127.0.0.1:\u00b2", "127.0.0.1:8\u00b9", "127.0.0.1:\u0668\u0660", "127.0.0.1:" + "9" * 5000):
@@ -309,7 +309,7 @@ def test_a_foreign_host_is_refused_against_dns_rebinding(stack):
 
 
 def test_allowed_hosts_from_the_config_are_honoured(tmp_path):
-    from rig.origins import allowed_hosts, origin_allowed
+    from rig.auth.origins import allowed_hosts, origin_allowed
     from rig.settings import ServiceSettings
 
     s = ServiceSettings(port=8000, allowed_hosts=["rig-pc", "rig-pc.lab:8443", "[fe80::1]"])

@@ -20,7 +20,7 @@ from hypothesis.errors import Unsatisfiable
 from hypothesis import strategies as st_
 from schemathesis import GenerationMode
 
-from rig.api.auth import TokenGuard
+from rig.auth.token_guard import TokenGuard
 from rig.store import Store
 from rig.store.folders import export_sweep
 from tests.stack import TOKEN, rig_stack

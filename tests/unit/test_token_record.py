@@ -1,4 +1,4 @@
-"""One API token for every API worker and the rig process's e-stop listener (rig.sweep.token_record).
+"""One API token for every API worker and the rig process's e-stop listener (rig.auth.token_record).
 
 Each guard here stands for one worker process: its own ``TokenRecord`` object (its own stat
 cache and its own file descriptors for the lock), the same file. The cross-process run is in
@@ -15,9 +15,9 @@ import threading
 import pytest
 from fastapi import HTTPException
 
-from rig.api.auth import TokenGuard
-from rig.sweep.estop_http import _Auth
-from rig.sweep.token_record import TokenRaced, TokenRecord, TokenState
+from rig.auth.token_guard import TokenGuard
+from rig.auth.listener import ListenerAuth
+from rig.auth.token_record import TokenRaced, TokenRecord, TokenState
 
 OLD, NEW = "first-token-0123456789", "second-token-9876543210"
 
@@ -34,8 +34,8 @@ def refused(guard, token) -> str:
     return err.value.detail
 
 
-def listener_auth(tmp_path) -> _Auth:
-    auth = _Auth()
+def listener_auth(tmp_path) -> ListenerAuth:
+    auth = ListenerAuth()
     auth.record = TokenRecord.in_dir(tmp_path)
     return auth
 

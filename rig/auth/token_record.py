@@ -2,7 +2,7 @@
 
 ``rig serve`` keeps one record in its private channel directory (0700, rig.api.channel.socket_dir): the
 token's SHA-256 and its absolute expiry (``time.time()``; None = never), never the token. Every
-API worker's guard (rig.api.auth.TokenGuard) and the rig process's e-stop listener
+API worker's guard (rig.auth.token_guard.TokenGuard) and the rig process's e-stop listener
 (rig.sweep.estop_http) check the same record, so a rotation through one worker is honoured, and
 the old token refused, by all of them from the moment the rotation answers.
 

@@ -15,7 +15,7 @@ not what was stored. A token with characters above U+00FF did the same: a header
 carry them.)
 
 Only the token's salted SHA-256 is kept, never the token; ``rig serve`` keeps it in a record that all its
-API workers and the e-stop listener share (rig.sweep.token_record).
+API workers and the e-stop listener share (rig.auth.token_record).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import time
 from fastapi import HTTPException, Request
 
 from rig.errors import ConfigError, RigError
-from rig.sweep.token_record import RACED, TokenRaced, TokenRecord, TokenRecordUnreadable, TokenState
+from rig.auth.token_record import RACED, TokenRaced, TokenRecord, TokenRecordUnreadable, TokenState
 
 log = logging.getLogger(__name__)
 
