@@ -24,7 +24,7 @@ from rig.api.connections import STREAMS
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
 from rig.api.guards import install_guards
-from rig.api.models import StartRequest, model_router, resolve_start
+from rig.api.model_versions import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.protocol.errors import catalogue as errors_catalogue
 from rig.protocol.errors import http_status

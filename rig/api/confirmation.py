@@ -35,9 +35,9 @@ from rig.model.params import RigParams
 from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.model.simulate import Mode, RunSpec, simulate_batch
 from rig.model.table import command_table
-from rig.store import models as stored
+from rig.store import model_versions as stored
 from rig.store.errors import NotFoundError, StoreError
-from rig.sweep.models import ModelInvalid, check_feasible, resolve
+from rig.sweep.model_versions import ModelInvalid, check_feasible, resolve
 from rig.sweep.paths import NotFound
 
 

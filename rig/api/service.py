@@ -26,7 +26,7 @@ from rig.protocol.events import LogKind
 from rig.settings import Settings
 from rig.store import Store
 from rig.store.errors import NotFoundError
-from rig.store.models import live_sweep
+from rig.store.model_versions import live_sweep
 from rig.store.records import EventRecord
 from rig.protocol import wire
 from rig.api.channel import RigChannel
@@ -34,7 +34,7 @@ from rig.protocol.channel import RigUnavailable
 from rig.protocol.wire import ABORT_WAIT_S
 from rig.api.confirmation import with_model_versions
 from rig.sweep.events import EventBus, StoreTail
-from rig.sweep.models import ModelVersions, check_overlay
+from rig.sweep.model_versions import ModelVersions, check_overlay
 from rig.sweep.paths import BadPath, NotFound, PathOutsideRoot, check_folder_in_root, resolve_in_root  # noqa: F401 (re-exported)
 from rig.protocol.request import SweepRequest
 from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
@@ -405,7 +405,7 @@ class RigService:
 class RemoteModelVersions:
     """The API process's model versions: every read from its own (read-only) store, every change
     (make, activate, adopt a file) carried out by the rig process, which holds the writable store and
-    knows whether a sweep runs. Same methods as ``rig.sweep.models.ModelVersions``."""
+    knows whether a sweep runs. Same methods as ``rig.sweep.model_versions.ModelVersions``."""
 
     def __init__(self, local: ModelVersions, channel: RigChannel):
         self.local = local

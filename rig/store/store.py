@@ -8,7 +8,7 @@
 - the repositories, each over that connection and returning typed records (rig.store.records):
   ``sweeps`` (rig.store.sweeps), ``points`` (rig.store.points), ``runs`` (rig.store.runs),
   ``events`` and ``stream`` (rig.store.eventlog); model versions and diagnoses
-  (rig.store.models) and commissioning records (rig.store.commissioning) are functions over the
+  (rig.store.model_versions) and commissioning records (rig.store.commissioning) are functions over the
   same connection (``store.db``);
 - this facade, whose methods keep the names callers have always used.
 

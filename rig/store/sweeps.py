@@ -43,7 +43,7 @@ class Sweeps:
                plc_identity: dict[str, Any], *, model_id: int | None = None,
                confirms_model_id: int | None = None) -> int:
         """A new sweep in state ``queued``, with JSON snapshots of request, config and PLC identity,
-        and the model version its live simulation runs (and the one it confirms; rig.store.models)."""
+        and the model version its live simulation runs (and the one it confirms; rig.store.model_versions)."""
         row = (
             str(label),
             dumps(request, "request"),

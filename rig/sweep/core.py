@@ -26,7 +26,7 @@ from rig.protocol import wire
 from rig.sweep.driver import RigDriver
 from rig.sweep.events import StoreEventLog
 from rig.sweep.inbox import ExportInbox
-from rig.sweep.models import ModelVersions
+from rig.sweep.model_versions import ModelVersions
 from rig.sweep.paths import NotFound, check_folder_in_root, resolve_in_root
 from rig.protocol.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner

@@ -164,7 +164,7 @@ class SweepRunner:
             return p.as_dict()
 
     def start(self, request: SweepRequest, config_snapshot: dict, software_version: str, model=None) -> int:
-        """``model``: a callable giving the rig.sweep.models.SweepModel to run (the version the live simulation
+        """``model``: a callable giving the rig.sweep.model_versions.SweepModel to run (the version the live simulation
         runs, recorded with the sweep), called once no other sweep is active.
 
         A target sweep (``amplitudes_mm``) is planned on that version first: a target the rig

@@ -8,9 +8,9 @@ import pytest
 
 from rig.model.params import load_params
 from rig.store import Store
-from rig.store import models as stored
+from rig.store import model_versions as stored
 from rig.store.errors import NotFoundError
-from rig.sweep.models import ModelInvalid, ModelVersions
+from rig.sweep.model_versions import ModelInvalid, ModelVersions
 from tests.stack import rig_stack
 
 

@@ -13,7 +13,7 @@ import rig.sweep.simulator as simulator_mod
 from rig.model.params import DEFAULT_CONFIG, load_params
 from rig.sim.testing import wait_until
 from rig.store import Store
-from rig.store import models as stored
+from rig.store import model_versions as stored
 from rig.api import confirmation as conf
 from rig.api.confirmation import ResimulationBusy, ResimulationFailed, resimulated_point
 

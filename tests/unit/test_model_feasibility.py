@@ -12,9 +12,9 @@ from rig.errors import SimulationError
 from rig.model.numerics import substeps_for
 from rig.model.params import DEFAULT_CONFIG, RigParams, load_params
 from rig.store import Store
-from rig.store import models as stored
+from rig.store import model_versions as stored
 from rig.api.confirmation import confirmation
-from rig.sweep.models import ModelInvalid, ModelVersions
+from rig.sweep.model_versions import ModelInvalid, ModelVersions
 
 BASE = load_params(DEFAULT_CONFIG)
 # each in its physical range; together too stiff for the fixed-step integrator

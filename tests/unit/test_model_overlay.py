@@ -13,8 +13,8 @@ from rig.cli import main
 from rig.model.overlay import read_overlay, write_overlay
 from rig.model.params import load_params
 from rig.store import Store
-from rig.store import models as stored
-from rig.sweep.models import ModelVersions
+from rig.store import model_versions as stored
+from rig.sweep.model_versions import ModelVersions
 
 
 def rig(*args) -> tuple[int, str, str]:

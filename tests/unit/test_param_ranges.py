@@ -13,7 +13,7 @@ from rig.errors import ConfigError
 from rig.model.overlay import load_overlay
 from rig.model.params import DEFAULT_CONFIG, RigParams, load_params, make_params
 from rig.store import Store
-from rig.sweep.models import ModelInvalid, ModelVersions
+from rig.sweep.model_versions import ModelInvalid, ModelVersions
 
 SUPPLY_6 = "supply_pressure is in Pa; 6 is outside 1e5–5e7; did you mean 6e6?"
 

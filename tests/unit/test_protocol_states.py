@@ -198,7 +198,7 @@ def test_a_sweep_crashed_in_any_live_state_is_terminal_with_a_reason_after_a_res
 
 
 def test_the_views_the_confirmation_and_the_live_query_use_the_live_set(tmp_path):
-    from rig.store import models as stored
+    from rig.store import model_versions as stored
     from rig.api import views
     from rig.api.confirmation import confirmation
 

@@ -18,7 +18,7 @@ import pytest
 from rig.store import SCHEMA_VERSION, Store, schema
 from rig.store import migrations
 from rig.store.encoding import encode_array
-from rig.store.models import list_versions
+from rig.store.model_versions import list_versions
 
 TS = "2025-01-10T14:32:05.000000+00:00"
 SAMPLES = np.linspace(-1.0, 1.0, 500)

@@ -2,7 +2,7 @@
 
 Same rules as the rest of the API: a token for every call that changes something, 409 while a
 sweep runs, 422 with the reason (the parameter named), 404 for an unknown id. The answers are
-computed from the store alone (rig.sweep.models over rig.store.models).
+computed from the store alone (rig.sweep.model_versions over rig.store.model_versions).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rig.model.table import SETTLING_PERIODS
-from rig.sweep.models import ModelInvalid, ModelVersions, token_label
+from rig.sweep.model_versions import ModelInvalid, ModelVersions, token_label
 from rig.protocol.request import StrictCount, StrictNumber, SweepRequest
 
 ModelId = Annotated[int, PathParam(ge=0, le=2**62, description="model version id (0 = the baseline)")]

@@ -9,7 +9,7 @@ the version it confirms (``confirms_model_id``), both NULL for sweeps older than
 
 These are plain functions over a ``Store`` (its connection and transactions), so a reader
 process with ``Store(path, readonly=True)`` can answer every question here. Validation of the
-values (``RigParams``) is rig.sweep.models' job; this module stores what it is given.
+values (``RigParams``) is rig.sweep.model_versions' job; this module stores what it is given.
 """
 
 from __future__ import annotations

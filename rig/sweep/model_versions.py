@@ -1,6 +1,6 @@
 """Model versions as the service uses them (issue 12): make, validate, activate, resolve.
 
-The store keeps the versions (rig.store.models); this module holds the rules:
+The store keeps the versions (rig.store.model_versions); this module holds the rules:
 
 - a version's values are validated by ``RigParams`` on top of the baseline config (an
   invalid one is refused with a message naming the parameter, and nothing is stored);
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from rig.errors import ConfigError, RigError
 from rig.model.params import RigParams, canonical_name, check_range, make_params
-from rig.store import models as stored
+from rig.store import model_versions as stored
 from rig.store.errors import NotFoundError
 from rig.store.store import Store
 from rig.sweep.paths import NotFound
