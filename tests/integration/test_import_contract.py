@@ -1,20 +1,39 @@
-"""The emulator (rig.sim) is test equipment that ships with the package for `rig demo` and
-`rig emulator`; the service's own code must never depend on it.
+"""The import contract, by package and process (issue 28).
 
-Checked by importing each service module in a fresh interpreter and looking at what got
-loaded, so an indirect import (a module that imports a module that imports rig.sim) is caught
-as well as a direct one.
+- The emulator (rig.sim) is test equipment that ships with the package for `rig demo` and
+  `rig emulator`; the service's own code must never depend on it.
+- The rig process's package (rig.sweep), with what it imports (rig.protocol, the rig-process
+  parts of rig.auth, rig.plc, rig.store, rig.model, rig.vibxpert), never loads the web side:
+  rig.api, rig.dashboard, FastAPI, Starlette, uvicorn, nor the API's token guard.
+- The API process's package (rig.api) loads of rig.sweep only the modules both processes use
+  (``SHARED_WITH_THE_API``), never the rig process's own (core, runner, PLC driver, e-stop
+  listener, channel servers, ...).
+- The shared vocabulary (rig.protocol) loads neither process's package, nor rig.auth.
+
+Checked by importing each module in a fresh interpreter and looking at what got loaded, so an
+indirect import (a module that imports a module that imports rig.sim) is caught as well as a
+direct one. What a function imports when it runs (a lazy import) is not seen that way: the
+lazy imports of rig.api from the rig process's own modules are read from the source instead, and
+must be the few listed in ``LAZY_FROM_THE_RIG_PROCESS``, each with its reason.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import pkgutil
 import subprocess
 import sys
+from pathlib import Path
 
 import rig
 
-GUARDED = ("rig.api", "rig.sweep", "rig.plc", "rig.store", "rig.model", "rig.vibxpert", "rig.diagnose", "rig.dashboard")
+GUARDED = ("rig.api", "rig.auth", "rig.protocol", "rig.sweep", "rig.plc", "rig.store", "rig.model", "rig.vibxpert",
+           "rig.diagnose", "rig.dashboard")
+WEB = ("rig.api", "rig.dashboard", "rig.auth.token_guard", "fastapi", "starlette", "uvicorn")
+# the modules of rig.sweep that the API process loads too (each named in README.md's "What is where")
+SHARED_WITH_THE_API = ("rig.sweep.eta", "rig.sweep.events", "rig.sweep.model_versions", "rig.sweep.paths",
+                       "rig.sweep.unrecorded")
 
 
 def _service_modules() -> list[str]:
@@ -23,6 +42,10 @@ def _service_modules() -> list[str]:
         if info.name.startswith(GUARDED) and not info.name.endswith("__main__"):
             names.append(info.name)
     return names
+
+
+def _in(package: str) -> list[str]:
+    return [m for m in _service_modules() if m == package or m.startswith(package + ".")]
 
 
 def _pulled_in(modules: list[str], forbidden: tuple[str, ...]) -> str:
@@ -54,14 +77,70 @@ def test_the_emulator_ships_inside_the_package():
     assert rig.sim.emulator.__file__.startswith(rig.__path__[0])
 
 
-SAFETY_PATH = ("rig.plc", "rig.store", "rig.model", "rig.vibxpert", "rig.sweep.rig_process", "rig.sweep.core",
-               "rig.sweep.runner", "rig.sweep.estop_http", "rig.sweep.channel")
+RIG_PROCESS = ("rig.sweep", "rig.protocol", "rig.auth.token_record", "rig.auth.listener", "rig.auth.origins",
+               "rig.plc", "rig.store", "rig.model", "rig.vibxpert")
 
 
 def test_the_rig_process_never_imports_the_web_side():
-    """The rig process (PLC client, heartbeat, runner, e-stop listener) serves no HTTP reads: it
-    must not load the API's modules, nor FastAPI with them."""
-    modules = [m for m in _service_modules() if m.startswith(SAFETY_PATH)]
+    """The rig process (PLC client, heartbeat, runner, e-stop listener) serves no HTTP reads: no
+    module of its package, nor of what it uses, loads the API's modules, nor FastAPI with them."""
+    modules = [m for m in _service_modules() if m.startswith(RIG_PROCESS)]
     assert "rig.sweep.rig_process" in modules and "rig.sweep.estop_http" in modules
-    bad = _pulled_in(modules, ("rig.api", "rig.dashboard", "fastapi", "starlette"))
+    assert set(_in("rig.sweep")) <= set(modules) and "rig.auth.listener" in modules
+    bad = _pulled_in(modules, WEB)
     assert not bad, f"a module of the rig process pulls in the web side: {bad}"
+
+
+def test_the_api_loads_only_the_shared_modules_of_the_rig_process():
+    """The API process sends commands over the channel; the rig process's own modules (core,
+    runner, PLC driver, e-stop listener, channel servers, ...) are never loaded by rig.api."""
+    sweep = _in("rig.sweep")
+    assert set(SHARED_WITH_THE_API) <= set(sweep), "a shared module was moved or renamed: update the list"
+    internal = tuple(m for m in sweep if m != "rig.sweep" and m not in SHARED_WITH_THE_API)
+    assert {"rig.sweep.core", "rig.sweep.runner", "rig.sweep.plc_driver", "rig.sweep.estop_http",
+            "rig.sweep.channel", "rig.sweep.rig_process"} <= set(internal)
+    api = _in("rig.api")
+    assert "rig.api.app" in api and "rig.api.service" in api and "rig.api.supervisor" in api
+    bad = _pulled_in(api, internal)
+    assert not bad, f"an API module pulls in a module of the rig process's own: {bad}"
+
+
+def test_the_protocol_loads_neither_process():
+    modules = _in("rig.protocol")
+    assert "rig.protocol.wire" in modules and "rig.protocol.channel" in modules
+    bad = _pulled_in(modules, ("rig.sweep", "rig.api", "rig.auth", "rig.dashboard", "fastapi", "starlette", "uvicorn"))
+    assert not bad, f"a module of rig.protocol pulls in a process's package: {bad}"
+
+
+# What rig.api imports inside a function (when the call runs) from the rig process's own modules.
+LAZY_FROM_THE_RIG_PROCESS = {
+    ("rig.api.cli", "rig.sweep.rig_process"): "the one-process layout's PLC reconnect (_retry_connect_in_background)",
+    ("rig.api.cli", "rig.sweep.plc_driver"): "the PLC's address in the start-up line of `rig serve`",
+    ("rig.api.worker", "rig.sweep.plc_driver"): "the PLC's address in the start-up line of `rig serve --workers N`",
+    ("rig.api.supervisor", "rig.sweep.estop_http"): "bind_listening: the serve process binds the e-stop port once "
+                                                    "and hands it to every rig process it starts (issue 25.4)",
+    ("rig.api.confirmation", "rig.sweep.simulator"): "simulate_point_from_counts: a point re-simulated against a version",
+}
+
+
+def _imports_of(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)  # from rig.sweep import core
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    return names
+
+
+def test_the_api_imports_the_rig_processs_own_modules_lazily_only_where_listed():
+    sweep = set(_in("rig.sweep"))
+    internal = sweep - {"rig.sweep"} - set(SHARED_WITH_THE_API)
+    found = set()
+    for name in _in("rig.api"):
+        spec = importlib.util.find_spec(name)
+        assert spec is not None and spec.origin is not None
+        found.update((name, m) for m in _imports_of(Path(spec.origin)) if m in internal)
+    assert found == set(LAZY_FROM_THE_RIG_PROCESS), (
+        f"new: {sorted(found - set(LAZY_FROM_THE_RIG_PROCESS))}; gone: {sorted(set(LAZY_FROM_THE_RIG_PROCESS) - found)}")
