@@ -19,21 +19,21 @@ from starlette.background import BackgroundTask
 from pydantic import BaseModel, Field
 
 from rig import __version__
-from rig.api.auth import TokenGuard
+from rig.auth.token_guard import TokenGuard
 from rig.api.connections import STREAMS
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
 from rig.api.guards import install_guards
-from rig.api.models import StartRequest, model_router, resolve_start
+from rig.api.model_versions import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.protocol.errors import catalogue as errors_catalogue
 from rig.protocol.errors import http_status
 from rig.protocol.events import event_catalogue, event_roles
 from rig.protocol.states import catalogue as states_catalogue
 from rig.sweep.events import sse_control
-from rig.sweep.service import RigService, etag_of
-from rig.sweep.wire import error_kind
-from rig.sweep.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
+from rig.api.service import RigService, etag_of
+from rig.protocol.wire import error_kind
+from rig.api.views import Aborted, EstopDone, PointDetail, Requested, Started, SweepListItem, SweepView
 
 log = logging.getLogger(__name__)
 SSE_PING_S = 15.0
@@ -99,7 +99,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     app.state.service = service
     app.state.guard = guard
     # the e-stop listener of the rig process checks the same token, as its hash (rig.sweep.estop_http):
-    # the shared token record under `rig serve` (rig.sweep.token_record), else sent over the channel
+    # the shared token record under `rig serve` (rig.auth.token_record), else sent over the channel
     if guard.shared is None:
         service.share_estop_auth(guard.estop_auth)
         guard.on_rotate(lambda: service.share_estop_auth(guard.estop_auth))
@@ -269,7 +269,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
 
 def _resimulated(request: Request, service: RigService, sweep_id: int, index: int, model: int) -> Response:
-    from rig.sweep.confirmation import resimulated_point
+    from rig.api.confirmation import resimulated_point
 
     body = pydantic_core.to_json(resimulated_point(service, sweep_id, index, model))
     return _conditional(request, body, etag_of(body))

@@ -18,14 +18,14 @@ DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
 
 def cmd_demo(args) -> int:
     from rig.api.app import create_app
-    from rig.api.auth import TokenGuard
+    from rig.auth.token_guard import TokenGuard
     from rig.model.params import load_params
     from rig.ports import check_ports_free
     from rig.api.cli import _serve, build_service, close_service
     from rig.sim.cli import check_port, check_seed, parse_effect
     from rig.sim.emulator import EmulatedPlc
     from rig.settings import load_settings, with_overrides
-    from rig.sweep.request import SweepRequest
+    from rig.protocol.request import SweepRequest
 
     # Every argument is checked before anything starts, so a bad one is a one-line error
     # and leaves no emulator or server behind.
@@ -63,7 +63,7 @@ def cmd_demo(args) -> int:
     service = None
     try:
         settings = with_overrides(settings, "plc", {"host": "127.0.0.1", "port": emulator.port})
-        service = build_service(settings, params)  # the rig process beside this one (rig.sweep.supervisor)
+        service = build_service(settings, params)  # the rig process beside this one (rig.api.supervisor)
         app = create_app(service, guard)
         url = f"http://{args.host}:{args.port}/"
 

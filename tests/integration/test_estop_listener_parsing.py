@@ -8,8 +8,9 @@ import socket
 
 import pytest
 
-from rig.sweep import wire
-from rig.sweep.estop_http import MAX_HEAD_BYTES, EstopListener, token_sha256
+from rig.protocol import wire
+from rig.auth.listener import token_sha256
+from rig.sweep.estop_http import MAX_HEAD_BYTES, EstopListener
 
 TOKEN = "parsing-token-1"
 

@@ -1,4 +1,4 @@
-"""One API token for every API worker and the rig process's e-stop listener (rig.sweep.token_record).
+"""One API token for every API worker and the rig process's e-stop listener (rig.auth.token_record).
 
 Each guard here stands for one worker process: its own ``TokenRecord`` object (its own stat
 cache and its own file descriptors for the lock), the same file. The cross-process run is in
@@ -15,9 +15,9 @@ import threading
 import pytest
 from fastapi import HTTPException
 
-from rig.api.auth import TokenGuard
-from rig.sweep.estop_http import _Auth
-from rig.sweep.token_record import TokenRaced, TokenRecord, TokenState
+from rig.auth.token_guard import TokenGuard
+from rig.auth.listener import ListenerAuth
+from rig.auth.token_record import TokenRaced, TokenRecord, TokenState
 
 OLD, NEW = "first-token-0123456789", "second-token-9876543210"
 
@@ -34,8 +34,8 @@ def refused(guard, token) -> str:
     return err.value.detail
 
 
-def listener_auth(tmp_path) -> _Auth:
-    auth = _Auth()
+def listener_auth(tmp_path) -> ListenerAuth:
+    auth = ListenerAuth()
     auth.record = TokenRecord.in_dir(tmp_path)
     return auth
 
@@ -185,7 +185,7 @@ def test_a_worker_without_a_record_does_not_start(tmp_path):
 
 def test_without_a_record_the_listener_keeps_the_hash_it_was_sent(tmp_path):
     """The layout of the tests' stack and `rig demo`: the hash travels over the channel."""
-    from rig.sweep import wire
+    from rig.protocol import wire
 
     estop = listener_auth(tmp_path)  # no token.json there
     assert estop.check(f"Bearer {OLD}")[0] == 503
