@@ -1,16 +1,39 @@
 """The measured noise of the chain, per run and per residual component, estimated from the data.
 
-For each record, the harmonic fit of the model package leaves a residual
-(what harmonics 1..10 and the constant do not hold). Its spectrum in the
-bins next to harmonic k (the window holds whole periods, so harmonic k sits
-at bin k n_p) is the noise that lies on harmonic k: each of Re and Im of the
-harmonic's least-squares estimate has the variance mean(|2X/N|^2)/2 of those
-bins. (The residual's plain standard deviation would count the staircase of
-the PLC's 1 kHz outputs, which lies far from harmonics 1-3 and does not
-disturb them: it overstated the noise 50x.) Converted to displacement
-(divided by (k w)^2 for acceleration, k w for velocity) and taken relative to
-|H1|, that is the noise of ln|H1| and of arg H1 (both in the same unit:
-relative = radians) and of the shape D_k of harmonics 2 and 3 (residuals.py).
+Issue 27, class 1: the estimate must not be fooled by anything slow in the
+record. A harmonic fit leaves in its residual whatever its own regressors
+(harmonics, a constant, a trend for displacement) do not hold: the slow
+motion of the piston's mean position (creep of an asymmetric cylinder, a mean
+that settles after the start, an offset that drifts in a velocity record)
+and mains hum. Their spectra reach the bins next to harmonic 1 and were read
+as noise (11-13 % instead of 0.05 %). Here the residual is taken from a wider
+regression fitted for the noise estimate only:
+
+- harmonics 1..K of the run (the record's own quantity),
+- Legendre polynomials of degree 0..``TREND_DEGREE`` over the window (drift,
+  creep, settling: anything slow),
+- cosine and sine at each mains line (``MAINS_HZ`` x 1..``MAINS_LINES``) below
+  Nyquist that lies at least ``HUM_GUARD_BINS`` bins from every harmonic (a
+  line on a harmonic cannot be told from it: that run is an outlier's case,
+  outliers.py, not a noise's).
+
+The noise on harmonic k is then the residual's spectrum in the bins
+``k n_p +- 1..max(BINS, n_p - 1)`` next to it (never a harmonic's own bin) (the window holds n_p whole periods, so
+harmonic k sits at bin k n_p), hum bins left out. Each bin's power is divided
+by what the regression left of white noise there (1 - |Q^H e_b|^2 / n, Q an
+orthonormal basis of the regressors, e_b the bin's Fourier vector), so the
+polynomial's absorbing of the low bins does not bias the estimate down; bins
+it leaves less than ``MIN_KEPT`` of are not used. A bin more than
+``LINE_FACTOR`` x the mean of the others is a line (an unknown disturbance at
+one frequency): it is fitted as one more regressor and left out (up to
+``MAX_LINES``), so neither it nor what the trend makes of it counts. Each of Re and Im of a
+harmonic's least-squares estimate has the variance mean(|2X/N|^2)/2 of the
+bins for locally white noise. (The residual's plain standard deviation would
+count the staircase of the PLC's 1 kHz outputs, far from harmonics 1-3: 50x
+too much.) Converted to displacement (divided by (k w)^2 for acceleration,
+k w for velocity) and taken relative to |H1|, that is the noise of ln|H1| and
+of arg H1 (same unit: relative = radians) and of the shape D_k of harmonics 2
+and 3 (residuals.py).
 
 A floor (``FLOOR``) is added in quadrature: the model's own numerical accuracy
 and the emulation of a record are not better than 0.05 % / 0.03 degrees, so a
@@ -28,6 +51,112 @@ from rig.model.metrics import Harmonics, analysis_window
 
 # Natural units: relative amplitude, radians, fraction of the fundamental.
 FLOOR = np.array([5e-4, 5e-4, 5e-4, 5e-4, 5e-4, 5e-4])
+TREND_DEGREE = 4  # Legendre degree 0..4 over the window: drift, creep, settling
+MAINS_HZ = 50.0
+MAINS_LINES = 3  # 50, 100, 150 Hz
+HUM_GUARD_BINS = 0.5  # a mains line closer than this to a harmonic is not fitted apart from it
+BINS = 3  # bins on each side of a harmonic (at least; up to the next harmonic's bin)
+MIN_KEPT = 0.25  # a bin the regression leaves less of white noise than this is not used
+MAX_LINES = 3  # unknown lines fitted at most
+LINE_FACTOR = 30.0  # a bin this many times the mean of the others is a line, dropped (white noise: < 0.5 % of runs)
+
+
+def _design(ts: np.ndarray, frequency_hz: float, k_max: int, t_window: float, fs: float,
+            extra_hz: Sequence[float] = ()) -> tuple[np.ndarray, list[float]]:
+    """(regressors (n, m), the lines fitted in Hz: mains lines apart from the harmonics, and ``extra_hz``)."""
+    w = 2 * math.pi * frequency_hz
+    k = np.arange(1, k_max + 1)
+    ph = w * np.multiply.outer(ts, k)
+    x = 2.0 * (ts - ts[0]) / max(ts[-1] - ts[0], 1e-12) - 1.0
+    cols = [np.polynomial.legendre.legval(x, np.eye(TREND_DEGREE + 1)[d]) for d in range(TREND_DEGREE + 1)]
+    lines = []
+    for m in range(1, MAINS_LINES + 1):
+        fl = m * MAINS_HZ
+        if fl >= fs / 2:
+            break
+        bins_off = np.abs(fl / frequency_hz - np.arange(1, int(fl / frequency_hz) + 2)) * frequency_hz * t_window
+        if np.min(bins_off) < HUM_GUARD_BINS:
+            continue
+        lines.append(fl)
+    lines += list(extra_hz)
+    for fl in lines:
+        cols += [np.cos(2 * math.pi * fl * ts), np.sin(2 * math.pi * fl * ts)]
+    a = np.column_stack(cols + [np.cos(ph), np.sin(ph)])
+    return a, lines
+
+
+class _Regression:
+    """Least squares on the columns of ``a`` through the Gram matrix, with einsum (no BLAS call: on
+    a loaded machine BLAS threads make a 1000 x 30 product 1000x slower; the columns are nearly
+    orthogonal, so the Gram matrix is well conditioned)."""
+
+    def __init__(self, a: np.ndarray):
+        self.a = a
+        self.g_inv = np.linalg.inv(np.einsum("ij,ik->jk", a, a))
+
+    def residual(self, y: np.ndarray) -> np.ndarray:
+        coef = self.g_inv @ np.einsum("ij,i->j", self.a, y)
+        return y - np.einsum("ij,j->i", self.a, coef)
+
+    def leverage(self, v: np.ndarray) -> np.ndarray:
+        """|P v_b|^2 for each row v_b of ``v`` (B, n): the part of v_b the regressors hold."""
+        av = np.einsum("bi,ij->bj", v, self.a)
+        return np.einsum("bj,jk,bk->b", av, self.g_inv, av)
+
+
+def _bin_power(res: np.ndarray, reg: _Regression, bins: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(|2X_b/n|^2, the share of white noise the regression leaves at bin b) for each bin."""
+    n = res.size
+    j = np.arange(n)
+    arg = 2 * math.pi * np.multiply.outer(np.asarray(bins, dtype=float), j) / n  # (B, n)
+    c, s = np.cos(arg), np.sin(arg)
+    X = 2.0 * (np.einsum("bi,i->b", c, res) - 1j * np.einsum("bi,i->b", s, res)) / n
+    kept = 1.0 - (reg.leverage(c) + reg.leverage(s)) / n
+    return np.abs(X) ** 2, kept
+
+
+def spectrum_noise(ts: np.ndarray, ys: np.ndarray, frequency_hz: float, n_periods: int, k_max: int,
+                   fs: float) -> list[float] | None:
+    """Standard error of Re (= of Im) of harmonics 1, 2, 3 of ``ys`` (its own quantity), or None.
+
+    A bin next to a harmonic that holds more than ``LINE_FACTOR`` x the mean of the
+    others is a line (a disturbance at one frequency): it is fitted as a further
+    regressor (so the trend does not smear it into the low bins) and left out; up to
+    ``MAX_LINES`` such lines, found one round at a time."""
+    n = ts.size
+    t_window = n / fs
+    reach = max(BINS, n_periods - 1)
+    found: list[float] = []
+    for _round in range(MAX_LINES + 1):
+        a, lines = _design(ts, frequency_hz, k_max, t_window, fs, found)
+        if n < a.shape[1] + 10:
+            return None
+        reg = _Regression(a)
+        res = reg.residual(ys)
+        line_bins = [fl * t_window for fl in lines]
+        out, new = [], []
+        for kk in (1, 2, 3):
+            centre = kk * n_periods
+            cand = [centre + s * d for d in range(1, reach + 1) for s in (-1, 1)]
+            cand = [b for b in cand if 0 < b < n // 2 and b % n_periods and all(abs(b - lb) >= 1.0 for lb in line_bins)]
+            if not cand:
+                return None
+            p, kept = _bin_power(res, reg, cand)
+            ok = kept >= MIN_KEPT
+            if not np.any(ok):
+                return None
+            pa, ca, ba = p[ok], kept[ok], np.asarray(cand)[ok]
+            r = pa / ca
+            if r.size > 2:
+                i = int(np.argmax(r))
+                if r[i] > LINE_FACTOR * float(np.delete(r, i).mean()):
+                    new.append(float(ba[i]) / t_window)
+            out.append(math.sqrt(float(pa.sum() / ca.sum()) / 2.0))
+        new = sorted(set(new))
+        if not new or len(found) >= MAX_LINES:
+            return out
+        found += new[: MAX_LINES - len(found)]
+    return out
 
 
 def record_noise(rec, h: Harmonics, frequency_hz: float, run_duration_s: float, periods: int) -> np.ndarray | None:
@@ -49,28 +178,15 @@ def record_noise(rec, h: Harmonics, frequency_hz: float, run_duration_s: float, 
     conv = {"displacement": np.ones(k.size), "velocity": 1j * k * w, "acceleration": -((k * w) ** 2)}.get(quantity)
     if conv is None:
         return None
-    yk = h.coeffs * conv
-    fitted = np.real(np.exp(1j * w * np.multiply.outer(ts, k)) @ yk)
-    res = ys - fitted
-    res = res - res.mean()
-    # Local noise: the residual's spectrum in the bins next to each harmonic (the window holds
-    # n_p whole periods, so harmonic k sits at bin k n_p); each of Re and Im of a harmonic
-    # estimate has the variance mean(|2X/N|^2)/2 of those bins for locally white noise.
-    n = ts.size
-    n_p = max(1, int(round((t1 - t0) * frequency_hz)))
-    X = 2.0 * np.fft.rfft(res) / n
     a1 = abs(h.coeffs[0])
     if not a1 > 0:
         return None
-    out = []
-    for kk in (1, 2, 3):
-        centre = kk * n_p
-        bins = [b for b in (centre - 2, centre - 1, centre + 1, centre + 2) if 0 < b < X.size]
-        if not bins:
-            return None
-        se = math.sqrt(float(np.mean(np.abs(X[bins]) ** 2)) / 2.0)
-        out.append(se / abs(conv[kk - 1]) / a1 if kk <= len(conv) else se / abs(conv[0]) / a1)
-    s1, s2, s3 = out
+    fs = float(getattr(rec, "sample_rate_hz", 0.0) or 1.0 / float(np.median(np.diff(ts))))
+    n_p = max(1, int(round((t1 - t0) * frequency_hz)))
+    se = spectrum_noise(ts, ys, frequency_hz, n_p, len(h.coeffs), fs)
+    if se is None:
+        return None
+    s1, s2, s3 = (s / abs(conv[i]) / a1 if i < len(conv) else s / abs(conv[0]) / a1 for i, s in enumerate(se))
     return np.array([s1, s1, s2, s2, s3, s3])
 
 
