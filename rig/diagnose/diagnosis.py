@@ -199,32 +199,33 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         if final.k:
             final = _refit(final, ev, _fold_of(sub))
         (ext_all,) = ev_all.evaluate([Request(final.values())])
-    fit_runs = [mruns[i] for i in fitted]
     if final.k and not final.interval_z:
         drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
-    ext_h = list(ext_all.harmonics)
+    a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within)
 
-    # Errors, the fit after the fit, the verdict.
-    b_sub, e_sub = [base_h[i] for i in fitted], [ext_h[i] for i in fitted]
-    base_err = model_error(fit_runs, b_sub)
-    ext_err = model_error(fit_runs, e_sub)
-    n_obs = len(fitted) * 6
-    base_fit = search.base if res is not None else final
-    val0 = float(np.sqrt(np.mean(base_all.Rw[fitted] ** 2)))
-    val1 = final.validated_w() if final.k else val0
-    base_err.update({"residual_rms": float(np.sqrt(np.mean(base_all.R[fitted] ** 2))), "validated_residual_rms": float(np.sqrt(np.mean(base_all.R[fitted] ** 2))),
-                     "noise_weighted_rms": val0, "bic": bic(float(np.sum(base_all.Rw[fitted] ** 2)), n_obs, 0)})
-    ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))),
-                    "validated_residual_rms": final.validated_tol() if final.k else base_err["validated_residual_rms"],
-                    "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
-                    "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
-    del base_fit
-    extended_within = within_accuracy(fit_runs, e_sub)
-    worsened = worsened_metrics(fit_runs, b_sub, e_sub) if final.k else []
+    # The outlier step before the veto (issue 27, class 2): runs that cannot speak for the chain's
+    # accuracy (their own noise, hum on a harmonic, a miss far beyond the others') do not veto a fit
+    # the other runs support; they become outliers and the set is fitted again without them.
+    if final.k and a.worsened:
+        from rig.diagnose.outliers import vetoing_outliers
+
+        veto = vetoing_outliers(a.fit_runs, a.b_sub, a.e_sub, ext_all.Rw[fitted])
+        if veto:
+            gone = [fitted[j] for j in veto]
+            why.update({fitted[j]: w for j, w in veto.items()})
+            outlier_idx = sorted(outlier_idx + gone)
+            fitted = [i for i in fitted if i not in gone]
+            sub = [mruns[i] for i in fitted]
+            ev = Evaluator(sub, params, W[fitted])
+            final = _refit(final, ev, _fold_of(sub))
+            drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
+            (ext_all,) = ev_all.evaluate([Request(final.values())])
+            baseline_within = within_accuracy(sub, [base_h[i] for i in fitted])
+            a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within)
+    fit_runs, b_sub, e_sub, ext_h = a.fit_runs, a.b_sub, a.e_sub, a.ext_h
+    base_err, ext_err, n_obs, val0, val1 = a.base_err, a.ext_err, a.n_obs, a.val0, a.val1
+    extended_within, worsened, fit_to_floor, red, verdict = a.extended_within, a.worsened, a.fit_to_floor, a.red, a.verdict
     chain_floor = float(np.sqrt(np.mean(CHAIN**2)))
-    fit_to_floor = ext_err["residual_rms"] / chain_floor
-    red = rules.reduction(val0, val1)
-    verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
 
     rejected = None
     if final.k and worsened and res is not None:
@@ -262,9 +263,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     next_exp: list[dict] = []
     if res is not None and chosen.k:
         alts = [a for a in res.ambiguous]
-        for a in alts:
-            if a.k and not a.interval_z:
-                drive([profile(a, ev.W, [r.frequency_hz for r in ev.runs])], ev)
+        for alt in alts:  # fitted by the search, on its runs
+            if alt.k and not alt.interval_z:
+                drive([profile(alt, search.ev.W, [r.frequency_hz for r in search.ev.runs])], search.ev)
         ambiguous = [{"causes": [cause_entry(a, i) for i in range(len(a.causes))],
                       "validated_error": a.validated_w(), "bic": search.bic(a),
                       "why": (f"{'+'.join(a.names)} fits as well as {'+'.join(chosen.names)}: validated error {a.validated_w():.3g} vs "
@@ -342,6 +343,51 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                      runs=mruns, baseline_runs=base_h, extended_runs=ext_h if chosen.k else base_h, outlier_index=outlier_idx)
     diag.summary = summary_paragraph(diag)
     return diag
+
+
+@dataclass
+class _Assessment:
+    fit_runs: list
+    b_sub: list
+    e_sub: list
+    ext_h: list
+    base_err: dict
+    ext_err: dict
+    n_obs: int
+    val0: float
+    val1: float
+    extended_within: bool
+    worsened: list
+    fit_to_floor: float
+    red: float
+    verdict: str
+
+
+def _assess(mruns, fitted: list[int], base_all, ext_all, final: JointFit, baseline_within: bool) -> _Assessment:
+    """Errors, the fit after the fit and the verdict of ``final`` on the runs ``fitted``."""
+    fit_runs = [mruns[i] for i in fitted]
+    base_h, ext_h = list(base_all.harmonics), list(ext_all.harmonics)
+    b_sub, e_sub = [base_h[i] for i in fitted], [ext_h[i] for i in fitted]
+    base_err = model_error(fit_runs, b_sub)
+    ext_err = model_error(fit_runs, e_sub)
+    n_obs = len(fitted) * 6
+    val0 = float(np.sqrt(np.mean(base_all.Rw[fitted] ** 2)))
+    val1 = final.validated_w() if final.k else val0
+    base_rms = float(np.sqrt(np.mean(base_all.R[fitted] ** 2)))
+    base_err.update({"residual_rms": base_rms, "validated_residual_rms": base_rms,
+                     "noise_weighted_rms": val0, "bic": bic(float(np.sum(base_all.Rw[fitted] ** 2)), n_obs, 0)})
+    ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))),
+                    "validated_residual_rms": final.validated_tol() if final.k else base_err["validated_residual_rms"],
+                    "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
+                    "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
+    extended_within = within_accuracy(fit_runs, e_sub)
+    worsened = worsened_metrics(fit_runs, b_sub, e_sub) if final.k else []
+    chain_floor = float(np.sqrt(np.mean(CHAIN**2)))
+    fit_to_floor = ext_err["residual_rms"] / chain_floor
+    red = rules.reduction(val0, val1)
+    verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
+    return _Assessment(fit_runs, b_sub, e_sub, ext_h, base_err, ext_err, n_obs, val0, val1, extended_within, worsened,
+                       fit_to_floor, red, verdict)
 
 
 def _chain_bias_words(chosen: JointFit, ev: Evaluator, fitted: list[int], mruns) -> dict | None:

@@ -94,9 +94,11 @@ class _Regression:
         self.a = a
         self.g_inv = np.linalg.inv(np.einsum("ij,ik->jk", a, a))
 
+    def coef(self, y: np.ndarray) -> np.ndarray:
+        return self.g_inv @ np.einsum("ij,i->j", self.a, y)
+
     def residual(self, y: np.ndarray) -> np.ndarray:
-        coef = self.g_inv @ np.einsum("ij,i->j", self.a, y)
-        return y - np.einsum("ij,j->i", self.a, coef)
+        return y - np.einsum("ij,j->i", self.a, self.coef(y))
 
     def leverage(self, v: np.ndarray) -> np.ndarray:
         """|P v_b|^2 for each row v_b of ``v`` (B, n): the part of v_b the regressors hold."""
@@ -116,8 +118,9 @@ def _bin_power(res: np.ndarray, reg: _Regression, bins: Sequence[int]) -> tuple[
 
 
 def spectrum_noise(ts: np.ndarray, ys: np.ndarray, frequency_hz: float, n_periods: int, k_max: int,
-                   fs: float) -> list[float] | None:
-    """Standard error of Re (= of Im) of harmonics 1, 2, 3 of ``ys`` (its own quantity), or None.
+                   fs: float) -> tuple[list[float], dict[float, float]] | None:
+    """(standard error of Re (= of Im) of harmonics 1, 2, 3 of ``ys`` (its own quantity), the
+    amplitude of each mains line fitted apart from the harmonics), or None.
 
     A bin next to a harmonic that holds more than ``LINE_FACTOR`` x the mean of the
     others is a line (a disturbance at one frequency): it is fitted as a further
@@ -154,13 +157,24 @@ def spectrum_noise(ts: np.ndarray, ys: np.ndarray, frequency_hz: float, n_period
             out.append(math.sqrt(float(pa.sum() / ca.sum()) / 2.0))
         new = sorted(set(new))
         if not new or len(found) >= MAX_LINES:
-            return out
+            break
         found += new[: MAX_LINES - len(found)]
-    return out
+    coef = reg.coef(ys)
+    off = TREND_DEGREE + 1
+    mains = {fl: float(math.hypot(coef[off + 2 * i], coef[off + 2 * i + 1]))
+             for i, fl in enumerate(lines) if fl not in found}
+    return out, mains
 
 
 def record_noise(rec, h: Harmonics, frequency_hz: float, run_duration_s: float, periods: int) -> np.ndarray | None:
     """Standard errors (6 components, natural units) of one run's residual components, or None."""
+    got = record_noise_and_hum(rec, h, frequency_hz, run_duration_s, periods)
+    return None if got is None else got[0]
+
+
+def record_noise_and_hum(rec, h: Harmonics, frequency_hz: float, run_duration_s: float,
+                         periods: int) -> tuple[np.ndarray, dict] | None:
+    """(``record_noise``, {"quantity", "lines": {mains line Hz: amplitude in the record's unit}}), or None."""
     try:
         t = np.asarray(rec.t, dtype=float)
         y = np.asarray(rec.values, dtype=float)
@@ -183,11 +197,66 @@ def record_noise(rec, h: Harmonics, frequency_hz: float, run_duration_s: float, 
         return None
     fs = float(getattr(rec, "sample_rate_hz", 0.0) or 1.0 / float(np.median(np.diff(ts))))
     n_p = max(1, int(round((t1 - t0) * frequency_hz)))
-    se = spectrum_noise(ts, ys, frequency_hz, n_p, len(h.coeffs), fs)
-    if se is None:
+    got = spectrum_noise(ts, ys, frequency_hz, n_p, len(h.coeffs), fs)
+    if got is None:
         return None
+    se, mains = got
     s1, s2, s3 = (s / abs(conv[i]) / a1 if i < len(conv) else s / abs(conv[0]) / a1 for i, s in enumerate(se))
-    return np.array([s1, s1, s2, s2, s3, s3])
+    return np.array([s1, s1, s2, s2, s3, s3]), {"quantity": quantity, "lines": mains, "n_periods": n_p}
+
+
+def mains_on_harmonics(frequency_hz: float, n_periods: int, fs: float = math.inf) -> dict[int, float]:
+    """{harmonic k (1-3): the mains line it lies on (closer than ``HUM_GUARD_BINS`` bins)}."""
+    out = {}
+    for m in range(1, MAINS_LINES + 1):
+        fl = m * MAINS_HZ
+        if fl >= fs / 2:
+            break
+        for kk in (1, 2, 3):
+            if abs(kk * frequency_hz - fl) * n_periods / frequency_hz < HUM_GUARD_BINS:
+                out[kk] = fl
+    return out
+
+
+def with_hum(runs: Sequence) -> list:
+    """The runs, those with a mains line on harmonic 1, 2 or 3 given the hum as noise there.
+
+    Hum on a harmonic cannot be told from the motion in that run; its size can be
+    measured in the others, where the line lies apart from the harmonics and is
+    fitted (``spectrum_noise``). The median of those amplitudes (same quantity)
+    becomes, per Re and Im, a standard error of amplitude/sqrt(2) on that
+    harmonic (hum of known size and unknown phase), in quadrature with the noise;
+    each such run gets a note saying so (outliers.py, the veto)."""
+    import dataclasses
+
+    pooled: dict[tuple[str, float], list[float]] = {}
+    for r in runs:
+        hum = getattr(r, "hum", None)
+        if hum:
+            for fl, amp in hum["lines"].items():
+                pooled.setdefault((hum["quantity"], fl), []).append(amp)
+    out = []
+    for r in runs:
+        hum = getattr(r, "hum", None)
+        if not hum or r.noise is None:
+            out.append(r)
+            continue
+        w = 2 * math.pi * r.frequency_hz
+        a1 = abs(r.harmonics.coeffs[0])
+        noise = np.array(r.noise, dtype=float)
+        notes = list(getattr(r, "notes", ()))
+        for kk, fl in mains_on_harmonics(r.frequency_hz, hum["n_periods"]).items():
+            amps = pooled.get((hum["quantity"], fl))
+            if not amps:
+                continue
+            conv = {"displacement": 1.0, "velocity": kk * w, "acceleration": (kk * w) ** 2}[hum["quantity"]]
+            rel = float(np.median(amps)) / conv / a1
+            c = slice(2 * (kk - 1), 2 * kk)
+            noise[c] = np.sqrt(noise[c] ** 2 + rel**2 / 2.0)
+            notes.append(f"harmonic {kk} ({kk * r.frequency_hz:g} Hz) lies on the {fl:g} Hz mains line: the hum the other "
+                         f"runs carry there ({100 * rel:.2g} % of this run's fundamental) cannot be told from the motion")
+        out.append(dataclasses.replace(r, noise=noise, notes=tuple(notes)))
+    return out
 
 
 def weights(runs: Sequence, tolerance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -109,3 +109,61 @@ def confirm(runs: Sequence[MeasuredRun], model: Sequence, fitted: Sequence[int],
                   f"{r.command_pct:g} % ({r.mode}) do not show this, so no cause explains it (a bad run: sensor "
                   f"mounting, cable, trigger); it is left out of the fit")
     return out, why
+
+
+# The outlier step before the veto (issue 27, class 2): a fit that explains the sweep is not thrown
+# away because one run reads worse. Before "worse beyond the chain's accuracy somewhere" applies,
+# the runs that cannot speak for the chain's accuracy are set aside, each with its reason:
+# a run whose own measurement is not good to that accuracy (2 sigma of its noise, hum on a
+# harmonic included: noise.with_hum), and a run that misses the fitted model by far more than
+# the others do (``FIT_OUTLIER_FACTOR`` x their median and ``FIT_OUTLIER_Z`` robust deviations
+# above it). At most ``MAX_FRACTION`` of the runs (one at least): more is a pattern.
+FIT_OUTLIER_FACTOR = 3.0
+FIT_OUTLIER_Z = 5.0
+
+
+def veto_exempt(runs: Sequence[MeasuredRun], rw: np.ndarray) -> dict[int, str]:
+    """{run index: why its metrics cannot veto the fit}; ``rw`` (n, 6): the fit's noise-weighted residual."""
+    from rig.diagnose import rules
+
+    out: dict[int, str] = {}
+    for i, r in enumerate(runs):
+        if r.noise is None:
+            continue
+        amp, ph = 200 * float(r.noise[0]), math.degrees(2 * float(r.noise[1]))
+        if amp > rules.ACCURACY_AMPLITUDE_PCT or ph > rules.ACCURACY_PHASE_DEG:
+            out[i] = (f"its own measurement is not good to the chain's accuracy (2 sigma of its noise: {amp:.2f} % / {ph:.2f}°"
+                      + (": " + "; ".join(r.notes) if r.notes else "") + ")")
+    per = np.sqrt(np.mean(np.asarray(rw, dtype=float) ** 2, axis=1))
+    med = float(np.median(per))
+    mad = 1.4826 * float(np.median(np.abs(per - med)))
+    thr = max(FIT_OUTLIER_FACTOR * med, med + FIT_OUTLIER_Z * mad)
+    cand = [int(i) for i in np.argsort(-per) if per[i] > thr and int(i) not in out]
+    cap = max(1, int(MAX_FRACTION * len(runs)))
+    for i in cand[: max(0, cap - len(out))]:
+        r = runs[i]
+        out[i] = (f"it misses the fitted model by {per[i]:.3g} noise units where the other runs miss it by a typical "
+                  f"{med:.3g}" + ("; " + "; ".join(r.notes) if r.notes else ""))
+    return dict(sorted(out.items())[:cap]) if len(out) > cap else out
+
+
+def vetoing_outliers(runs: Sequence[MeasuredRun], baseline: Sequence, extended: Sequence, rw: np.ndarray) -> dict[int, str]:
+    """{run index: reason}: the exempt runs (``veto_exempt``) on whose points the fit's veto rests, when the
+    fit makes nothing worse on the other runs; else {} (the veto stands)."""
+    from rig.diagnose.errors import worsened_metrics
+
+    exempt = veto_exempt(runs, rw)
+    if not exempt:
+        return {}
+    pts = {runs[i].point for i in exempt}
+    keep = [j for j, r in enumerate(runs) if r.point not in pts]
+    if worsened_metrics([runs[j] for j in keep], [baseline[j] for j in keep], [extended[j] for j in keep]):
+        return {}
+    out = {}
+    for i, why in exempt.items():
+        pair = [j for j, r in enumerate(runs) if r.point == runs[i].point]
+        w = worsened_metrics([runs[j] for j in pair], [baseline[j] for j in pair], [extended[j] for j in pair])
+        if w:
+            out[i] = (f"the fit makes {'; '.join(w)} worse here and nowhere else, but {why}; this run cannot veto a fit "
+                      "the other runs support: it is left out of the fit and of the veto")
+    return out

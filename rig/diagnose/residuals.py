@@ -18,7 +18,7 @@ harmonic distortion. One unit of residual is one tolerance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Iterable, Sequence
 
 import numpy as np
@@ -62,6 +62,8 @@ class MeasuredRun:
     harmonics: Harmonics
     source: str = "<memory>"
     noise: np.ndarray | None = None  # standard errors of the 6 components (noise.py), natural units
+    hum: dict | None = field(default=None, compare=False, repr=False)  # mains lines fitted in the record (noise.py)
+    notes: tuple[str, ...] = ()  # why this run's measurement is less sure than the others (noise.with_hum)
 
     @property
     def key(self) -> tuple[float, float, str]:
@@ -112,6 +114,7 @@ def measured_runs(runs: Iterable[Any], p: RigParams) -> list[MeasuredRun]:
         h = _get(r, "harmonics")
         source = str(_get(r, "source", "file", default=None) or getattr(rec, "source", "<memory>"))
         noise = None
+        hum = None
         if h is None:
             if rec is None:
                 raise DiagnosisInputError(f"run {i + 1} ({source}) has neither a record nor harmonics")
@@ -121,13 +124,17 @@ def measured_runs(runs: Iterable[Any], p: RigParams) -> list[MeasuredRun]:
             except RigError as err:
                 raise DiagnosisInputError(f"{source}: {err}") from None
             if np.all(np.isfinite(h.coeffs[:3])) and abs(h.coeffs[0]) > 0:
-                from rig.diagnose.noise import record_noise
+                from rig.diagnose.noise import record_noise_and_hum
 
-                noise = record_noise(rec, h, float(f), dur, periods)
+                got = record_noise_and_hum(rec, h, float(f), dur, periods)
+                if got is not None:
+                    noise, hum = got
         if not np.all(np.isfinite(h.coeffs[:3])) or abs(h.coeffs[0]) == 0:
             raise DiagnosisInputError(f"{source}: the record has no periodic motion at {f:g} Hz")
-        out.append(MeasuredRun(float(f), float(c), mode, periods, h, source, noise))
-    return out
+        out.append(MeasuredRun(float(f), float(c), mode, periods, h, source, noise, hum))
+    from rig.diagnose.noise import with_hum
+
+    return with_hum(out)
 
 
 def check_runs(runs: Sequence[MeasuredRun]) -> None:

@@ -124,3 +124,30 @@ def test_without_the_trend_creep_and_settling_inflate_the_noise(monkeypatch):
     monkeypatch.setattr(noise, "TREND_DEGREE", 0)
     assert float(np.median(_ratio(22.0, "creep"))) > 5.0
     assert float(np.median(_ratio(22.0, "settling"))) > 5.0
+
+
+def test_hum_on_the_fundamental_is_measured_on_the_other_runs():
+    """At 50 Hz the mains hum sits on harmonic 1 and cannot be fitted apart; its size, measured in
+    the runs at 20 and 35 Hz (where it is a line of its own), becomes noise of the 50 Hz run."""
+    from rig.diagnose.noise import with_hum
+    from rig.diagnose.residuals import MeasuredRun
+    from rig.diagnose.noise import record_noise_and_hum
+
+    hum_rel = 0.004  # 0.4 % of AMP, in displacement
+    EFFECTS["_h"] = lambda t, s: hum_rel * AMP * np.sin(2 * math.pi * 50.0 * t + 1.0)
+    try:
+        runs = []
+        for f in (20.0, 35.0, 50.0):
+            rec, h, dur, truth = _record(f, 5e-4, 3, EFFECTS["_h"])
+            noise, hum = record_noise_and_hum(rec, h, f, dur, PERIODS)
+            runs.append(MeasuredRun(f, 50.0, "single", PERIODS, h, noise=noise, hum=hum))
+    finally:
+        del EFFECTS["_h"]
+    assert 0.8 * hum_rel * AMP < runs[0].hum["lines"][50.0] < 1.2 * hum_rel * AMP
+    assert 50.0 not in runs[2].hum["lines"]
+    out = with_hum(runs)
+    rel_h1 = hum_rel * AMP / abs(runs[2].harmonics.coeffs[0])
+    assert out[2].noise[0] == pytest.approx(math.hypot(runs[2].noise[0], rel_h1 / math.sqrt(2)), rel=0.2)
+    assert out[2].noise[0] > 5 * runs[2].noise[0]
+    assert any("50 Hz mains line" in n for n in out[2].notes)
+    assert np.array_equal(out[0].noise, runs[0].noise) and not out[0].notes
