@@ -94,12 +94,16 @@ def _human(d) -> str:
             info = c["parameter_info"][name]
             out.append(f"  {name} ({info['symbol']}) = {v:.4g} {info['unit']}  95 % interval [{lo:.4g}, {hi:.4g}]")
     for a in d.ambiguous:
-        out.append("ambiguous with: " + ", ".join(
+        out.append(f"ambiguous with (probability {a.get('probability') or 0:.2g}): " + ", ".join(
             f"{c['cause']} (" + ", ".join(f"{k} = {v:.4g}" for k, v in c["parameters"].items()) + ")" for c in a["causes"]))
     for o in d.outliers:
         out.append(f"outlier: {o['file']} ({o['frequency_hz']:g} Hz, {o['command_pct']:g} %, {o['valves']}): {o['why']}")
     for p in d.next_experiment:
         out.append(f"measure next: {p['frequency_hz']:g} Hz, {p['command_pct']:g} %, {p['valves']}: {p['why']}")
+    for r in getattr(d, "next_reading", []):
+        out.append(f"or read: {r['why']}")
+    if getattr(d, "posterior", {}).get("odds"):
+        out.append(f"probabilities (prior {d.posterior['prior']}): {d.posterior['odds']}")
     out.append(f"decision: {d.decision['rule']}")
     out.append(f"validated error reduction: {d.gain['error_reduction_pct']:.1f} %")
     if d.verdict in ("partly_explained", "unexplained"):

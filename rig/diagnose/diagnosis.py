@@ -53,6 +53,8 @@ class Diagnosis:
     summary: str = ""
     search: list[dict] = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    next_reading: list[dict] = field(default_factory=list)  # instrument readings that separate the leading sets
+    posterior: dict = field(default_factory=dict)  # the visited sets with their probabilities (posterior.py)
     # For the report (not in to_dict): per-run model harmonics, all runs.
     runs: list[MeasuredRun] = field(default_factory=list, repr=False)
     baseline_runs: list = field(default_factory=list, repr=False)
@@ -83,6 +85,8 @@ class Diagnosis:
             "ambiguous": self.ambiguous,
             "outliers": self.outliers,
             "next_experiment": self.next_experiment,
+            "next_reading": self.next_reading,
+            "posterior": self.posterior,
             "parameters": self.parameters,
             "interval": self.interval,
             "parameter_info": self.parameter_info,
@@ -185,6 +189,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
 
     t0 = time.perf_counter()
     ev, search, res, final = search_on(fitted)
+    search_idx = list(fitted)
     timing["search_s"] = time.perf_counter() - t0
 
     # Confirm the suspects with the fitted model; explained ones go back in.
@@ -259,24 +264,38 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         chosen = JointFit((), np.zeros(0), None)
     cause_list = [cause_entry(chosen, i) for i in range(len(chosen.causes))]
 
+    # Look-alike sets in probabilities (issue 27, class 3; posterior.py): every set the search fitted,
+    # weighted by its BIC; the sets within AMBIGUOUS_FACTOR of the chosen one are named beside it.
+    from rig.diagnose import posterior as pst
+
+    post = pst.posterior([res.baseline, *res.tried], sigma[search_idx] / TOLERANCE[None, :]) if res is not None else []
+    p_chosen = pst.probability_of(post, chosen.names) if post else None
+    for c in cause_list:
+        c["probability"] = p_chosen
+        c["marginal_probability"] = pst.marginal(post, c["cause"]) if post else None
     ambiguous = []
     next_exp: list[dict] = []
+    next_read: list[dict] = []
     if res is not None and chosen.k:
-        alts = [a for a in res.ambiguous]
+        riv = pst.rivals(post, chosen.names)
+        alts = [r.fit for r in riv]
         for alt in alts:  # fitted by the search, on its runs
             if alt.k and not alt.interval_z:
                 drive([profile(alt, search.ev.W, [r.frequency_hz for r in search.ev.runs])], search.ev)
-        ambiguous = [{"causes": [cause_entry(a, i) for i in range(len(a.causes))],
-                      "validated_error": a.validated_w(), "bic": search.bic(a),
-                      "why": (f"{'+'.join(a.names)} fits as well as {'+'.join(chosen.names)}: validated error {a.validated_w():.3g} vs "
-                              f"{chosen.validated_w():.3g} noise units, BIC {search.bic(a):.1f} vs {search.bic(chosen):.1f}; "
-                              "the data cannot tell them apart")} for a in alts]
+        ambiguous = [{"causes": [{**cause_entry(a, i), "probability": r.probability,
+                                  "marginal_probability": pst.marginal(post, a.causes[i].name)} for i in range(len(a.causes))],
+                      "probability": r.probability, "validated_error": a.validated_w(), "bic": search.bic(a),
+                      "why": (f"{'+'.join(a.names)} (probability {r.probability:.2g}) against {'+'.join(chosen.names)} "
+                              f"({p_chosen:.2g}): odds {(p_chosen or 0.0) / r.probability:.2g} to 1, within the factor "
+                              f"{pst.AMBIGUOUS_FACTOR:g} under which the data do not tell sets apart; validated error "
+                              f"{a.validated_w():.3g} vs {chosen.validated_w():.3g} noise units")} for r, a in zip(riv, alts)]
         if alts:
-            from rig.diagnose.experiment import propose
+            from rig.diagnose.experiment import propose, readings
 
             t0 = time.perf_counter()
-            expl = [(chosen.names, chosen.values())] + [(a.names, a.values()) for a in alts[:2]]
-            next_exp = propose(params, expl, measured={r.point for r in mruns})
+            lead = [(chosen.names, chosen.values(), p_chosen or 0.0)] + [(a.names, a.values(), r.probability) for r, a in zip(riv[:2], alts[:2])]
+            next_exp = propose(params, [(n, v) for n, v, _ in lead], measured={r.point for r in mruns})
+            next_read = readings(params, lead)
             timing["next_experiment_s"] = time.perf_counter() - t0
 
     # What is left: where and by how much the model still misses.
@@ -330,6 +349,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                           "noise units: one standard error of the chain's measured noise per component",
     }
     decision["chain_bias"] = _chain_bias_words(chosen, ev, fitted, mruns)
+    posterior_d = {"prior": pst.PRIOR, "evidence": pst.EVIDENCE, "ambiguous_factor": pst.AMBIGUOUS_FACTOR,
+                   "chosen_probability": p_chosen, "odds": pst.odds_words(post),
+                   "sets": [{"causes": list(r.names), "probability": r.probability, "bic": r.bic} for r in post[:10]]}
     cands = candidates_table(res, search) if res is not None else []
     timing.update({
         "total_s": time.perf_counter() - t_start,
@@ -340,6 +362,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     diag = Diagnosis(verdict=verdict, causes=cause_list, ambiguous=ambiguous, outliers=outliers, next_experiment=next_exp,
                      baseline_error=base_err, extended_error=e_used, gain=gain, candidates=cands, signatures=signatures,
                      decision=decision, unexplained=unexplained, search=res.steps if res is not None else [], timing=timing,
+                     next_reading=next_read, posterior=posterior_d,
                      runs=mruns, baseline_runs=base_h, extended_runs=ext_h if chosen.k else base_h, outlier_index=outlier_idx)
     diag.summary = summary_paragraph(diag)
     return diag

@@ -79,3 +79,44 @@ def propose(params: RigParams, explanations: Sequence[tuple[Sequence[str], dict]
                     + (" — a point the sweep has not measured" if measured is not None and (float(f), float(c)) not in measured else "")),
         })
     return out
+
+
+# Extra readings that tell explanations apart without a run (issue 27, class 3): each names a
+# quantity one instrument reads directly, the instrument and its accuracy (relative, of the
+# reading). A supply-pressure gauge of class 1.0 reads p_s to 1 %; a hand-held vibration
+# calibrator checks the sensor's sensitivity to 1 %; a gauge on the return line reads the tank
+# pressure to 1 % of its range (taken as 1 % of the configured value, at least 0.1 bar).
+READINGS = {
+    "supply_pressure": ("read the supply pressure on a gauge (class 1.0)", 0.01, 0.0),
+    "sensor_gain": ("check the sensor's sensitivity with a hand-held vibration calibrator", 0.01, 0.0),
+    "tank_pressure": ("read the tank (return) pressure on a gauge", 0.01, 1e4),
+}
+
+
+def readings(params: RigParams, explanations: Sequence[tuple[Sequence[str], dict, float]]) -> list[dict]:
+    """Readings that separate the explanations: ``explanations`` are (cause names, {field: value},
+    probability); for each reading, the values the leading explanations imply (their fitted value,
+    or the configured one where the set does not hold that cause), and how far apart, in units of
+    the instrument's accuracy. Best first; only readings that separate by more than 2 units."""
+    out = []
+    for fld, (words, rel, absolute) in READINGS.items():
+        base = getattr(params, fld, None)
+        if base is None:
+            continue
+        acc = max(rel * abs(float(base)), absolute)
+        vals = [(names, float(assign.get(fld, base)), p) for names, assign, p in explanations]
+        best = (0.0, None)
+        for a in range(len(vals)):
+            for b in range(a + 1, len(vals)):
+                s = abs(vals[a][1] - vals[b][1]) / acc
+                if s > best[0]:
+                    best = (s, (vals[a], vals[b]))
+        if best[1] is None or best[0] <= 2.0:
+            continue
+        (na, va, pa), (nb, vb, pb) = best[1]
+        out.append({"reading": fld, "instrument": words, "accuracy": acc, "difference_units": best[0],
+                    "predicted": [{"causes": list(n), "value": v, "probability": p} for n, v, p in vals],
+                    "why": (f"{words}: {'+'.join(na) or 'the baseline'} (probability {pa:.2g}) implies {va:.4g}, "
+                            f"{'+'.join(nb) or 'the baseline'} (probability {pb:.2g}) {vb:.4g}: {best[0]:.0f}x the instrument's "
+                            f"accuracy ({acc:.3g}) apart")})
+    return sorted(out, key=lambda r: -r["difference_units"])

@@ -275,6 +275,13 @@ def _findings_html(d) -> str:
         parts.append("<h2>Ambiguous: the data cannot tell these apart</h2>")
         for a in d.ambiguous:
             parts.append(f"<p>{_esc(a['why'])}</p>{_causes_html(a['causes'])}")
+    if getattr(d, "next_reading", None):
+        parts.append("<h2>Read next (no run needed)</h2>" + "".join(f"<p>{_esc(r['why'])}</p>" for r in d.next_reading))
+    if getattr(d, "posterior", {}).get("sets"):
+        parts.append(f"<h2>Probabilities of the cause sets fitted</h2><p>prior: {_esc(d.posterior['prior'])}; evidence: "
+                     f"{_esc(d.posterior['evidence'])}</p><table><tr><th>causes</th><th>probability</th><th>BIC</th></tr>"
+                     + "".join(f"<tr><td>{_esc('+'.join(x['causes']) or 'baseline')}</td><td>{x['probability']:.3g}</td>"
+                               f"<td>{x['bic']:.1f}</td></tr>" for x in d.posterior["sets"]) + "</table>")
     if d.next_experiment:
         parts.append("<h2>Measure next</h2><table><tr><th>frequency [Hz]</th><th>command [%]</th><th>valves</th><th>why</th></tr>"
                      + "".join(f"<tr><td>{p['frequency_hz']:g}</td><td>{p['command_pct']:g}</td><td>{_esc(p['valves'])}</td>"

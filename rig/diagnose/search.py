@@ -36,9 +36,11 @@ from rig.diagnose.evaluate import Eval, Evaluator, Request, drive
 from rig.diagnose.joint import JointFit, assignment, lm, lofo, profile
 
 GRID_POINTS = 6
-SURROGATE_FACTOR = 3.0
+SURROGATE_FACTOR = 3.0  # candidates whose surrogate SS is within this factor of the best are fitted
 KEEP_FACTOR = 25.0  # backward: removal leaves this x the sum of squares -> kept without a re-fit
-DENSE = 121  # surrogate evaluation points across a cause's range  # candidates whose surrogate sum of squares is within this factor of the best are fitted
+DENSE = 121  # surrogate evaluation points across a cause's range
+SCREEN_TOP = 2  # a forward step also fits the causes best on their own screened validated error
+MAX_FITS_PER_STEP = 6  # at most this many joint fits per forward step
 
 
 def bic(fit_ss: float, n_obs: int, k: int) -> float:
@@ -225,12 +227,11 @@ class Search:
                                "accepted": False, "reason": d.reason})
             return None
         starts = []
-        for ss, c, z in ranked[: self.per_step]:
-            # The first ``per_step`` candidates are all fitted: the surrogate is a linearisation, and
-            # look-alike causes (a sensor 5 % low, a supply 10 % low) rank far apart on it while their
-            # joint fits tie; screening may save fits but must not change the answer (issue 27).
-            if not math.isfinite(ss):
-                continue
+        for _ss, c, z in self._to_fit(ranked, screens):
+            # Screening may save fits but must not change the answer (issue 27, class 4): the first
+            # ``per_step`` on the surrogate, the first ``SCREEN_TOP`` on their own screened validated
+            # error (no linearisation: a payload mass, a sensor 5 % low that the surrogate ranks far
+            # down), and every cause within SURROGATE_FACTOR of the best surrogate are fitted.
             z0 = np.concatenate([current.z, [z], [q.start_z() for q in c.params[1:]]])
             starts.append((current.causes + (c,), z0))
         if not starts:
@@ -258,6 +259,20 @@ class Search:
                            "best": list(best.names), "accepted": d.ok,
                            "reason": d.reason + "".join(f"; not tried further: {w}" for w in chain_like)})
         return best if d.ok else None
+
+    def _to_fit(self, ranked: list, screens: dict[str, Screen]) -> list:
+        """The candidates a forward step fits (``ranked``: (surrogate SS, cause, start z), best first)."""
+        ok = [r for r in ranked if math.isfinite(r[0])]
+        if not ok:
+            return []
+        pick = {r[1].name for r in ok[: self.per_step]}
+        floor = max(ok[0][0], self.n_obs)
+        pick |= {r[1].name for r in ok if max(r[0], self.n_obs) <= SURROGATE_FACTOR * floor}
+        base_w = self.base.validated_w()
+        by_screen = sorted((r for r in ok if screens[r[1].name].val_w < base_w), key=lambda r: screens[r[1].name].val_w)
+        pick |= {r[1].name for r in by_screen[:SCREEN_TOP]}
+        out = [r for r in ok if r[1].name in pick]
+        return out[: max(self.per_step, MAX_FITS_PER_STEP)]
 
     def _chain_like(self, with_cause: JointFit, without: JointFit) -> rules.Decision:
         """Whether the cause that ``with_cause`` adds to ``without`` changes the runs only as a chain bias would."""

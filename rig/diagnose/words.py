@@ -117,6 +117,11 @@ def summary_paragraph(d) -> str:
     if d.next_experiment:
         text += (" To tell them apart, measure next: " + "; ".join(
             f"{p['frequency_hz']:g} Hz, {p['command_pct']:g} %, {p['valves']}" for p in d.next_experiment) + ".")
+    for r in getattr(d, "next_reading", [])[:1]:
+        text += f" Or, without a run: {r['why']}."
+    post = getattr(d, "posterior", {})
+    if post.get("odds"):
+        text += f" Probabilities of the cause sets fitted (prior {post['prior']}): {post['odds']}."
     return head + text
 
 
