@@ -165,6 +165,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
             raise DiagnosisInputError(f"unknown cause(s) {', '.join(sorted(unknown))}; known: {', '.join(c.name for c in cat)}")
         cat = [c for c in cat if c.name in causes]
     W, sigma = weights(mruns, TOLERANCE)
+    from rig.diagnose.outliers import noisy_runs
+
+    noisy = noisy_runs(mruns)  # not good to the chain's accuracy: the accuracy checks do not rest on them
     timing: dict = {"preparation_s": time.perf_counter() - t_start}
 
     # Baseline on every run; suspects set aside.
@@ -173,7 +176,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     base_h = list(base_all.harmonics)
     suspect = suspects(mruns, base_h)
     fitted = [i for i in range(len(mruns)) if i not in suspect]
-    baseline_within = within_accuracy([mruns[i] for i in fitted], [base_h[i] for i in fitted])
+    baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
 
     def search_on(idx: list[int]):
         sub = [mruns[i] for i in idx]
@@ -198,7 +201,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     back = [i for i in suspect if i not in outlier_idx]
     if back:
         fitted = sorted(fitted + back)
-        baseline_within = within_accuracy([mruns[i] for i in fitted], [base_h[i] for i in fitted])
+        baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
         sub = [mruns[i] for i in fitted]
         ev = Evaluator(sub, params, W[fitted])
         if final.k:
@@ -206,7 +209,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         (ext_all,) = ev_all.evaluate([Request(final.values())])
     if final.k and not final.interval_z:
         drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
-    a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within)
+    a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within, noisy)
 
     # The outlier step before the veto (issue 27, class 2): runs that cannot speak for the chain's
     # accuracy (their own noise, hum on a harmonic, a miss far beyond the others') do not veto a fit
@@ -214,10 +217,11 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     if final.k and a.worsened:
         from rig.diagnose.outliers import vetoing_outliers
 
-        veto = vetoing_outliers(a.fit_runs, a.b_sub, a.e_sub, ext_all.Rw[fitted])
+        chk = [i for i in fitted if i not in noisy]
+        veto = vetoing_outliers([mruns[i] for i in chk], [base_h[i] for i in chk], [a.ext_h[i] for i in chk], ext_all.Rw[chk])
         if veto:
-            gone = [fitted[j] for j in veto]
-            why.update({fitted[j]: w for j, w in veto.items()})
+            gone = [chk[j] for j in veto]
+            why.update({chk[j]: w for j, w in veto.items()})
             outlier_idx = sorted(outlier_idx + gone)
             fitted = [i for i in fitted if i not in gone]
             sub = [mruns[i] for i in fitted]
@@ -225,8 +229,8 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
             final = _refit(final, ev, _fold_of(sub))
             drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
             (ext_all,) = ev_all.evaluate([Request(final.values())])
-            baseline_within = within_accuracy(sub, [base_h[i] for i in fitted])
-            a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within)
+            baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
+            a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within, noisy)
     fit_runs, b_sub, e_sub, ext_h = a.fit_runs, a.b_sub, a.e_sub, a.ext_h
     base_err, ext_err, n_obs, val0, val1 = a.base_err, a.ext_err, a.n_obs, a.val0, a.val1
     extended_within, worsened, fit_to_floor, red, verdict = a.extended_within, a.worsened, a.fit_to_floor, a.red, a.verdict
@@ -251,9 +255,10 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
             ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))), "validated_residual_rms": final.validated_tol(),
                             "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
                             "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
-            extended_within = within_accuracy(fit_runs, e_sub)
+            chk = [j for j, i in enumerate(fitted) if i not in noisy]
+            extended_within = within_accuracy([fit_runs[j] for j in chk], [e_sub[j] for j in chk])
             worsened = []
-            fit_to_floor = ext_err["residual_rms"] / chain_floor
+            fit_to_floor = float(np.sqrt(np.mean(ext_all.R[[fitted[j] for j in chk]] ** 2))) / chain_floor
             red = rules.reduction(val0, val1)
             verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
     chosen = final
@@ -349,6 +354,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                           "noise units: one standard error of the chain's measured noise per component",
     }
     decision["chain_bias"] = _chain_bias_words(chosen, ev, fitted, mruns)
+    decision["not_accuracy_checked"] = [{"file": mruns[i].source, "frequency_hz": mruns[i].frequency_hz,
+                                         "command_pct": mruns[i].command_pct, "valves": mruns[i].mode, "why": w}
+                                        for i, w in noisy.items() if i in fitted]
     posterior_d = {"prior": pst.PRIOR, "evidence": pst.EVIDENCE, "ambiguous_factor": pst.AMBIGUOUS_FACTOR,
                    "chosen_probability": p_chosen, "odds": pst.odds_words(post),
                    "sets": [{"causes": list(r.names), "probability": r.probability, "bic": r.bic} for r in post[:10]]}
@@ -386,8 +394,10 @@ class _Assessment:
     verdict: str
 
 
-def _assess(mruns, fitted: list[int], base_all, ext_all, final: JointFit, baseline_within: bool) -> _Assessment:
-    """Errors, the fit after the fit and the verdict of ``final`` on the runs ``fitted``."""
+def _assess(mruns, fitted: list[int], base_all, ext_all, final: JointFit, baseline_within: bool,
+            noisy: dict) -> _Assessment:
+    """Errors, the fit after the fit and the verdict of ``final`` on the runs ``fitted``; the accuracy
+    checks (within accuracy, worse beyond it, the fit against the chain floor) leave ``noisy`` out."""
     fit_runs = [mruns[i] for i in fitted]
     base_h, ext_h = list(base_all.harmonics), list(ext_all.harmonics)
     b_sub, e_sub = [base_h[i] for i in fitted], [ext_h[i] for i in fitted]
@@ -403,10 +413,12 @@ def _assess(mruns, fitted: list[int], base_all, ext_all, final: JointFit, baseli
                     "validated_residual_rms": final.validated_tol() if final.k else base_err["validated_residual_rms"],
                     "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
                     "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
-    extended_within = within_accuracy(fit_runs, e_sub)
-    worsened = worsened_metrics(fit_runs, b_sub, e_sub) if final.k else []
+    chk = [j for j, i in enumerate(fitted) if i not in noisy]
+    c_runs, c_b, c_e = [fit_runs[j] for j in chk], [b_sub[j] for j in chk], [e_sub[j] for j in chk]
+    extended_within = within_accuracy(c_runs, c_e)
+    worsened = worsened_metrics(c_runs, c_b, c_e) if final.k else []
     chain_floor = float(np.sqrt(np.mean(CHAIN**2)))
-    fit_to_floor = ext_err["residual_rms"] / chain_floor
+    fit_to_floor = float(np.sqrt(np.mean(ext_all.R[[fitted[j] for j in chk]] ** 2))) / chain_floor
     red = rules.reduction(val0, val1)
     verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
     return _Assessment(fit_runs, b_sub, e_sub, ext_h, base_err, ext_err, n_obs, val0, val1, extended_within, worsened,

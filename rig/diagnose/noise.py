@@ -202,7 +202,7 @@ def record_noise_and_hum(rec, h: Harmonics, frequency_hz: float, run_duration_s:
         return None
     se, mains = got
     s1, s2, s3 = (s / abs(conv[i]) / a1 if i < len(conv) else s / abs(conv[0]) / a1 for i, s in enumerate(se))
-    return np.array([s1, s1, s2, s2, s3, s3]), {"quantity": quantity, "lines": mains, "n_periods": n_p}
+    return np.array([s1, s1, s2, s2, s3, s3]), {"quantity": quantity, "lines": mains, "n_periods": n_p, "std": float(np.std(ys))}
 
 
 def mains_on_harmonics(frequency_hz: float, n_periods: int, fs: float = math.inf) -> dict[int, float]:
@@ -223,18 +223,22 @@ def with_hum(runs: Sequence) -> list:
 
     Hum on a harmonic cannot be told from the motion in that run; its size can be
     measured in the others, where the line lies apart from the harmonics and is
-    fitted (``spectrum_noise``). The median of those amplitudes (same quantity)
-    becomes, per Re and Im, a standard error of amplitude/sqrt(2) on that
-    harmonic (hum of known size and unknown phase), in quadrature with the noise;
+    fitted (``spectrum_noise``). Whether the pickup is of a fixed size (mains into
+    the cable) or grows with the signal (through the conditioning, the valve
+    drive) is not known, so the larger of the two is taken: the median amplitude
+    of the others (same quantity), and their median amplitude relative to their
+    record's standard deviation times this record's. It becomes, per Re and Im, a
+    standard error of amplitude/sqrt(2) on that harmonic (hum of known size and
+    unknown phase), in quadrature with the noise;
     each such run gets a note saying so (outliers.py, the veto)."""
     import dataclasses
 
-    pooled: dict[tuple[str, float], list[float]] = {}
+    pooled: dict[tuple[str, float], list[tuple[float, float]]] = {}
     for r in runs:
         hum = getattr(r, "hum", None)
         if hum:
             for fl, amp in hum["lines"].items():
-                pooled.setdefault((hum["quantity"], fl), []).append(amp)
+                pooled.setdefault((hum["quantity"], fl), []).append((amp, amp / hum["std"] if hum["std"] > 0 else 0.0))
     out = []
     for r in runs:
         hum = getattr(r, "hum", None)
@@ -250,7 +254,8 @@ def with_hum(runs: Sequence) -> list:
             if not amps:
                 continue
             conv = {"displacement": 1.0, "velocity": kk * w, "acceleration": (kk * w) ** 2}[hum["quantity"]]
-            rel = float(np.median(amps)) / conv / a1
+            size = max(float(np.median([x for x, _ in amps])), float(np.median([y for _, y in amps])) * hum["std"])
+            rel = size / conv / a1
             c = slice(2 * (kk - 1), 2 * kk)
             noise[c] = np.sqrt(noise[c] ** 2 + rel**2 / 2.0)
             notes.append(f"harmonic {kk} ({kk * r.frequency_hz:g} Hz) lies on the {fl:g} Hz mains line: the hum the other "

@@ -119,6 +119,26 @@ def confirm(runs: Sequence[MeasuredRun], model: Sequence, fitted: Sequence[int],
 # the others do (``FIT_OUTLIER_FACTOR`` x their median and ``FIT_OUTLIER_Z`` robust deviations
 # above it). At most ``MAX_FRACTION`` of the runs (one at least): more is a pattern.
 FIT_OUTLIER_FACTOR = 3.0
+NOISY_MAX_FRACTION = 1 / 3  # more runs too noisy for the accuracy than this: the checks keep them all
+
+
+def noisy_runs(runs: Sequence[MeasuredRun]) -> dict[int, str]:
+    """{run index: why}: runs whose own measurement is not good to the chain's accuracy (2 sigma of
+    their noise, hum on a harmonic included, beyond 0.5 % or 0.5 degrees). The accuracy checks of the
+    verdict (baseline within accuracy, every run within it after the fit, nothing made worse) do not
+    rest on them; the fit keeps them at their (low) weight. When more than a third of the runs are
+    that noisy, none is left out: the checks must rest on most of the sweep."""
+    from rig.diagnose import rules
+
+    out = {}
+    for i, r in enumerate(runs):
+        if r.noise is None:
+            continue
+        amp, ph = 200 * float(r.noise[0]), math.degrees(2 * float(r.noise[1]))
+        if amp > rules.ACCURACY_AMPLITUDE_PCT or ph > rules.ACCURACY_PHASE_DEG:
+            out[i] = (f"its own measurement is not good to the chain's accuracy (2 sigma of its noise: {amp:.2f} % / {ph:.2f}°"
+                      + (": " + "; ".join(r.notes) if r.notes else "") + ")")
+    return out if len(out) <= NOISY_MAX_FRACTION * len(runs) else {}
 FIT_OUTLIER_Z = 5.0
 
 
