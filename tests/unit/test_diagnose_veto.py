@@ -55,3 +55,16 @@ def test_an_ordinary_run_still_vetoes():
 def test_a_fit_worse_at_several_points_is_still_vetoed():
     runs, base, ext = _sweep(noise_50=4e-3, worse=((50.0, 20.0), (20.0, 100.0), (35.0, 20.0)))
     assert vetoing_outliers(runs, base, ext, np.ones((len(runs), 6))) == {}
+
+
+def test_noisy_runs_do_not_carry_the_accuracy_checks_unless_most_are_noisy():
+    from rig.diagnose.outliers import noisy_runs
+
+    runs, _, _ = _sweep(noise_50=4e-3)
+    got = noisy_runs(runs)
+    assert sorted(runs[i].point for i in got) == [(50.0, 20.0), (50.0, 20.0)]
+    assert all("not good to the chain's accuracy" in w for w in got.values())
+    import dataclasses
+
+    everyone = [dataclasses.replace(r, noise=np.full(6, 4e-3)) for r in runs]
+    assert noisy_runs(everyone) == {}  # all noisy: the checks keep them (a third at most is left out)
