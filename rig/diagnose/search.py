@@ -40,7 +40,7 @@ SURROGATE_FACTOR = 3.0  # candidates whose surrogate SS is within this factor of
 KEEP_FACTOR = 25.0  # backward: removal leaves this x the sum of squares -> kept without a re-fit
 DENSE = 121  # surrogate evaluation points across a cause's range
 SCREEN_TOP = 2  # a forward step also fits the causes best on their own screened validated error
-MAX_FITS_PER_STEP = 6  # at most this many joint fits per forward step
+MAX_FITS_PER_STEP = 5  # at most this many fits in the first forward step
 
 
 def bic(fit_ss: float, n_obs: int, k: int) -> float:
@@ -227,7 +227,7 @@ class Search:
                                "accepted": False, "reason": d.reason})
             return None
         starts = []
-        for _ss, c, z in self._to_fit(ranked, screens):
+        for _ss, c, z in self._to_fit(ranked, screens, first=current.k == 0):
             # Screening may save fits but must not change the answer (issue 27, class 4): the first
             # ``per_step`` on the surrogate, the first ``SCREEN_TOP`` on their own screened validated
             # error (no linearisation: a payload mass, a sensor 5 % low that the surrogate ranks far
@@ -260,18 +260,27 @@ class Search:
                            "reason": d.reason + "".join(f"; not tried further: {w}" for w in chain_like)})
         return best if d.ok else None
 
-    def _to_fit(self, ranked: list, screens: dict[str, Screen]) -> list:
-        """The candidates a forward step fits (``ranked``: (surrogate SS, cause, start z), best first)."""
+    def _to_fit(self, ranked: list, screens: dict[str, Screen], first: bool = True) -> list:
+        """The candidates a forward step fits (``ranked``: (surrogate SS, cause, start z), best first).
+        The first step (from the baseline) also fits every cause within SURROGATE_FACTOR of the best
+        surrogate and the first SCREEN_TOP on their own screened validated error, at most
+        MAX_FITS_PER_STEP in all; a later step fits the first ``per_step`` on the surrogate."""
         ok = [r for r in ranked if math.isfinite(r[0])]
         if not ok:
             return []
         pick = {r[1].name for r in ok[: self.per_step]}
+        if not first:  # later steps: the screening (against the baseline) says little; speed (issue 27)
+            return [r for r in ok if r[1].name in pick]
         floor = max(ok[0][0], self.n_obs)
-        pick |= {r[1].name for r in ok if max(r[0], self.n_obs) <= SURROGATE_FACTOR * floor}
         base_w = self.base.validated_w()
         by_screen = sorted((r for r in ok if screens[r[1].name].val_w < base_w), key=lambda r: screens[r[1].name].val_w)
-        pick |= {r[1].name for r in by_screen[:SCREEN_TOP]}
-        out = [r for r in ok if r[1].name in pick]
+        near = [r for r in ok if max(r[0], self.n_obs) <= SURROGATE_FACTOR * floor]
+        order = list(ok[: self.per_step]) + by_screen[:SCREEN_TOP] + near  # what a cut keeps first
+        out, seen = [], set()
+        for r in order:
+            if r[1].name not in seen:
+                seen.add(r[1].name)
+                out.append(r)
         return out[: max(self.per_step, MAX_FITS_PER_STEP)]
 
     def _chain_like(self, with_cause: JointFit, without: JointFit) -> rules.Decision:
