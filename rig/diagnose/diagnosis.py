@@ -357,6 +357,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     decision["not_accuracy_checked"] = [{"file": mruns[i].source, "frequency_hz": mruns[i].frequency_hz,
                                          "command_pct": mruns[i].command_pct, "valves": mruns[i].mode, "why": w}
                                         for i, w in noisy.items() if i in fitted]
+    if decision["not_accuracy_checked"]:
+        decision["rule"] += (f" ({len(decision['not_accuracy_checked'])} run(s) too noisy for the accuracy checks aside: "
+                             "decision.not_accuracy_checked)")
     posterior_d = {"prior": pst.PRIOR, "evidence": pst.EVIDENCE, "ambiguous_factor": pst.AMBIGUOUS_FACTOR,
                    "chosen_probability": p_chosen, "odds": pst.odds_words(post),
                    "sets": [{"causes": list(r.names), "probability": r.probability, "bic": r.bic} for r in post[:10]]}
