@@ -54,6 +54,8 @@ class Diagnosis:
     summary: str = ""
     search: list[dict] = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    next_reading: list[dict] = field(default_factory=list)  # instrument readings that separate the leading sets
+    posterior: dict = field(default_factory=dict)  # the visited sets with their probabilities (posterior.py)
     # For the report (not in to_dict): per-run model harmonics, all runs.
     runs: list[MeasuredRun] = field(default_factory=list, repr=False)
     baseline_runs: list = field(default_factory=list, repr=False)
@@ -84,6 +86,8 @@ class Diagnosis:
             "ambiguous": self.ambiguous,
             "outliers": self.outliers,
             "next_experiment": self.next_experiment,
+            "next_reading": self.next_reading,
+            "posterior": self.posterior,
             "parameters": self.parameters,
             "interval": self.interval,
             "parameter_info": self.parameter_info,
@@ -162,6 +166,9 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
             raise DiagnosisInputError(f"unknown cause(s) {', '.join(sorted(unknown))}; known: {', '.join(c.name for c in cat)}")
         cat = [c for c in cat if c.name in causes]
     W, sigma = weights(mruns, TOLERANCE)
+    from rig.diagnose.outliers import noisy_runs
+
+    noisy = noisy_runs(mruns)  # not good to the chain's accuracy: the accuracy checks do not rest on them
     timing: dict = {"preparation_s": time.perf_counter() - t_start}
 
     # Baseline on every run; suspects set aside.
@@ -170,7 +177,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     base_h = list(base_all.harmonics)
     suspect = suspects(mruns, base_h)
     fitted = [i for i in range(len(mruns)) if i not in suspect]
-    baseline_within = within_accuracy([mruns[i] for i in fitted], [base_h[i] for i in fitted])
+    baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
 
     def search_on(idx: list[int]):
         sub = [mruns[i] for i in idx]
@@ -186,6 +193,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
 
     t0 = time.perf_counter()
     ev, search, res, final = search_on(fitted)
+    search_idx = list(fitted)
     timing["search_s"] = time.perf_counter() - t0
 
     # Confirm the suspects with the fitted model; explained ones go back in.
@@ -194,38 +202,40 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     back = [i for i in suspect if i not in outlier_idx]
     if back:
         fitted = sorted(fitted + back)
-        baseline_within = within_accuracy([mruns[i] for i in fitted], [base_h[i] for i in fitted])
+        baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
         sub = [mruns[i] for i in fitted]
         ev = Evaluator(sub, params, W[fitted])
         if final.k:
             final = _refit(final, ev, _fold_of(sub))
         (ext_all,) = ev_all.evaluate([Request(final.values())])
-    fit_runs = [mruns[i] for i in fitted]
     if final.k and not final.interval_z:
         drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
-    ext_h = list(ext_all.harmonics)
+    a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within, noisy)
 
-    # Errors, the fit after the fit, the verdict.
-    b_sub, e_sub = [base_h[i] for i in fitted], [ext_h[i] for i in fitted]
-    base_err = model_error(fit_runs, b_sub)
-    ext_err = model_error(fit_runs, e_sub)
-    n_obs = len(fitted) * 6
-    base_fit = search.base if res is not None else final
-    val0 = float(np.sqrt(np.mean(base_all.Rw[fitted] ** 2)))
-    val1 = final.validated_w() if final.k else val0
-    base_err.update({"residual_rms": float(np.sqrt(np.mean(base_all.R[fitted] ** 2))), "validated_residual_rms": float(np.sqrt(np.mean(base_all.R[fitted] ** 2))),
-                     "noise_weighted_rms": val0, "bic": bic(float(np.sum(base_all.Rw[fitted] ** 2)), n_obs, 0)})
-    ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))),
-                    "validated_residual_rms": final.validated_tol() if final.k else base_err["validated_residual_rms"],
-                    "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
-                    "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
-    del base_fit
-    extended_within = within_accuracy(fit_runs, e_sub)
-    worsened = worsened_metrics(fit_runs, b_sub, e_sub) if final.k else []
+    # The outlier step before the veto (issue 27, class 2): runs that cannot speak for the chain's
+    # accuracy (their own noise, hum on a harmonic, a miss far beyond the others') do not veto a fit
+    # the other runs support; they become outliers and the set is fitted again without them.
+    if final.k and a.worsened:
+        from rig.diagnose.outliers import vetoing_outliers
+
+        chk = [i for i in fitted if i not in noisy]
+        veto = vetoing_outliers([mruns[i] for i in chk], [base_h[i] for i in chk], [a.ext_h[i] for i in chk], ext_all.Rw[chk])
+        if veto:
+            gone = [chk[j] for j in veto]
+            why.update({chk[j]: w for j, w in veto.items()})
+            outlier_idx = sorted(outlier_idx + gone)
+            fitted = [i for i in fitted if i not in gone]
+            sub = [mruns[i] for i in fitted]
+            ev = Evaluator(sub, params, W[fitted])
+            final = _refit(final, ev, _fold_of(sub))
+            drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
+            (ext_all,) = ev_all.evaluate([Request(final.values())])
+            baseline_within = within_accuracy([mruns[i] for i in fitted if i not in noisy], [base_h[i] for i in fitted if i not in noisy])
+            a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within, noisy)
+    fit_runs, b_sub, e_sub, ext_h = a.fit_runs, a.b_sub, a.e_sub, a.ext_h
+    base_err, ext_err, n_obs, val0, val1 = a.base_err, a.ext_err, a.n_obs, a.val0, a.val1
+    extended_within, worsened, fit_to_floor, red, verdict = a.extended_within, a.worsened, a.fit_to_floor, a.red, a.verdict
     chain_floor = float(np.sqrt(np.mean(CHAIN**2)))
-    fit_to_floor = ext_err["residual_rms"] / chain_floor
-    red = rules.reduction(val0, val1)
-    verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
 
     rejected = None
     if final.k and worsened and res is not None:
@@ -246,9 +256,10 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
             ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))), "validated_residual_rms": final.validated_tol(),
                             "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
                             "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
-            extended_within = within_accuracy(fit_runs, e_sub)
+            chk = [j for j, i in enumerate(fitted) if i not in noisy]
+            extended_within = within_accuracy([fit_runs[j] for j in chk], [e_sub[j] for j in chk])
             worsened = []
-            fit_to_floor = ext_err["residual_rms"] / chain_floor
+            fit_to_floor = float(np.sqrt(np.mean(ext_all.R[[fitted[j] for j in chk]] ** 2))) / chain_floor
             red = rules.reduction(val0, val1)
             verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
     chosen = final
@@ -259,24 +270,38 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         chosen = JointFit((), np.zeros(0), None)
     cause_list = [cause_entry(chosen, i) for i in range(len(chosen.causes))]
 
+    # Look-alike sets in probabilities (issue 27, class 3; posterior.py): every set the search fitted,
+    # weighted by its BIC; the sets within AMBIGUOUS_FACTOR of the chosen one are named beside it.
+    from rig.diagnose import posterior as pst
+
+    post = pst.posterior([res.baseline, *res.tried], sigma[search_idx] / TOLERANCE[None, :]) if res is not None else []
+    p_chosen = pst.probability_of(post, chosen.names) if post else None
+    for c in cause_list:
+        c["probability"] = p_chosen
+        c["marginal_probability"] = pst.marginal(post, c["cause"]) if post else None
     ambiguous = []
     next_exp: list[dict] = []
+    next_read: list[dict] = []
     if res is not None and chosen.k:
-        alts = [a for a in res.ambiguous]
-        for a in alts:
-            if a.k and not a.interval_z:
-                drive([profile(a, ev.W, [r.frequency_hz for r in ev.runs])], ev)
-        ambiguous = [{"causes": [cause_entry(a, i) for i in range(len(a.causes))],
-                      "validated_error": a.validated_w(), "bic": search.bic(a),
-                      "why": (f"{'+'.join(a.names)} fits as well as {'+'.join(chosen.names)}: validated error {a.validated_w():.3g} vs "
-                              f"{chosen.validated_w():.3g} noise units, BIC {search.bic(a):.1f} vs {search.bic(chosen):.1f}; "
-                              "the data cannot tell them apart")} for a in alts]
+        riv = pst.rivals(post, chosen.names)
+        alts = [r.fit for r in riv]
+        for alt in alts:  # fitted by the search, on its runs
+            if alt.k and not alt.interval_z:
+                drive([profile(alt, search.ev.W, [r.frequency_hz for r in search.ev.runs])], search.ev)
+        ambiguous = [{"causes": [{**cause_entry(a, i), "probability": r.probability,
+                                  "marginal_probability": pst.marginal(post, a.causes[i].name)} for i in range(len(a.causes))],
+                      "probability": r.probability, "validated_error": a.validated_w(), "bic": search.bic(a),
+                      "why": (f"{'+'.join(a.names)} (probability {r.probability:.2g}) against {'+'.join(chosen.names)} "
+                              f"({p_chosen:.2g}): odds {(p_chosen or 0.0) / r.probability:.2g} to 1, within the factor "
+                              f"{pst.AMBIGUOUS_FACTOR:g} under which the data do not tell sets apart; validated error "
+                              f"{a.validated_w():.3g} vs {chosen.validated_w():.3g} noise units")} for r, a in zip(riv, alts)]
         if alts:
-            from rig.diagnose.experiment import propose
+            from rig.diagnose.experiment import propose, readings
 
             t0 = time.perf_counter()
-            expl = [(chosen.names, chosen.values())] + [(a.names, a.values()) for a in alts[:2]]
-            next_exp = propose(params, expl, measured={r.point for r in mruns})
+            lead = [(chosen.names, chosen.values(), p_chosen or 0.0)] + [(a.names, a.values(), r.probability) for r, a in zip(riv[:2], alts[:2])]
+            next_exp = propose(params, [(n, v) for n, v, _ in lead], measured={r.point for r in mruns})
+            next_read = readings(params, lead)
             timing["next_experiment_s"] = time.perf_counter() - t0
 
     # What is left: where and by how much the model still misses.
@@ -330,6 +355,15 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
                           "noise units: one standard error of the chain's measured noise per component",
     }
     decision["chain_bias"] = _chain_bias_words(chosen, ev, fitted, mruns)
+    decision["not_accuracy_checked"] = [{"file": mruns[i].source, "frequency_hz": mruns[i].frequency_hz,
+                                         "command_pct": mruns[i].command_pct, "valves": mruns[i].mode, "why": w}
+                                        for i, w in noisy.items() if i in fitted]
+    if decision["not_accuracy_checked"]:
+        decision["rule"] += (f" ({len(decision['not_accuracy_checked'])} run(s) too noisy for the accuracy checks aside: "
+                             "decision.not_accuracy_checked)")
+    posterior_d = {"prior": pst.PRIOR, "evidence": pst.EVIDENCE, "ambiguous_factor": pst.AMBIGUOUS_FACTOR,
+                   "chosen_probability": p_chosen, "odds": pst.odds_words(post),
+                   "sets": [{"causes": list(r.names), "probability": r.probability, "bic": r.bic} for r in post[:10]]}
     cands = candidates_table(res, search) if res is not None else []
     timing.update({
         "total_s": time.perf_counter() - t_start,
@@ -340,9 +374,59 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
     diag = Diagnosis(verdict=verdict, causes=cause_list, ambiguous=ambiguous, outliers=outliers, next_experiment=next_exp,
                      baseline_error=base_err, extended_error=e_used, gain=gain, candidates=cands, signatures=signatures,
                      decision=decision, unexplained=unexplained, search=res.steps if res is not None else [], timing=timing,
+                     next_reading=next_read, posterior=posterior_d,
                      runs=mruns, baseline_runs=base_h, extended_runs=ext_h if chosen.k else base_h, outlier_index=outlier_idx)
     diag.summary = summary_paragraph(diag)
     return diag
+
+
+@dataclass
+class _Assessment:
+    fit_runs: list
+    b_sub: list
+    e_sub: list
+    ext_h: list
+    base_err: dict
+    ext_err: dict
+    n_obs: int
+    val0: float
+    val1: float
+    extended_within: bool
+    worsened: list
+    fit_to_floor: float
+    red: float
+    verdict: str
+
+
+def _assess(mruns, fitted: list[int], base_all, ext_all, final: JointFit, baseline_within: bool,
+            noisy: dict) -> _Assessment:
+    """Errors, the fit after the fit and the verdict of ``final`` on the runs ``fitted``; the accuracy
+    checks (within accuracy, worse beyond it, the fit against the chain floor) leave ``noisy`` out."""
+    fit_runs = [mruns[i] for i in fitted]
+    base_h, ext_h = list(base_all.harmonics), list(ext_all.harmonics)
+    b_sub, e_sub = [base_h[i] for i in fitted], [ext_h[i] for i in fitted]
+    base_err = model_error(fit_runs, b_sub)
+    ext_err = model_error(fit_runs, e_sub)
+    n_obs = len(fitted) * 6
+    val0 = float(np.sqrt(np.mean(base_all.Rw[fitted] ** 2)))
+    val1 = final.validated_w() if final.k else val0
+    base_rms = float(np.sqrt(np.mean(base_all.R[fitted] ** 2)))
+    base_err.update({"residual_rms": base_rms, "validated_residual_rms": base_rms,
+                     "noise_weighted_rms": val0, "bic": bic(float(np.sum(base_all.Rw[fitted] ** 2)), n_obs, 0)})
+    ext_err.update({"residual_rms": float(np.sqrt(np.mean(ext_all.R[fitted] ** 2))),
+                    "validated_residual_rms": final.validated_tol() if final.k else base_err["validated_residual_rms"],
+                    "noise_weighted_rms": float(np.sqrt(np.mean(ext_all.Rw[fitted] ** 2))), "validated_noise_weighted_rms": val1,
+                    "bic": bic(float(np.sum(ext_all.Rw[fitted] ** 2)), n_obs, final.k)})
+    chk = [j for j, i in enumerate(fitted) if i not in noisy]
+    c_runs, c_b, c_e = [fit_runs[j] for j in chk], [b_sub[j] for j in chk], [e_sub[j] for j in chk]
+    extended_within = within_accuracy(c_runs, c_e)
+    worsened = worsened_metrics(c_runs, c_b, c_e) if final.k else []
+    chain_floor = float(np.sqrt(np.mean(CHAIN**2)))
+    fit_to_floor = float(np.sqrt(np.mean(ext_all.R[[fitted[j] for j in chk]] ** 2))) / chain_floor
+    red = rules.reduction(val0, val1)
+    verdict = rules.verdict(baseline_within, extended_within, final.k, red, worsened, fit_to_floor)
+    return _Assessment(fit_runs, b_sub, e_sub, ext_h, base_err, ext_err, n_obs, val0, val1, extended_within, worsened,
+                       fit_to_floor, red, verdict)
 
 
 def _chain_bias_words(chosen: JointFit, ev: Evaluator, fitted: list[int], mruns) -> dict | None:
