@@ -55,6 +55,8 @@ def chain_cases() -> list[ICase]:
         ICase("chain_dac_none", (), chain={"dac": DAC}, expect="agrees", kind="chain", diagnose_overrides=DAC_KNOWN),
         ICase("chain_dac_junction_loss", ("junction_loss",), chain={"dac": DAC}, kind="chain", diagnose_overrides=DAC_KNOWN),
         ICase("chain_hum_valve_mismatch", ("valve_mismatch",), chain={"hum": hum}, kind="chain"),
+        # issue 27, class 2: a real junction loss with 50 Hz hum on the fundamental of the 50 Hz runs
+        ICase("chain_hum_junction_loss", ("junction_loss",), chain={"hum": hum}, kind="chain"),
         # hum within the chain's accuracy (0.3 % of the run's std: <= 0.2 % of harmonic 1 in the 50 Hz
         # runs, where it lands on the drive) must give `agrees`; 2 % (1.4 % there) must not be `explained`
         ICase("chain_hum_small_none", (), chain={"hum": {**hum, "relative": 0.003}}, expect="agrees", kind="chain"),
