@@ -122,38 +122,40 @@ FIT_OUTLIER_FACTOR = 3.0
 NOISY_MAX_FRACTION = 1 / 3  # more runs too noisy for the accuracy than this: the checks keep them all
 
 
+def _own_noise_reason(r: MeasuredRun) -> str | None:
+    """Why the run's own measurement is not good to the chain's accuracy (2 sigma of its noise, hum on a
+    harmonic included, beyond 0.5 % or 0.5 degrees), or None when it is (or its noise is unknown)."""
+    from rig.diagnose import rules
+
+    if r.noise is None:
+        return None
+    amp, ph = 200 * float(r.noise[0]), math.degrees(2 * float(r.noise[1]))
+    if amp > rules.ACCURACY_AMPLITUDE_PCT or ph > rules.ACCURACY_PHASE_DEG:
+        return (f"its own measurement is not good to the chain's accuracy (2 sigma of its noise: {amp:.2f} % / {ph:.2f}°"
+                + (": " + "; ".join(r.notes) if r.notes else "") + ")")
+    return None
+
+
 def noisy_runs(runs: Sequence[MeasuredRun]) -> dict[int, str]:
     """{run index: why}: runs whose own measurement is not good to the chain's accuracy (2 sigma of
     their noise, hum on a harmonic included, beyond 0.5 % or 0.5 degrees). The accuracy checks of the
     verdict (baseline within accuracy, every run within it after the fit, nothing made worse) do not
     rest on them; the fit keeps them at their (low) weight. When more than a third of the runs are
     that noisy, none is left out: the checks must rest on most of the sweep."""
-    from rig.diagnose import rules
-
-    out = {}
-    for i, r in enumerate(runs):
-        if r.noise is None:
-            continue
-        amp, ph = 200 * float(r.noise[0]), math.degrees(2 * float(r.noise[1]))
-        if amp > rules.ACCURACY_AMPLITUDE_PCT or ph > rules.ACCURACY_PHASE_DEG:
-            out[i] = (f"its own measurement is not good to the chain's accuracy (2 sigma of its noise: {amp:.2f} % / {ph:.2f}°"
-                      + (": " + "; ".join(r.notes) if r.notes else "") + ")")
+    out = _too_noisy(runs)
     return out if len(out) <= NOISY_MAX_FRACTION * len(runs) else {}
+
+
+def _too_noisy(runs: Sequence[MeasuredRun]) -> dict[int, str]:
+    return {i: why for i, r in enumerate(runs) if (why := _own_noise_reason(r)) is not None}
+
+
 FIT_OUTLIER_Z = 5.0
 
 
 def veto_exempt(runs: Sequence[MeasuredRun], rw: np.ndarray) -> dict[int, str]:
     """{run index: why its metrics cannot veto the fit}; ``rw`` (n, 6): the fit's noise-weighted residual."""
-    from rig.diagnose import rules
-
-    out: dict[int, str] = {}
-    for i, r in enumerate(runs):
-        if r.noise is None:
-            continue
-        amp, ph = 200 * float(r.noise[0]), math.degrees(2 * float(r.noise[1]))
-        if amp > rules.ACCURACY_AMPLITUDE_PCT or ph > rules.ACCURACY_PHASE_DEG:
-            out[i] = (f"its own measurement is not good to the chain's accuracy (2 sigma of its noise: {amp:.2f} % / {ph:.2f}°"
-                      + (": " + "; ".join(r.notes) if r.notes else "") + ")")
+    out = _too_noisy(runs)
     per = np.sqrt(np.mean(np.asarray(rw, dtype=float) ** 2, axis=1))
     med = float(np.median(per))
     mad = 1.4826 * float(np.median(np.abs(per - med)))
