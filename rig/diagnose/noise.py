@@ -85,6 +85,21 @@ def _design(ts: np.ndarray, frequency_hz: float, k_max: int, t_window: float, fs
     return a, lines
 
 
+def _without_high_harmonics(x: np.ndarray, n_periods: int, k_max: int) -> np.ndarray:
+    """``x`` (n,) or (n, m) with its content at every harmonic above ``k_max`` removed (the FFT bins
+    at multiples of ``n_periods`` beyond ``k_max n_periods``: the window holds whole periods).
+
+    Equivalent to having every harmonic up to Nyquist among the regressors, at the cost of two FFTs:
+    an acceleration record holds strong high harmonics (the PLC's 1 kHz staircase, periodic with the
+    run), and the trend's broadband columns otherwise fit part of them and spill it into the bins next
+    to harmonic 1 (a 2-period window read 6 % of noise where there was 0.03 %). A bin vector away from
+    the harmonics is unchanged by this projection, so the bins' white-noise correction holds as it is."""
+    n = x.shape[0]
+    spec = np.fft.rfft(x, axis=0)
+    spec[(k_max + 1) * n_periods::n_periods] = 0.0
+    return np.fft.irfft(spec, n=n, axis=0)
+
+
 class _Regression:
     """Least squares on the columns of ``a`` through the Gram matrix, with einsum (no BLAS call: on
     a loaded machine BLAS threads make a 1000 x 30 product 1000x slower; the columns are nearly
@@ -130,11 +145,12 @@ def spectrum_noise(ts: np.ndarray, ys: np.ndarray, frequency_hz: float, n_period
     t_window = n / fs
     reach = max(BINS, n_periods - 1)
     found: list[float] = []
+    ys = _without_high_harmonics(ys, n_periods, k_max)
     for _round in range(MAX_LINES + 1):
         a, lines = _design(ts, frequency_hz, k_max, t_window, fs, found)
         if n < a.shape[1] + 10:
             return None
-        reg = _Regression(a)
+        reg = _Regression(_without_high_harmonics(a, n_periods, k_max))
         res = reg.residual(ys)
         line_bins = [fl * t_window for fl in lines]
         out, new = [], []
