@@ -151,3 +151,46 @@ def test_hum_on_the_fundamental_is_measured_on_the_other_runs():
     assert out[2].noise[0] > 5 * runs[2].noise[0]
     assert any("50 Hz mains line" in n for n in out[2].notes)
     assert np.array_equal(out[0].noise, runs[0].noise) and not out[0].notes
+
+
+def _staircase_record(f: float, sigma_rel: float, seed: int, periods: int = 6, fs: float = 12800.0):
+    """An acceleration record of a 1 kHz staircase (the PLC's outputs, periodic with the run: its
+    steps are harmonics far above the fit's 10) with white noise; a 2-period analysis window."""
+    rng = np.random.default_rng(seed)
+    dur = periods / f
+    t = np.arange(int(round(dur * fs))) / fs
+    held = np.floor(t * 1000.0) / 1000.0  # the 1 kHz sample-and-hold
+    w = 2 * math.pi * f
+    scale = AMP * w * w
+    y = scale * (np.sin(w * held) + 0.05 * np.sin(2 * w * held + 0.3))
+    y = y + rng.normal(0.0, sigma_rel * scale, t.size)
+    rec = Rec(t, y, "acceleration", fs)
+    win = analysis_window(f, dur, periods)
+    h = fit_harmonics(t, y, f, win, quantity="acceleration", sample_rate_hz=fs)
+    n = int(np.sum((t >= win[0]) & (t < win[1])))
+    return rec, h, dur, sigma_rel * math.sqrt(2.0 / n)
+
+
+def _staircase_ratios(seeds=range(5)):
+    out = []
+    for seed in seeds:
+        rec, h, dur, truth = _staircase_record(20.0, 5e-4, seed)
+        est = record_noise(rec, h, 20.0, dur, 6)
+        assert est is not None
+        out.append(est[0] / truth)
+    return np.array(out)
+
+
+def test_high_harmonics_of_a_short_acceleration_record_are_not_noise():
+    """The trend's columns must not carry the staircase's high harmonics into the bins next to
+    harmonic 1 (CI, 2026-12-24: a 2-period window read 6 % of noise where there was 0.03 %)."""
+    r = _staircase_ratios()
+    assert 0.4 < float(np.exp(np.mean(np.log(r)))) < 2.5, r
+
+
+def test_without_removing_the_high_harmonics_the_staircase_reads_as_noise(monkeypatch):
+    """The test above can fail: with the high harmonics left in, the estimate is many times the truth."""
+    import rig.diagnose.noise as noise
+
+    monkeypatch.setattr(noise, "_without_high_harmonics", lambda x, n_periods, k_max: x)
+    assert float(np.median(_staircase_ratios())) > 5.0
