@@ -15,7 +15,10 @@ regression fitted for the noise estimate only:
 - cosine and sine at each mains line (``MAINS_HZ`` x 1..``MAINS_LINES``) below
   Nyquist that lies at least ``HUM_GUARD_BINS`` bins from every harmonic (a
   line on a harmonic cannot be told from it: that run is an outlier's case,
-  outliers.py, not a noise's).
+  outliers.py, not a noise's);
+- and, by projection (two FFTs, ``_without_high_harmonics``), every harmonic above
+  K up to Nyquist: an acceleration record's high harmonics (the PLC's staircase)
+  would otherwise leak through the trend's broadband columns into the low bins.
 
 The noise on harmonic k is then the residual's spectrum in the bins
 ``k n_p +- 1..max(BINS, n_p - 1)`` next to it (never a harmonic's own bin) (the window holds n_p whole periods, so
