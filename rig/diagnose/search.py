@@ -41,6 +41,8 @@ KEEP_FACTOR = 25.0  # backward: removal leaves this x the sum of squares -> kept
 DENSE = 121  # surrogate evaluation points across a cause's range
 SCREEN_TOP = 2  # a forward step also fits the causes best on their own screened validated error
 MAX_FITS_PER_STEP = 5  # at most this many fits in the first forward step
+LOOKALIKES_PER_MEMBER = 2  # the final set: swaps fitted per member for their probabilities (issue 27, class 3)
+LOOKALIKE_MISMATCH = 0.5  # a look-alike reproduces the member's own change of the residuals to within this share
 
 
 def bic(fit_ss: float, n_obs: int, k: int) -> float:
@@ -134,6 +136,7 @@ class Search:
                 break
             current = self.backward(nxt)
             current = self.swaps(current, screens)
+        self.lookalikes(current, screens)
         stage["search"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if current.k:
@@ -185,24 +188,30 @@ class Search:
             held[m] = per_run[g, m]
         sc.val_w = float(np.sqrt(held.sum() / self.n_obs))
 
-    def _surrogate(self, current: JointFit, sc: Screen) -> tuple[float, float]:
-        """(approximate SS of current + this cause, start z of its primary).
-
-        The cause's screened change of every residual is interpolated between the
-        grid values (a cubic spline over z, DENSE points), added to the set's
-        residual, and the set's parameters re-adjusted on their Jacobian."""
+    def _dense(self, sc: Screen) -> tuple[np.ndarray, np.ndarray] | None:
+        """(z on DENSE points, the cause's screened change of every residual there (Z, n*6)), or None."""
         pts = sc.delta(self.base.ev)
         if not pts:
-            return (math.inf, sc.cause.primary.start_z())
+            return None
         zs = np.array([z for z, _ in pts])
         D = np.stack([d.ravel() for _, d in pts])  # (G, n*6)
         if len(zs) >= 3:
             from scipy.interpolate import CubicSpline
 
             zg = np.linspace(zs[0], zs[-1], DENSE)
-            Dg = CubicSpline(zs, D, axis=0)(zg)
-        else:
-            zg, Dg = zs, D
+            return zg, CubicSpline(zs, D, axis=0)(zg)
+        return zs, D
+
+    def _surrogate(self, current: JointFit, sc: Screen) -> tuple[float, float]:
+        """(approximate SS of current + this cause, start z of its primary).
+
+        The cause's screened change of every residual is interpolated between the
+        grid values (a cubic spline over z, DENSE points), added to the set's
+        residual, and the set's parameters re-adjusted on their Jacobian."""
+        dense = self._dense(sc)
+        if dense is None:
+            return (math.inf, sc.cause.primary.start_z())
+        zg, Dg = dense
         r = current.ev.Rw.ravel()[None, :] + Dg  # (Z, n*6)
         J = current.J if current.k else None
         if J is not None and J.size:
@@ -393,11 +402,7 @@ class Search:
         names = {c.name for c in current.causes}
         starts = []
         for m in current.causes:
-            rest = tuple(c for c in current.causes if c is not m)
-            rest_fit = self.tried.get(self._key(rest)) if rest else self.base
-            if rest_fit is None:  # kept in backward without a re-fit: its probe (one Gauss-Newton step)
-                rest_fit = self._light.get(m.name) if self._light.get(m.name) is not None and \
-                    self._key(self._light[m.name].causes) == self._key(rest) else None
+            rest, rest_fit = self._rest_fit(current, m)
             if rest_fit is None:
                 continue
             ranked = sorted(((self._surrogate(rest_fit, screens[c.name]), c) for c in self.causes if c.name not in names),
@@ -416,6 +421,59 @@ class Search:
                                "reason": f"validated error {current.validated_w():.3g} -> {best.validated_w():.3g}"})
             return best
         return current
+
+    def _rest_fit(self, current: JointFit, m: Cause) -> tuple[tuple[Cause, ...], JointFit | None]:
+        """(the set without ``m``, its fit): fitted, or the probe of a member kept in backward without a
+        re-fit (one Gauss-Newton step), or None when neither is at hand."""
+        rest = tuple(c for c in current.causes if c is not m)
+        rest_fit = self.tried.get(self._key(rest)) if rest else self.base
+        if rest_fit is None:
+            light = self._light.get(m.name)
+            rest_fit = light if light is not None and self._key(light.causes) == self._key(rest) else None
+        return rest, rest_fit
+
+    def lookalikes(self, current: JointFit, screens: dict[str, Screen]) -> None:
+        """Fit the final set with each member swapped for its look-alikes: the causes whose screened change
+        of the residuals (against the baseline) reproduces the member's own at its fitted value to within
+        LOOKALIKE_MISMATCH of its size, the closest LOOKALIKES_PER_MEMBER a member.
+
+        A look-alike (a sensor 5 % low for a supply 10 % low) explains what the member explains about
+        as well; a swap wins only by 10 %, so the swaps step need not fit it, but without a fit it has
+        no probability and the answer would read as unique (issue 27, class 3). The chosen set is not
+        changed here; posterior.py weighs every fitted set."""
+        if current.k == 0:
+            return
+        names = {c.name for c in current.causes}
+        starts = []
+        for m in current.causes:
+            own = self._dense(screens[m.name])
+            if own is None:
+                continue
+            zm = float(current.z[self._slice(current, m)][0])
+            target = own[1][int(np.argmin(np.abs(own[0] - zm)))]  # m's own change of the residuals at its fitted value
+            size = float(np.linalg.norm(target))
+            if not size > 0:
+                continue
+            rest = tuple(c for c in current.causes if c is not m)
+            z_rest = np.concatenate([current.z[self._slice(current, c)] for c in rest]) if rest else np.zeros(0)
+            alike = []
+            for c in self.causes:
+                dense = None if c.name in names else self._dense(screens[c.name])
+                if dense is None:
+                    continue
+                miss = np.linalg.norm(dense[1] - target[None, :], axis=1)
+                i = int(np.argmin(miss))
+                if miss[i] <= LOOKALIKE_MISMATCH * size:
+                    alike.append((float(miss[i]), c, float(c.primary.clip(float(dense[0][i])))))
+            for _miss, c, z in sorted(alike, key=lambda x: x[0])[:LOOKALIKES_PER_MEMBER]:
+                z0 = np.concatenate([z_rest, [z], [q.start_z() for q in c.params[1:]]])
+                starts.append((rest + (c,), z0))
+        new = [cs for cs, _ in starts if self._key(cs) not in self.tried]
+        if new:
+            self.fit_sets(starts)
+            self.steps.append({"step": "look-alikes", "from": list(current.names),
+                               "tried": [sorted(c.name for c in cs) for cs in new], "accepted": False,
+                               "reason": "fitted for their probabilities; the chosen set is not changed here"})
 
     def _slice(self, fit: JointFit, cause: Cause) -> slice:
         i = 0
