@@ -77,3 +77,31 @@ def _shares_a_fixture(item) -> bool:
         return False
     return any(fd.scope in ("module", "class", "package")
                for defs in info.name2fixturedefs.values() for fd in defs)
+
+
+# ------------------------------------------------------------------ the collector's pauses (rig.gcfreeze)
+# A test process's heap grows with every test it has run; a full pass of the garbage collector
+# over it took 200-380 ms (docs/reliability.md), and a pass that lands in a run stops the
+# in-process PLC heartbeat past the emulated watchdog's 500 ms (a CI run failed so). The rig
+# process freezes its start-up heap (rig.gcfreeze); here each test freezes what the earlier
+# ones left, so its own passes visit only what it made. After at least COLLECT_EVERY tests, a
+# full pass runs between two modules, where no module's PLC is running, so the earlier tests'
+# garbage is still freed.
+COLLECT_EVERY = 25
+_tests_run = 0
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    import gc
+
+    global _tests_run
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        _tests_run += 1
+        if _tests_run >= COLLECT_EVERY and (nextitem is None or nextitem.module is not item.module):
+            _tests_run = 0
+            gc.collect()

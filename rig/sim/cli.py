@@ -82,6 +82,9 @@ def run(args) -> int:
 
     check_ports_free(args.host, [(args.port, "--port")])  # python-snap7 would listen beside another (SO_REUSEPORT)
     sys.setswitchinterval(S7_SWITCH_INTERVAL_S)  # this process is the emulated CPU alone (rig.sim.emulator)
+    from rig.gcfreeze import freeze_startup_heap
+
+    freeze_startup_heap()  # the watchdog's clock runs here: no full collector pass stalls the cycle thread
     emu = EmulatedPlc(
         port=args.port, host=args.host, export_dir=args.export_dir, effects=effects,
         time_scale=args.time_scale, seed=args.seed, wiring=wiring, params=params,

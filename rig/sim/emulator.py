@@ -16,7 +16,9 @@ half speed, 0.1 ten times faster, 0 as fast as possible. At 0 the thread
 plays up to ``max_chunk`` cycles per step while homing, running or verifying
 and otherwise waits for a control-DB write (idle cycles do nothing). The
 watchdog is measured on the wall clock, as on the CPU: the host's heartbeat
-is a wall-clock signal, so fast emulated time must not trip it.
+is a wall-clock signal, so fast emulated time must not trip it. The one
+difference: a stall of the emulator's own process (a collector pass, a machine
+without a free CPU) is not counted (rig.sim.stall): a CPU 314 never stalls.
 
 Control writes are stamped with the emulated cycle that first reads them:
 a write that arrives while a chunk is being computed is, in emulated time,
@@ -55,6 +57,7 @@ from rig.vibxpert.record import ExportRecord
 from rig.vibxpert.writer import write_export
 from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, Inputs, PlcProgram
 from rig.sim.wiring import HEALTHY, Wiring
+from rig.sim.stall import StallClock
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +238,8 @@ class EmulatedPlc:
         # SFC64 TIME_TCK: wall-clock ms modulo 2**31, restarting at 0 (+ the offset) after a warm restart
         self.tick_offset_ms = int(tick_offset_ms)
         self.tick_resolution_ms = max(1, int(tick_resolution_ms))
-        self._tick_epoch = time.monotonic()
+        self.clock = StallClock()  # TIME_TCK's clock (rig.sim.stall)
+        self._tick_epoch = self.clock.now()
         # Homing. False: an ideal homing, the transducer reads the centre while homing and the model
         # is held (it is reset when the run starts anyway). True: the SCL's P controller drives the
         # model's valve 1 on the model's position, cycle by cycle (slow; see docs/plc-interface.md).
@@ -289,12 +293,14 @@ class EmulatedPlc:
         if self.server is not None:
             raise RuntimeError("emulator already started")
         self._make_server()
+        self.clock.start()
         self._start_cycles()
         return self
 
     def stop(self) -> None:
         """Shut down for good (outputs 0)."""
         self._stop_cycles()
+        self.clock.stop()
         self.flush_exports()
         if self.server is not None:
             self.server.drop_clients()
@@ -310,6 +316,7 @@ class EmulatedPlc:
         if self.server is not None:
             raise RuntimeError("emulator is running; kill() it first")
         self._make_server()
+        self.clock.start()
         self._start_cycles()
 
     def __enter__(self) -> "EmulatedPlc":
@@ -377,7 +384,7 @@ class EmulatedPlc:
 
     def tick(self) -> int:
         """TIME_TCK now: ms since the last warm restart (+ tick_offset_ms), at its resolution, modulo 2**31."""
-        ms = self.tick_offset_ms + int((time.monotonic() - self._tick_epoch) * 1000)
+        ms = self.tick_offset_ms + int((self.clock.now() - self._tick_epoch) * 1000)
         return (ms - ms % self.tick_resolution_ms) % I.TICK_MODULUS_MS
 
     def position_counts(self) -> int:
@@ -555,7 +562,7 @@ class EmulatedPlc:
                 self._ctrl_event.clear()
                 continue
             if not was_running:  # OB100
-                self._tick_epoch = time.monotonic()  # TIME_TCK restarts at 0
+                self._tick_epoch = self.clock.now()  # TIME_TCK restarts at 0
                 with self._ctrl_lock:
                     events = self.program.startup(self._control(), self.tick(), self.inputs())
                 self._handle_events(events)

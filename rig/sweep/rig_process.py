@@ -142,9 +142,12 @@ def main() -> int:
     signal.signal(signal.SIGINT, on_signal)
     threading.Thread(target=_exit_when_stdin_closes, args=(stopping,), name="api-watch", daemon=True).start()
 
+    from rig.gcfreeze import freeze_startup_heap
     from rig.sweep.plc_driver import PlcDriver
 
     driver = PlcDriver(settings.plc)
+    frozen = freeze_startup_heap()  # before the heartbeat starts: no full pass of the collector stalls it
+    log.info("start-up heap frozen: %d objects outside the collector's passes", frozen)
     core = build_rig(settings, params, driver)
     endpoints = None
     try:
