@@ -70,7 +70,7 @@ def _serve(app, host: str, port: int, on_started=None) -> None:
 
 
 SERVE_OPTIONS = {"host": "--host", "port": "--port", "database": "--db", "export_dir": "--export-dir",
-                 "api_workers": "--workers"}
+                 "api_workers": "--workers", "estop_port": "--estop-port"}
 
 
 def _settings(args):
@@ -79,7 +79,7 @@ def _settings(args):
     settings = load_settings(args.config)
     settings = with_overrides(settings, "service", {
         "host": args.host, "port": args.port, "database": args.db, "export_dir": args.export_dir,
-        "api_workers": getattr(args, "workers", None),
+        "api_workers": getattr(args, "workers", None), "estop_port": getattr(args, "estop_port", None),
     }, SERVE_OPTIONS)
     if args.plc:
         host, _, port = args.plc.rpartition(":")
@@ -116,7 +116,8 @@ def cmd_serve(args) -> int:
     from rig.ports import check_ports_free
 
     # a taken port is one line naming what chose it, before the rig process starts
-    check_ports_free(s.host, [(s.port, "--port"), (s.estop_port, "[service] estop_port")])
+    estop_from = "--estop-port" if getattr(args, "estop_port", None) is not None else "[service] estop_port"
+    check_ports_free(s.host, [(s.port, "--port"), (s.estop_port, estop_from)])
     supervisor = RigSupervisor(settings, params)
     # one token record for every API worker and the rig process's e-stop listener (rig.auth.token_record)
     guard = TokenGuard(token, s.token_lifetime_s, shared=TokenRecord.in_dir(supervisor.channel_dir))
@@ -147,6 +148,8 @@ def register(sub) -> None:
     p.add_argument("--config", help="config file (default: config/rig.toml)")
     p.add_argument("--host", help="bind address (default from config: 127.0.0.1)")
     p.add_argument("--port", type=int)
+    p.add_argument("--estop-port", type=int, metavar="PORT",
+                   help="the e-stop listener's port (default from config: [service] estop_port = 8001)")
     p.add_argument("--db", help="SQLite database file")
     p.add_argument("--export-dir", help="the VIBXPERT export folder")
     p.add_argument("--plc", metavar="HOST:PORT", help="PLC address (default from config)")

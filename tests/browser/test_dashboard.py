@@ -141,7 +141,9 @@ def test_a_plc_that_stops_running_the_rig_program_is_named_on_the_dashboard(tmp_
 
 
 def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
-    with served(tmp_path, page, time_scale=0.1) as st:
+    # real time and 20 periods a run: the 4 points take ~10 s, long enough to see the sweep running
+    # with points done (at 0.1 and 6 periods it could end between two polls: a CI run failed so)
+    with served(tmp_path, page, time_scale=1.0) as st:
         page.goto(st.url + "/")
         assert page.title() == "EHES rig"
         page.wait_for_function("() => document.getElementById('plc-mode').textContent === 'RUN'", timeout=15000)
@@ -149,7 +151,7 @@ def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
         _enter_token(page)
         page.fill("#f-frequencies", "50, 40")
         page.fill("#f-commands", "60, 100")
-        page.fill("#f-periods", "6")
+        page.fill("#f-periods", "20")
         page.fill("#f-label", "browser test")
         page.click("#start")
         page.wait_for_function("() => /sweep \\d+ started/.test(document.getElementById('message').textContent)", timeout=10000)

@@ -345,7 +345,7 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
 
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=1.0).start()
     port, db = free_port(), tmp_path / "rig.db"
-    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--db", str(db),
+    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--estop-port", str(free_port()), "--db", str(db),
            "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"]
     env = {**os.environ, "RIG_API_TOKEN": TOKEN}
     url = f"http://127.0.0.1:{port}"
@@ -405,7 +405,7 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
 
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=1.0).start()
     port, db = free_port(), tmp_path / "rig.db"
-    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--db", str(db),
+    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--estop-port", str(free_port()), "--db", str(db),
            "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"]
     env = {**os.environ, "RIG_API_TOKEN": TOKEN}
     auth = {"Authorization": f"Bearer {TOKEN}"}

@@ -8,6 +8,7 @@ emulator and the rig process had started, among INFO lines, with exit 3.
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
@@ -19,8 +20,9 @@ from rig.errors import ConfigError
 from rig.sim.emulator import EmulatedPlc
 
 
-def _rig(*argv, timeout=120):
-    return subprocess.run([sys.executable, "-m", "rig.cli", *argv], capture_output=True, text=True, timeout=timeout)
+def _rig(*argv, timeout=120, env=None):
+    return subprocess.run([sys.executable, "-m", "rig.cli", *argv], capture_output=True, text=True, timeout=timeout,
+                          env=env)
 
 
 @pytest.fixture
@@ -71,3 +73,17 @@ def test_the_check_tells_a_free_port_from_a_taken_one(listener):
     assert not port_in_use("127.0.0.1", port)
     with pytest.raises(ConfigError, match="--x"):
         check_ports_free("127.0.0.1", [(port, "--ok"), (listener, "--x")])
+
+
+def test_serve_with_its_estop_port_taken_names_the_option_and_exits_2(listener, tmp_path):
+    """`rig serve --estop-port` (two services on one host; the tests' own parallel services):
+    a taken port is one line naming the option it came from."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = _rig("serve", "--port", str(port), "--estop-port", str(listener), "--db", str(tmp_path / "rig.db"),
+                "--export-dir", str(tmp_path / "exports"), "--plc", "127.0.0.1:1",
+                env={**os.environ, "RIG_API_TOKEN": "a-token-for-this-test-only"})
+    assert proc.returncode == 2, proc.stderr
+    assert f"--estop-port {listener}" in proc.stderr and "already in use" in proc.stderr
+    assert "Traceback" not in proc.stderr

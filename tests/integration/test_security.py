@@ -191,7 +191,7 @@ def test_the_token_is_never_logged(tmp_path):
     port = free_port()
     secret = "s3cret-token-that-must-not-leak"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--db", str(tmp_path / "rig.db"),
+        [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--estop-port", str(free_port()), "--db", str(tmp_path / "rig.db"),
          "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"],
         env={**os.environ, "RIG_API_TOKEN": secret}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"

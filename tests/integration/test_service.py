@@ -220,7 +220,7 @@ def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
     emu = EmulatedPlc(export_dir=tmp_path / "exports", time_scale=0.3).start()
     port = free_port()
     db = tmp_path / "rig.db"
-    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--db", str(db),
+    cmd = [sys.executable, "-m", "rig.cli", "serve", "--port", str(port), "--estop-port", str(free_port()), "--db", str(db),
            "--export-dir", str(tmp_path / "exports"), "--plc", f"127.0.0.1:{emu.port}"]
     env = {**os.environ, "RIG_API_TOKEN": TOKEN}
     auth = {"Authorization": f"Bearer {TOKEN}"}
