@@ -27,9 +27,10 @@ demo: $(STAMP)
 # parallel load must not be what decides.
 TEST_WORKERS ?= 3
 # rig.model.warmup first: numba compiles the kernels into its cache once, not in every worker at once.
+# --durations=15: the slowest tests, at the end of every run (where make test's time goes, issue 28).
 test: $(STAMP) lint
 	$(PY) -m rig.model.warmup
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not serial" --durations=15
 	$(PY) -m pytest -q -m serial
 
 # The unit tier only (tests/unit: no sockets, no processes, no sleeps), on both cores.

@@ -25,12 +25,6 @@ MIN_STEP_REDUCTION = 0.20  # each further cause must cut the validated error of 
 MIN_DELTA_BIC = 6.0  # ... and lower the BIC by at least 6 ("strong" evidence)
 NOISE_FLOOR = 2.0  # validated RMS in noise units below which nothing is left to explain
 FIT_FLOOR_FACTOR = 2.0  # "explained" also needs the fitted residual within 2x the chain floor
-TIE_FACTOR = 1.15  # explanations whose validated errors are within 15 % ...
-TIE_DELTA_BIC = 6.0  # ... and whose BIC differ by less than this are not told apart
-# Two fitted models closer to each other than the chain's systematic floor (0.15 %, 0.05°:
-# RMS 0.245 tolerance units over the 6 components) cannot be told apart by this chain.
-CHAIN_GAP = 0.245
-GAP_FACTOR = 10.0
 
 
 # A further cause whose whole effect a systematic error of the measurement chain would give is
@@ -111,19 +105,6 @@ def chain_bias_like(effect, frequencies_hz) -> Decision:
     if abs(gain_pct) <= CHAIN_BIAS_GAIN_PCT and phase_deg <= CHAIN_BIAS_PHASE_DEG and left <= CHAIN_BIAS_SHAPE:
         return Decision(True, words + ": a bias of the measurement chain would do the same")
     return Decision(False, words + ": more than a bias of the chain")
-
-
-def indistinguishable(val_a: float, val_b: float, bic_a: float, bic_b: float, model_gap: float = math.inf) -> bool:
-    """Two explanations the data cannot tell apart: their validated errors and BIC are close, or
-    the two fitted models differ from each other by less than the chain's systematic floor
-    (``model_gap``: RMS difference of their residuals in tolerance units, below CHAIN_GAP) while
-    the second still passes as an explanation (validated error within GAP_FACTOR of the first)."""
-    if not all(math.isfinite(x) for x in (val_a, val_b, bic_a, bic_b)):
-        return False
-    lo, hi = sorted((val_a, val_b))
-    if hi <= TIE_FACTOR * lo and abs(bic_a - bic_b) < TIE_DELTA_BIC:
-        return True
-    return model_gap <= CHAIN_GAP and hi <= max(GAP_FACTOR * lo, NOISE_FLOOR)
 
 
 def worse_beyond_accuracy(before: float, after: float, accuracy: float) -> bool:

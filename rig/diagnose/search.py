@@ -70,7 +70,6 @@ class SearchResult:
     tried: list[JointFit]
     screens: dict[str, Screen]
     steps: list[dict] = field(default_factory=list)
-    ambiguous: list[JointFit] = field(default_factory=list)
     stage_s: dict = field(default_factory=dict)
 
 
@@ -142,11 +141,9 @@ class Search:
         if current.k:
             drive([profile(current, self.ev.W, self.freqs)], self.ev)
         stage["intervals"] = time.perf_counter() - t0
-        ambiguous = self.alternatives(current)
-        for alt in ambiguous:
-            if alt.k and not alt.interval_z:
-                drive([profile(alt, self.ev.W, self.freqs)], self.ev)
-        return SearchResult(base, current, list(self.tried.values()), screens, self.steps, ambiguous, stage)
+        # the rivals of the chosen set (`ambiguous`) come from the posterior over every set tried
+        # (rig.diagnose.posterior), and their intervals are profiled there, only for those listed
+        return SearchResult(base, current, list(self.tried.values()), screens, self.steps, stage)
 
     def screen(self, base_ev: Eval) -> dict[str, Screen]:
         reqs, meta = [], []
@@ -483,15 +480,3 @@ class Search:
             i += len(c.params)
         raise KeyError(cause.name)
 
-    def alternatives(self, final: JointFit) -> list[JointFit]:
-        """Other sets of the same size the data cannot tell apart from ``final``."""
-        if final.k == 0:
-            return []
-        out = []
-        for f in self.tried.values():
-            if f is final or len(f.causes) != len(final.causes) or set(f.names) == set(final.names):
-                continue
-            gap = float(np.sqrt(np.mean((f.ev.R - final.ev.R) ** 2))) if f.ev is not None and f.ev.valid else math.inf
-            if rules.indistinguishable(final.validated_w(), f.validated_w(), self.bic(final), self.bic(f), gap):
-                out.append(f)
-        return sorted(out, key=lambda f: f.validated_w())

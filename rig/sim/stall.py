@@ -32,25 +32,31 @@ REPORT_S = 0.2  # stalls this long are logged
 class StallClock:
     """``now()``: seconds, monotonic, not counting the process's own stalls beyond ``allowance_s``."""
 
-    def __init__(self, period_s: float = PERIOD_S, allowance_s: float = ALLOWANCE_S, name: str = "emulator"):
+    def __init__(self, period_s: float = PERIOD_S, allowance_s: float = ALLOWANCE_S, name: str = "emulator",
+                 time_source=time.monotonic):
         if not (0 < period_s < allowance_s):
             raise ValueError(f"period_s {period_s!r} must be positive and below allowance_s {allowance_s!r}")
         self.period_s = float(period_s)
         self.allowance_s = float(allowance_s)
         self.name = name
+        self._time = time_source
         # (the monitor's last wake-up, the stall time held so far): replaced as one tuple, read lock-free
-        self._state = (time.monotonic(), 0.0)
+        self._state = (self._time(), 0.0)
         self.stalls = 0  # how many stalls were held
         self.longest_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._watching = False
 
-    def start(self) -> "StallClock":
-        if self._thread is None:
+    def start(self, thread: bool = True) -> "StallClock":
+        """Start watching. ``thread=False``: no monitor thread; the caller calls ``observe()`` itself."""
+        if not self._watching:
             self._stop.clear()
-            self._state = (time.monotonic(), self._state[1])
-            self._thread = threading.Thread(target=self._watch, name=f"{self.name}-stall-clock", daemon=True)
-            self._thread.start()
+            self._state = (self._time(), self._state[1])
+            self._watching = True
+            if thread:
+                self._thread = threading.Thread(target=self._watch, name=f"{self.name}-stall-clock", daemon=True)
+                self._thread.start()
         return self
 
     def stop(self) -> None:
@@ -58,6 +64,7 @@ class StallClock:
         if self._thread is not None:
             self._thread.join(timeout=2)
             self._thread = None
+        self._watching = False
 
     @property
     def held_s(self) -> float:
@@ -65,23 +72,29 @@ class StallClock:
         return self._state[1]
 
     def now(self) -> float:
-        mono = time.monotonic()
+        # The state first, then the time: the time is then never older than the state's wake-up.
+        # (The other order ran the clock backwards when the monitor booked a stall between the
+        # two reads: the reading paired a time before the wake-up with the stall it ended.)
         last, held = self._state
-        if self._thread is None:
+        mono = self._time()
+        if not self._watching:
             return mono - held
         return mono - held - max(0.0, mono - last - self.allowance_s)
 
+    def observe(self, woke: float) -> None:
+        """The monitor woke at ``woke``: book the stall since its last wake-up, if there was one."""
+        last, held = self._state
+        excess = woke - last - self.allowance_s
+        if excess > 0:
+            self._state = (woke, held + excess)
+            self.stalls += 1
+            self.longest_s = max(self.longest_s, woke - last)
+            if woke - last >= REPORT_S:
+                log.info("%s: this process stood still for %.0f ms; the emulated clock held %.0f ms of it",
+                         self.name, (woke - last) * 1e3, excess * 1e3)
+        else:
+            self._state = (woke, held)
+
     def _watch(self) -> None:
         while not self._stop.wait(self.period_s):
-            woke = time.monotonic()
-            last, held = self._state
-            excess = woke - last - self.allowance_s
-            if excess > 0:
-                self._state = (woke, held + excess)
-                self.stalls += 1
-                self.longest_s = max(self.longest_s, woke - last)
-                if woke - last >= REPORT_S:
-                    log.info("%s: this process stood still for %.0f ms; the emulated clock held %.0f ms of it",
-                             self.name, (woke - last) * 1e3, excess * 1e3)
-            else:
-                self._state = (woke, held)
+            self.observe(self._time())

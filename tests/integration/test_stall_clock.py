@@ -49,8 +49,9 @@ def test_the_clock_never_runs_backwards_across_a_stall():
     reader = threading.Thread(target=read)
     try:
         reader.start()
-        time.sleep(0.05)
-        hold_the_interpreter(0.3)
+        for _ in range(8):  # a CI run caught the clock running back once in one stall; eight tries
+            time.sleep(0.05)
+            hold_the_interpreter(0.12)
         time.sleep(0.1)
     finally:
         done.set()

@@ -30,16 +30,6 @@ def test_backward_elimination_uses_the_same_rules():
     assert rules.keep_member(math.nan, 5.0, math.nan, 50.0, first=True, val_baseline=10.0, bic_baseline=100.0).ok
 
 
-def test_ambiguity_needs_both_the_validated_error_and_the_bic_close():
-    assert rules.indistinguishable(1.0, 1.1, 50.0, 53.0)
-    assert not rules.indistinguishable(1.0, 1.3, 50.0, 53.0)
-    assert not rules.indistinguishable(1.0, 1.1, 50.0, 60.0)
-    # fitted models closer than the chain's floor: not told apart, even with a large BIC gap
-    assert rules.indistinguishable(0.3, 1.5, 10.0, 80.0, model_gap=0.1)
-    assert not rules.indistinguishable(0.3, 1.5, 10.0, 80.0, model_gap=0.5)
-    assert not rules.indistinguishable(0.3, 40.0, 10.0, 800.0, model_gap=0.1)
-
-
 @pytest.mark.parametrize("before,after,worse", [(0.3, 0.7, True), (0.3, 0.6, False), (0.6, 2.0, False), (0.1, 0.4, False), (-0.2, -0.9, True)])
 def test_worse_beyond_accuracy(before, after, worse):
     assert rules.worse_beyond_accuracy(before, after, 0.5) is worse

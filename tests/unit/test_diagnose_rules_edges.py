@@ -70,33 +70,6 @@ def test_keep_member_judges_the_first_cause_against_the_baseline():
     assert not rules.keep_member(10.0, 5.0, 100.0, 50.0, first=True).ok  # no baseline given: nan
 
 
-@pytest.mark.parametrize("args", [(NAN, 1.0, 50.0, 50.0), (1.0, NAN, 50.0, 50.0), (1.0, 1.0, INF, 50.0),
-                                  (1.0, 1.0, 50.0, NAN)])
-def test_no_tie_with_a_non_finite_figure(args):
-    assert rules.indistinguishable(*args, model_gap=0.0) is False
-
-
-def test_a_tie_needs_errors_within_15_percent_and_a_bic_gap_under_six_either_way_round():
-    assert rules.indistinguishable(1.0, 1.15, 50.0, 55.9)  # exactly 1.15 x
-    assert rules.indistinguishable(1.15, 1.0, 55.9, 50.0)
-    assert not rules.indistinguishable(1.0, 1.1501, 50.0, 50.0)
-    assert not rules.indistinguishable(1.0, 1.1, 50.0, 56.0)  # a BIC gap of exactly 6 tells them apart
-    assert not rules.indistinguishable(1.0, 1.1, 56.0, 50.0)
-    assert rules.indistinguishable(1.0, 1.1, 53.0, 50.0)
-    assert rules.indistinguishable(2.0, 2.3, 50.0, 50.0)  # 1.15 x of 2, not 1.15 / 2
-    assert not rules.indistinguishable(2.0, 2.31, 50.0, 50.0)
-
-
-def test_models_closer_than_the_chain_floor_tie_while_the_second_still_explains():
-    gap = rules.CHAIN_GAP
-    assert rules.indistinguishable(0.5, 5.0, 10.0, 90.0, model_gap=gap)  # exactly 10 x, exactly the floor
-    assert not rules.indistinguishable(0.5, 5.0, 10.0, 90.0, model_gap=gap + 1e-9)
-    assert not rules.indistinguishable(0.5, 5.01, 10.0, 90.0, model_gap=gap)
-    assert rules.indistinguishable(5.0, 0.5, 90.0, 10.0, model_gap=gap)
-    # both near the noise: the floor of 2 noise units, not 10 x a tiny error, bounds the second
-    assert rules.indistinguishable(0.1, 2.0, 10.0, 90.0, model_gap=0.0)
-    assert not rules.indistinguishable(0.1, 2.01, 10.0, 90.0, model_gap=0.0)
-    assert not rules.indistinguishable(1.0, 1.3, 50.0, 60.0)  # the default gap is infinite: no tie
 
 
 @pytest.mark.parametrize("before,after,worse", [
