@@ -2,11 +2,12 @@
 
 CPython's cyclic collector runs its oldest generation in whichever thread triggers it, holding
 the interpreter lock for the whole pass, and a pass visits every tracked object. The rig
-process's imports alone (numba, scipy, FastAPI's models) leave about 140,000 objects: one full
-pass took 92 ms on a quiet machine and three times that on a loaded one, and in a test
-process, whose heap grows with every test, passes of 200-380 ms were measured (numbers and
-commands in docs/reliability.md). A pass that long stops the PLC heartbeat thread past the
-watchdog's 500 ms, and the PLC zeroes the outputs in the middle of a run.
+process of `rig demo` holds about 77,000 objects after its imports; `python -m bench gcpause`,
+which imports the rig process's modules and more (135,000 objects), measures a full pass at
+about 97 ms on a quiet machine. In a test process, whose heap grows with every test, passes of
+200-380 ms were logged, 520-730 ms on a loaded machine (docs/reliability.md). A pass that long
+stops the PLC heartbeat thread past the watchdog's 500 ms, and the PLC zeroes the outputs in
+the middle of a run.
 
 ``gc.freeze()`` moves every object alive now into a permanent generation that no pass visits,
 so later passes see only what was made after start-up. It is called once, after the imports
