@@ -1,9 +1,10 @@
 """The collector's full pass in the rig process, before and after rig.gcfreeze.
 
 A full pass holds the interpreter lock for its whole length, so it is the longest the PLC
-heartbeat thread can be kept waiting by it (the watchdog trips at 500 ms). The heap is the rig
-process's own: its modules imported as ``rig serve`` starts it, the model kernels loaded, a
-sweep runner built. Median of 5 passes each, side by side in this process.
+heartbeat thread can be kept waiting by it (the watchdog trips at 500 ms). The heap stands in for
+the rig process's: its modules and the diagnosis package imported, the model kernels loaded (about
+135,000 objects; the rig process of `rig demo` freezes about 77,000). Median of 5 passes each,
+side by side in this process.
 """
 
 from __future__ import annotations
