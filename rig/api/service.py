@@ -105,7 +105,7 @@ class RigService:
             status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
         except (RigUnavailable, RigError) as err:  # health must answer even when the rig process does not
             status = {"pid": None, "plc": {"connected": False, "error": str(err)}, "export_folder": None,
-                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": [], "estop_listener": None}
+                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": None, "estop_listener": None}
         finally:
             with self._view_lock:
                 self._status_refreshing = False
@@ -134,11 +134,14 @@ class RigService:
             "export_folder": rig["export_folder"],
             "active_sweep": rig["active_sweep"],
             "diagnosing": rig["diagnosing"],
+            # None while the rig process does not answer: unknown, not "none were interrupted"
             "interrupted_on_startup": rig["interrupted_on_startup"],
             # the e-stop's own listener in the rig process (POST /estop on this port, bearer token)
             "estop_listener": rig.get("estop_listener"),
             "event_listeners": self.bus.listener_count,
-            "rig_process": {"pid": rig["pid"], "event_log_error": self.tail.error},
+            # answered: the fields above come from the rig process itself (False: it did not answer
+            # the status call, e.g. while it restarts; the supervisor's pid below may already be set)
+            "rig_process": {"pid": rig["pid"], "answered": rig["pid"] is not None, "event_log_error": self.tail.error},
             "api_process": {"pid": os.getpid()},  # which API worker answered (rig serve --workers N)
         }
         if self.supervisor is not None:

@@ -7,6 +7,7 @@ heartbeat thread for the GIL.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import threading
@@ -19,6 +20,8 @@ from rig.errors import RigError
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.simulate import Mode, RunSpec, simulate_batch
+
+log = logging.getLogger(__name__)
 
 
 def simulate_point_from_counts(params: RigParams, counts: np.ndarray, n_samples: int, frequency_hz: float, periods: int) -> dict:
@@ -68,17 +71,31 @@ def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def close_pool(pool: ProcessPoolExecutor) -> None:
+def close_pool(pool: ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
     """Stop a process pool at once and completely: queued work cancelled, its workers ended (a
-    point's model run is not waited for), their pipes and semaphores released. A pool left to
-    its threads at the rig process's ``os._exit`` left the resource tracker warning of leaked
-    semaphores at every stop."""
+    point's model run is not waited for), their pipes and semaphores released, and the pool's
+    manager thread joined. A pool left to its threads at the rig process's ``os._exit`` left the
+    resource tracker warning of leaked semaphores at every stop.
+
+    The manager thread is taken before the first ``shutdown``: ``shutdown(wait=False)`` forgets
+    it, so a later ``shutdown(wait=True)`` joined nothing, and the thread dropped the last
+    references to the call queue (running its semaphores' unlink) while the rig process was
+    already at ``os._exit``: one semaphore unlinked but never unregistered, and the tracker's
+    "leaked semaphore ... No such file" at one stop in eight."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         if proc.is_alive():
             proc.terminate()
-    pool.shutdown(wait=True)
+    if manager is not None:
+        # it joins the workers and the call queue's feeder thread, then ends; its own teardown
+        # (the queues' finalizers) is done when join returns
+        manager.join(timeout_s)
+        if manager.is_alive():
+            log.warning("a process pool's manager thread did not end within %g s", timeout_s)
+    for proc in procs:
+        proc.join(timeout_s)
 
 
 class LiveSimulator:

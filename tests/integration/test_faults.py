@@ -434,9 +434,10 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
         # the API process restarts the rig process, which marks the sweep interrupted
         def restarted():
             r = _get(f"{url}/api/health")
-            return r is not None and r.json()["rig_process"]["pid"] not in (None, rig_pid)
+            # the supervisor's pid is set before the new rig process answers its first status call
+            return r is not None and r.json()["rig_process"]["pid"] not in (None, rig_pid) and r.json()["rig_process"]["answered"]
 
-        wait_until(restarted, 60, "the rig process restarted")
+        wait_until(restarted, 60, "the rig process restarted and answers")
         h = httpx.get(f"{url}/api/health", timeout=5).json()
         assert h["rig_process"]["restarts"] == 1 and h["rig_process"]["last_exit"] == -signal.SIGKILL
         assert h["interrupted_on_startup"] == [sid]

@@ -38,6 +38,7 @@ def test_health_reports_plc_and_export_folder(stack):
     h = stack.http.get("/api/health").json()
     assert h["version"]
     assert h["plc"]["connected"] and h["plc"]["mode"] == "RUN" and h["plc"]["pdu"] == 240
+    assert h["rig_process"]["answered"] is True  # the fields come from the rig process, not a fallback
     assert h["export_folder"]["exists"] and h["export_folder"]["path"] == str(stack.exports)
 
 
