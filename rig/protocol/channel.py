@@ -21,7 +21,7 @@ from collections.abc import Callable
 from rig.errors import RigError
 from rig.plc.errors import PlcConnectionError
 from rig.protocol import wire
-from rig.protocol.errors import ErrorKind
+from rig.protocol.errors import ErrorKind, NotFound, PathOutsideRoot
 from rig.store.errors import StoreError
 
 COMMANDS = "commands.sock"
@@ -60,7 +60,6 @@ def remote_error(e: wire.WireError) -> Exception:
     """The exception of the API side that stands for the rig's refusal ``e``: of the same kind
     (``wire.error_kind`` of it is ``e.kind``), so its HTTP status is the table's
     (rig.protocol.errors), and with the rig's own message."""
-    from rig.sweep.paths import NotFound, PathOutsideRoot
 
     made: dict[ErrorKind, Callable[[], Exception]] = {
         ErrorKind.not_found: lambda: NotFound(e.message),

@@ -11,6 +11,10 @@ user reads the table, so they cannot disagree:
   table's status,
 - ``GET /api/protocol`` serves ``catalogue()``.
 
+``NotFound`` and ``PathOutsideRoot`` are here because both processes raise them (the rig
+process's folder checks in ``rig.sweep.paths``, the API side again for a refusal that came over
+the channel), so the protocol needs no import of either process's package.
+
 ``SweepConflict`` (a sweep is already active) is here because the rig process raises it and the
 API process's model versions and re-simulation refuse with kinds of it.
 
@@ -29,6 +33,14 @@ from rig.errors import RigError
 
 class SweepConflict(RigError):
     """A sweep is already active."""
+
+
+class NotFound(RigError):
+    """No such sweep, point, run, model version or folder (kind ``not_found``)."""
+
+
+class PathOutsideRoot(RigError):
+    """A client-given folder resolves outside the configured sweep root (kind ``outside_root``)."""
 
 
 class ErrorKind(StrEnum):

@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field
 
 from rig.errors import RigError
-from rig.protocol.errors import ErrorKind
+from rig.protocol.errors import ErrorKind, NotFound, PathOutsideRoot
 from rig.protocol.request import SweepRequest
 
 PROTOCOL = 1
@@ -165,7 +165,6 @@ def error_kind(err: BaseException) -> ErrorKind:
     """Which kind of refusal an exception is; ``rig.protocol.errors.http_status`` gives its status."""
     from rig.plc.errors import PlcConnectionError, PlcTimeout
     from rig.store.errors import NotFoundError, StoreError
-    from rig.sweep.paths import NotFound, PathOutsideRoot
 
     if isinstance(err, (NotFound, NotFoundError)):
         return ErrorKind.not_found

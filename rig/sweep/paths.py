@@ -17,16 +17,11 @@ import stat
 from pathlib import Path
 
 from rig.errors import RigError
+from rig.protocol.errors import NotFound, PathOutsideRoot
+
+__all__ = ["BadPath", "NotFound", "PathOutsideRoot", "check_folder_in_root", "resolve_in_root"]
 
 NAME_IN_MESSAGE = 80  # a client's name is quoted up to this many characters
-
-
-class NotFound(RigError):
-    pass
-
-
-class PathOutsideRoot(RigError):
-    pass
 
 
 class BadPath(RigError, ValueError):

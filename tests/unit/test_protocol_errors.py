@@ -116,3 +116,20 @@ def test_the_catalogue_is_the_table():
     cat = errors.catalogue()
     assert cat["kinds"] == {k.value: {"status": s, "meaning": m} for k, (s, m) in ERRORS.items()}
     assert cat["store_sqlite_status"] == {"SQLITE_FULL": 507}
+
+
+def test_the_protocol_imports_neither_process_package_not_even_inside_a_function():
+    """Both processes speak rig.protocol; it may not lean on either of them (wire.error_kind used
+    to import rig.sweep.paths inside the function for NotFound and PathOutsideRoot)."""
+    import ast
+
+    found = []
+    for path in sorted((RIG / "protocol").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            found += [f"{path.name}:{node.lineno} {n}" for n in names if n.split(".")[:2] in (["rig", "sweep"], ["rig", "api"])]
+    assert found == []
+    import rig.sweep.paths
+
+    assert rig.sweep.paths.NotFound is errors.NotFound and rig.sweep.paths.PathOutsideRoot is errors.PathOutsideRoot
