@@ -105,3 +105,38 @@ def pytest_runtest_protocol(item, nextitem):
         if _tests_run >= COLLECT_EVERY and (nextitem is None or nextitem.module is not item.module):
             _tests_run = 0
             gc.collect()
+
+
+
+
+class _CpuLog:
+    """``RIG_TEST_CPU_LOG=FILE``: one JSON line a test (wall seconds; CPU seconds of this
+    process and of its reaped children, setup and teardown included), to see where make test's
+    time goes (issue 28). A test's threads and those a module fixture left running count with it."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(self, item, nextitem):
+        import json
+        import resource
+        import time
+
+        def cpu():
+            s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+            return s.ru_utime + s.ru_stime, c.ru_utime + c.ru_stime
+
+        t0, (a0, b0) = time.monotonic(), cpu()
+        yield
+        t1, (a1, b1) = time.monotonic(), cpu()
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"id": item.nodeid, "wall": t1 - t0, "cpu": a1 - a0, "children": b1 - b0}) + "\n")
+
+
+def pytest_configure(config):
+    import os
+
+    path = os.environ.get("RIG_TEST_CPU_LOG")
+    if path:
+        config.pluginmanager.register(_CpuLog(path), "rig-cpu-log")
