@@ -75,7 +75,10 @@ def _shares_a_fixture(item) -> bool:
     info = getattr(item, "_fixtureinfo", None)
     if info is None:
         return False
+    # a session-scoped fixture of the test module itself (a cached diagnosis) is shared only by
+    # its module's tests: they stay together too, or each worker would compute it again
     return any(fd.scope in ("module", "class", "package")
+               or (fd.scope == "session" and getattr(fd.func, "__module__", None) == item.module.__name__)
                for defs in info.name2fixturedefs.values() for fd in defs)
 
 

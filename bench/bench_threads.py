@@ -1,12 +1,13 @@
-"""OpenMP's wait policy for numba's parallel kernels: libgomp's default (an idle worker spins)
-against PASSIVE (it sleeps), which ``rig.model`` sets unless the user set OMP_WAIT_POLICY.
+"""The thread pools beneath the model kernel (rig/model/threads.py): the libraries' defaults
+(OpenBLAS a thread per core, libgomp's idle workers spinning) against what ``rig.model`` sets
+(one OpenBLAS thread, ``OMP_WAIT_POLICY=PASSIVE``).
 
-libgomp reads the variable once, when it is loaded, so each policy runs in processes of its
-own: the two alternate, ``REPEATS`` diagnoses each (the 36-run practice_junction sweep of
-tests/data, one cause), after a warm-up in the same process. Printed: the medians of wall and
-CPU seconds (this process and its threads) and their ratios PASSIVE / default.
-``OMP_WAIT_POLICY=""`` is libgomp's default (an unknown value is ignored) and is not replaced by
-rig.model's setdefault.
+Both libraries read their variables when they are loaded, so each setting runs in processes of
+its own: the two alternate, ``REPEATS`` processes each, each timing one diagnosis of the 36-run
+practice_junction sweep (tests/data, one cause) after a warm-up. Printed: the medians of wall and
+CPU seconds (the process and all its threads) and their ratios quiet / default. The defaults are
+forced by ``OMP_WAIT_POLICY=""`` (libgomp ignores an unknown value) and
+``OPENBLAS_NUM_THREADS=<cores>``, values rig.model keeps because they are set.
 """
 
 from __future__ import annotations
@@ -39,8 +40,15 @@ print(json.dumps({"wall": time.perf_counter() - t0, "cpu": time.process_time() -
 """
 
 
-def _child(folder: Path, config: Path, policy: str) -> dict:
-    env = {**os.environ, "OMP_WAIT_POLICY": policy, "PYTHONPATH": str(ROOT)}
+SETTINGS = {
+    "libraries' defaults": {"OMP_WAIT_POLICY": "", "OPENBLAS_NUM_THREADS": str(os.cpu_count() or 1)},
+    "rig.model's (quiet)": {},
+}
+
+
+def _child(folder: Path, config: Path, setting: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OPENBLAS_NUM_THREADS")}
+    env.update(SETTINGS[setting], PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", CHILD, str(folder), str(config)], env=env, check=True,
                          capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -52,19 +60,19 @@ def run() -> None:
         with tarfile.open(ARCHIVE) as tar:
             tar.extractall(tmp, filter="data")
         folder = next(p.parent for p in Path(tmp).rglob("sweep.csv"))
-        got: dict[str, list[dict]] = {"": [], "PASSIVE": []}
+        got: dict[str, list[dict]] = {name: [] for name in SETTINGS}
         for _ in range(REPEATS):
-            for policy in got:
-                got[policy].append(_child(folder, config, policy))
+            for name in got:
+                got[name].append(_child(folder, config, name))
     print(f"  (load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; {REPEATS} processes each, alternating)")
     med = {}
-    for policy, rows in got.items():
+    for name, rows in got.items():
         wall = statistics.median(r["wall"] for r in rows)
         cpu = statistics.median(r["cpu"] for r in rows)
-        med[policy] = (wall, cpu)
+        med[name] = (wall, cpu)
         causes = sorted({r["cause"] for r in rows})
         walls = ", ".join(f"{r['wall']:.2f}" for r in rows)
-        print(f"  OMP_WAIT_POLICY={policy or '(libgomp default)':18s} diagnosis median wall {wall:.2f} s, CPU {cpu:.2f} s "
+        print(f"  {name:22s} diagnosis median wall {wall:.2f} s, CPU {cpu:.2f} s "
               f"({walls}); cause {causes}, {rows[0]['runs']} model runs")
-    (w0, c0), (w1, c1) = med[""], med["PASSIVE"]
-    print(f"ratio PASSIVE / default: wall {w1 / w0:.2f}, CPU {c1 / c0:.2f}")
+    (w0, c0), (w1, c1) = med["libraries' defaults"], med["rig.model's (quiet)"]
+    print(f"ratio quiet / defaults: wall {w1 / w0:.2f}, CPU {c1 / c0:.2f}")
