@@ -22,6 +22,7 @@ import httpx
 import uvicorn
 
 from rig.api.app import create_app
+from rig.api.server import RigServer
 from rig.auth.token_guard import TokenGuard
 from rig.api.cli import build_service, close_service
 from rig.model.params import load_params
@@ -172,7 +173,10 @@ class Stack:
         self.guard = TokenGuard(TOKEN, token_lifetime_s, **({"clock": token_clock} if token_clock else {}))
         self.app = create_app(self.service, self.guard)
         self.url = f"http://127.0.0.1:{self.settings.service.port}"
-        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.settings.service.port, log_level="warning"))
+        # the service's own server class: its stop ends the open event streams (a page left open
+        # held each test's stop for the 10 s join below)
+        self.server = RigServer(uvicorn.Config(self.app, host="127.0.0.1", port=self.settings.service.port,
+                                               log_level="warning"), bus=self.service.bus)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 20

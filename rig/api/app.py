@@ -249,7 +249,10 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
                             return
                         yield ": ping\n\n"
                         continue
-                    if ev is None:  # it fell too far behind: told so, and dropped; it reconnects and resyncs
+                    if ev is None:
+                        if listener.closed:  # the server is stopping (rig.api.server.RigServer)
+                            return
+                        # it fell too far behind: told so, and dropped; it reconnects and resyncs
                         yield sse_control("dropped", listener.dropped_info())
                         return
                     yield _sse(ev)

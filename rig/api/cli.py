@@ -48,13 +48,13 @@ def _retry_connect_in_background(driver) -> None:
 
 
 def _serve(app, host: str, port: int, on_started=None) -> None:
-    import uvicorn
-
     from rig.api.connections import server_config
+    from rig.api.server import RigServer
 
     # connection cap, request-head and keep-alive timeouts, the open-file limit raised (rig.api.connections)
     config = server_config(app, host, port, app.state.service_settings)
-    server = uvicorn.Server(config)
+    # its stop ends the open event streams first (a dashboard left open held the stop: rig.api.server)
+    server = RigServer(config, bus=app.state.service.bus)
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
         # uvicorn shuts down gracefully on SIGTERM and then re-raises it with the handler it found.
         # With the default handler that kills the process before the caller's ``finally`` (service.close():

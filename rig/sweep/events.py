@@ -53,6 +53,7 @@ class Listener:
         self.last_id = backlog[-1].id if backlog else 0
         self.dropped_before: int | None = None
         self.connected_at_id = 0
+        self.closed = False  # the server is stopping: the stream ends (``EventBus.close_listeners``)
 
     def offer(self, ev: Event) -> None:
         """On the listener's loop: queue the event, or drop the listener if it is too far behind."""
@@ -153,6 +154,21 @@ class EventBus:
                 self._listeners.discard(listener)
                 if listener.dropped:
                     self.dropped_listeners += 1
+
+    def close_listeners(self) -> int:
+        """End every open stream: each listener's ``get`` returns None with ``closed`` set, on its own
+        loop. For a stopping server: an SSE stream never ends by itself, so uvicorn's graceful stop
+        waited for every dashboard's browser to go away. Returns how many were closed."""
+        with self._lock:
+            listeners = list(self._listeners)
+            self._listeners.clear()
+        for listener in listeners:
+            listener.closed = True
+            try:
+                listener.loop.call_soon_threadsafe(listener.queue.put_nowait, None)
+            except RuntimeError:  # its loop is closed already: nothing waits on it
+                pass
+        return len(listeners)
 
     @property
     def listener_count(self) -> int:
