@@ -25,7 +25,10 @@ demo: $(STAMP)
 # module that share a module-scoped fixture stay on one worker), then the `serial` tests alone:
 # those hold the product's wall-clock bounds (heartbeat, watchdog, e-stop), which the suite's own
 # parallel load must not be what decides.
-TEST_WORKERS ?= 3
+# 4 on this 2-core machine: much of the suite waits on sockets and the emulator's real time, and
+# the diagnoses no longer spin library threads (rig/model/threads.py): -n 4 took 7 min 28 s of
+# parallel phase, -n 3 8 min 24 s (RIG_TEST_CPU_LOG, 2026-12-25).
+TEST_WORKERS ?= 4
 # rig.model.warmup first: numba compiles the kernels into its cache once, not in every worker at once.
 # --durations=15: the slowest tests, at the end of every run (where make test's time goes, issue 28).
 test: $(STAMP) lint
