@@ -269,6 +269,10 @@ class EmulatedPlc:
         self._stat = bytearray(I.STATUS_SIZE)
         self._stat[:] = I.encode_status(self.program.status_block())
         self._ctrl_lock = threading.Lock()
+        # a chunk of cycles (``_step``) is begun and ended as one: a fault latched from outside
+        # (``latch_fault``) lands between two chunks, never inside one whose outputs were already made
+        self._step_lock = threading.Lock()
+        self.stopped_seen = False  # set by the cycle thread when it is in STOP; tests clear it and wait
         self._ctrl_event = threading.Event()
         self._next_ctrl_cycle = 0
         self._writes: deque[ControlWrite] = deque(maxlen=1000)
@@ -367,13 +371,18 @@ class EmulatedPlc:
     def latch_fault(self, fault: Fault) -> None:
         """The program latches ``fault`` now, in whatever state it is, as if it had detected it
         (the watchdog with its flag); outputs 0. For faults the emulator cannot cause at will
-        (homing timeout) or outside a run (a fault still latched when a sweep starts or resumes)."""
-        with self._ctrl_lock:
-            events = self.program.raise_fault(Fault(fault))
-            if fault == Fault.WATCHDOG:
-                self.program.watchdog_tripped = True
-            self._write_status()
-        self._handle_events(events)
+        (homing timeout) or outside a run (a fault still latched when a sweep starts or resumes).
+
+        It waits for the chunk of cycles in progress: before, a chunk begun before the latch ended
+        after it, with its outputs live, while the status already said FAULT (a loaded test run
+        saw a non-zero output in a cycle counted after the FAULT was visible)."""
+        with self._step_lock:
+            with self._ctrl_lock:
+                events = self.program.raise_fault(Fault(fault))
+                if fault == Fault.WATCHDOG:
+                    self.program.watchdog_tripped = True
+                self._write_status()
+            self._handle_events(events)
         self._ctrl_event.set()
 
     @property
@@ -558,6 +567,7 @@ class EmulatedPlc:
                 if was_running:
                     self._set_outputs_zero()  # SM332 output disable in STOP
                 was_running = False
+                self.stopped_seen = True  # the cycle thread itself is in STOP (the next RUN is a warm restart)
                 self._ctrl_event.wait(0.002)
                 self._ctrl_event.clear()
                 continue
@@ -593,6 +603,10 @@ class EmulatedPlc:
                 time.sleep(0)  # let the server threads answer between chunks
 
     def _step(self, n: int) -> None:
+        with self._step_lock:
+            self._step_chunk(n)
+
+    def _step_chunk(self, n: int) -> None:
         prog = self.program
         with self._ctrl_lock:
             ctrl = self._control()

@@ -266,6 +266,15 @@ def test_run_in_stop_mode_is_refused_with_a_clear_error():
         assert cli.wait_done(5.0).run_id == rid
 
 
+def _stop_and_wait_for_the_cycle_thread(emu) -> None:
+    """STOP, and wait until the emulator's cycle thread is in STOP itself. On a loaded machine it
+    could miss a short STOP altogether (no warm restart at the next RUN, the status not stale):
+    a CI run then timed out on START instead of meeting the case these tests set up."""
+    emu.stopped_seen = False
+    emu.set_cpu_mode("STOP")
+    wait_until(lambda: emu.stopped_seen, 10, what="the emulator's cycle thread in STOP")
+
+
 class _LateStartup:
     """Stands in for the emulator's control-write event and keeps its cycle thread in STOP
     (no OB100, no status update) until ``release()``, while the CPU already reports RUN.
@@ -302,7 +311,7 @@ def test_start_right_after_a_cpu_restart_waits_for_the_heartbeat(late_s):
         cli.upload_tables([0, 1000, 0, -1000])
         stale = cli.status()
         assert stale.flags & StatusFlags.HEARTBEAT_OK
-        emu.set_cpu_mode("STOP")
+        _stop_and_wait_for_the_cycle_thread(emu)
         assert cli.cpu_mode() == CpuMode.STOP
         gate = _LateStartup(emu._ctrl_event)
         emu._ctrl_event = gate
@@ -320,7 +329,7 @@ def test_start_right_after_a_cpu_restart_waits_for_the_heartbeat(late_s):
 def test_start_gives_up_with_a_clear_error_when_the_plc_never_sees_the_heartbeat():
     with rig_session() as (emu, cli):
         cli.upload_tables([0, 1000, 0, -1000])
-        emu.set_cpu_mode("STOP")
+        _stop_and_wait_for_the_cycle_thread(emu)
         gate = _LateStartup(emu._ctrl_event)
         emu._ctrl_event = gate
         emu.set_cpu_mode("RUN")  # the program never starts up: no cycle sees the heartbeat
