@@ -14,8 +14,9 @@ e-stop timed out (issue 15). Here:
   e-stop's included, always gets in; connections busy with a request are never closed for it.
   Only if every connection is busy is the newcomer closed;
 - the cap stays below the process's open-file limit, less a reserve for the store, the PLC
-  link and two bursts of accepts (asyncio accepts up to the listen backlog at once, and evicted
-  connections close a loop turn later), so ``accept()`` never meets EMFILE; the backlog itself
+  link and four bursts of accepts (asyncio accepts up to the listen backlog at once, counts a
+  connection only turns later, and closes evicted ones a turn after: ``connection_cap``), so
+  ``accept()`` never meets EMFILE; the backlog itself
   shrinks under a small limit; the soft limit is raised to the hard one at start.
 
 - **a reserve the event streams cannot take** (issue 25.2): an SSE stream is a connection busy for
@@ -66,18 +67,24 @@ def raise_open_file_limit(target: int = NOFILE_TARGET) -> int:
     return soft
 
 
+ACCEPT_BURSTS = 4  # bursts of accepts the cap leaves room for (connection_cap)
+
+
 def listen_backlog(nofile_soft: int) -> int:
-    """The listen backlog: BACKLOG, smaller under a small open-file limit (a quarter of what the reserve leaves)."""
-    return max(16, min(BACKLOG, (nofile_soft - FD_RESERVE) // 4))
+    """The listen backlog: BACKLOG, smaller under a small open-file limit (an eighth of what the reserve leaves)."""
+    return max(16, min(BACKLOG, (nofile_soft - FD_RESERVE) // (2 * ACCEPT_BURSTS)))
 
 
 def connection_cap(wanted: int, nofile_soft: int) -> int:
     """The connection cap in force: ``wanted``, but never so many that accepting runs out of descriptors.
 
-    Room is kept for two bursts of accepts: asyncio accepts up to the backlog at once, and the
-    connections evicted for them close only on a later turn of the event loop, while the next
-    burst may already be accepted (a flood at ``ulimit -n 256`` met EMFILE with room for one)."""
-    room = nofile_soft - FD_RESERVE - 2 * listen_backlog(nofile_soft)
+    Room is kept for ``ACCEPT_BURSTS`` bursts of accepts. asyncio accepts up to the backlog at
+    once, and an accepted connection reaches the protocol's ``connection_made`` (where it is
+    counted and an old one evicted) only about three loop turns later (a task, then two
+    ``call_soon``), while every turn may accept another burst; the evicted connections close a turn
+    after that. A flood at ``ulimit -n 256`` met EMFILE with room for one burst, and once in twelve
+    CI runs with room for two."""
+    room = nofile_soft - FD_RESERVE - ACCEPT_BURSTS * listen_backlog(nofile_soft)
     if room < wanted:
         log.warning("open-file limit %d allows only %d HTTP connections (asked for %d); raise `ulimit -n`",
                     nofile_soft, max(room, 8), wanted)

@@ -180,5 +180,6 @@ def test_the_soft_open_file_limit_is_raised_at_start_where_allowed():
             "n = raise_open_file_limit(); print(n, resource.getrlimit(resource.RLIMIT_NOFILE)[0], connection_cap(1024, n))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True).stdout.split()
     assert out[:2] == ["1024", "1024"]
-    # the cap leaves room for the descriptors the service needs and two bursts of accepts
-    assert int(out[2]) == 1024 - 64 - 2 * 128
+    # the cap leaves room for the descriptors the service needs and four bursts of accepts, each
+    # the listen backlog: an eighth of what the reserve leaves, (1024 - 64) // 8 = 120
+    assert int(out[2]) == 1024 - 64 - 4 * 120
