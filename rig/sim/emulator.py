@@ -14,7 +14,9 @@
 Time. ``time_scale`` is wall seconds per emulated second: 1 is real time, 2
 half speed, 0.1 ten times faster, 0 as fast as possible. At 0 the thread
 plays up to ``max_chunk`` cycles per step while homing, running or verifying
-and otherwise waits for a control-DB write (idle cycles do nothing). The
+and otherwise waits for a control-DB write (idle cycles do nothing). Above 0,
+with no write pending, it wakes once per ``WAKE_S`` and plays the cycles due
+since then in one chunk; a write wakes it at once (docs/plc-interface.md). The
 watchdog is measured on the wall clock, as on the CPU: the host's heartbeat
 is a wall-clock signal, so fast emulated time must not trip it. The one
 difference: a stall of the emulator's own process (a collector pass, a machine
@@ -64,6 +66,9 @@ log = logging.getLogger(__name__)
 VIBXPERT_RATE_HZ = 25600.0
 NOISE_RELATIVE = 0.005  # of the signal's standard deviation
 NOISE_FLOOR = 0.003  # m/s²
+# At a time scale > 0, with no control write pending, the cycle thread wakes this often (wall
+# seconds) and plays the cycles that fell due meanwhile in one chunk (at most max_chunk).
+WAKE_S = 0.01
 
 
 # A process that runs only the emulator (`rig emulator`, the load bench's PLC) sets its
@@ -580,12 +585,21 @@ class EmulatedPlc:
                 was_running = True
                 wall0, c0 = time.monotonic(), self.program.cycle_count
             if ts > 0:
-                due = c0 + int((time.monotonic() - wall0) / ts)
-                todo = due - self.program.cycle_count
-                if todo <= 0:
-                    delay = wall0 + (self.program.cycle_count + 1 - c0) * ts - time.monotonic()
-                    self._halt.wait(min(max(delay, 0.0), 0.002))
+                now = time.monotonic()
+                todo = c0 + int((now - wall0) / ts) - self.program.cycle_count
+                # A write (or a test's injection) is played in the first cycle due after it; with
+                # none pending the thread wakes once per WAKE_S and plays the cycles due since then
+                # in one chunk, so idle real time costs a wake per WAKE_S, not one per cycle.
+                pending = self._ctrl_event.is_set()
+                want = 1 if pending else max(1, min(self.max_chunk, int(WAKE_S / ts)))
+                if todo < want:
+                    delay = wall0 + (self.program.cycle_count + want - c0) * ts - now
+                    if pending:
+                        self._halt.wait(min(max(delay, 0.0), 0.002))
+                    else:
+                        self._ctrl_event.wait(min(max(delay, 0.0), WAKE_S))  # stop() sets it too
                     continue
+                self._ctrl_event.clear()  # a write from now on wakes the next wait
                 if todo > self.max_chunk:
                     self.late_cycles += todo - self.max_chunk
                 n = min(todo, self.max_chunk)
