@@ -8,13 +8,23 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-fast lint mutate bench clean
 
+# Python writes its byte-code caches (__pycache__, git-ignored) even where the environment says
+# not to (PYTHONDONTWRITEBYTECODE=1, as on this project's machines): without them every process
+# compiles every module it imports, the rig package and pytest's rewritten test modules included,
+# again (collecting the suite: 13 s a process without them, 6 s with; every xdist worker, `rig serve`
+# and CLI process of the tests pays it).
+export PYTHONDONTWRITEBYTECODE :=
+
+# pip --no-compile: pip would byte-compile every module of every package (plotly's thousands,
+# dask's, mypy's), most never imported; Python compiles what is imported, once, on first use
+# (the export above). A fresh clone's install: 1 min 9 s with, 31 s without (2026-12-25).
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q --no-compile -e '.[test]'
 	# python-snap7 2.x (native snap7) as a foreign S7 server/client for tests/integration/test_plc_identify.py;
 	# it cannot share an environment with 3.x, so it lives in a folder of its own (PYTHONPATH)
-	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/snap7v2 'python-snap7>=2,<3'
+	$(PY) -m pip install -q --no-compile --no-deps --upgrade --target $(VENV)/snap7v2 'python-snap7>=2,<3'
 	touch $(STAMP)
 
 # The main job: emulated rig + service on SQLite + dashboard, paper sweep at real time.

@@ -114,7 +114,7 @@ def pytest_runtest_protocol(item, nextitem):
 
 class _CpuLog:
     """``RIG_TEST_CPU_LOG=FILE``: one JSON line a test (wall seconds; CPU seconds of this
-    process and of its reaped children, setup and teardown included), to see where make test's
+    process and of its reaped children, setup and teardown included; its start and xdist worker), to see where make test's
     time goes (issue 28). A test's threads and those a module fixture left running count with it."""
 
     def __init__(self, path: str):
@@ -123,6 +123,7 @@ class _CpuLog:
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(self, item, nextitem):
         import json
+        import os
         import resource
         import time
 
@@ -130,11 +131,13 @@ class _CpuLog:
             s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
             return s.ru_utime + s.ru_stime, c.ru_utime + c.ru_stime
 
+        start = time.time()  # wall-clock start, to line the workers' logs up on one timeline
         t0, (a0, b0) = time.monotonic(), cpu()
         yield
         t1, (a1, b1) = time.monotonic(), cpu()
         with open(self.path, "a") as f:
-            f.write(json.dumps({"id": item.nodeid, "wall": t1 - t0, "cpu": a1 - a0, "children": b1 - b0}) + "\n")
+            f.write(json.dumps({"id": item.nodeid, "wall": t1 - t0, "cpu": a1 - a0, "children": b1 - b0,
+                                "start": start, "worker": os.environ.get("PYTEST_XDIST_WORKER", "")}) + "\n")
 
 
 def pytest_configure(config):
