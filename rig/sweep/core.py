@@ -226,11 +226,15 @@ class RigCore:
             if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like
                 broken = True
                 error = DiagnosisFailed(f"the diagnosis process failed: {type(err).__name__}: {err}")
+        dead = None
         with self._control_lock:  # free before the caller hears: it may start a sweep at once
             self._diagnosing = None
             if broken and self._diagnosis_pool is not None:
-                self._diagnosis_pool.shutdown(wait=False, cancel_futures=True)
-                self._diagnosis_pool = None  # replaced at the next call
+                dead, self._diagnosis_pool = self._diagnosis_pool, None  # replaced at the next call
+        if dead is not None:
+            from rig.sweep.simulator import close_pool
+
+            close_pool(dead)  # joined, outside the lock: a stop right after leaves no semaphore behind
         if error is None:
             assert result is not None
             self.bus.publish("diagnosis_done", {"sweep_id": sweep_id, "cause": result.get("cause")})
