@@ -587,9 +587,10 @@ class EmulatedPlc:
             if ts > 0:
                 now = time.monotonic()
                 todo = c0 + int((now - wall0) / ts) - self.program.cycle_count
-                # A write (or a test's injection) is played in the first cycle due after it; with
-                # none pending the thread wakes once per WAKE_S and plays the cycles due since then
-                # in one chunk, so idle real time costs a wake per WAKE_S, not one per cycle.
+                # A write (or a test's injection) wakes the thread at once and is read by the first
+                # cycle of the chunk then played; with none pending the thread wakes once per WAKE_S
+                # and plays the cycles due since then in one chunk, so idle real time costs a wake
+                # per WAKE_S, not one per cycle (docs/plc-interface.md, Latency).
                 pending = self._ctrl_event.is_set()
                 want = 1 if pending else max(1, min(self.max_chunk, int(WAKE_S / ts)))
                 if todo < want:
