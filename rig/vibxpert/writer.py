@@ -65,18 +65,20 @@ def format_export(record: ExportRecord, *, decimal: str = ".", with_time: bool =
     lines.append("[Data]")
     col = _COLUMN[record.quantity]
     values = np.asarray(record.values, dtype=np.float64) / info[1]
-    vals = [f"{v:.{digits}g}" for v in values]
+    # One %-format over all rows (the same conversion as f"{v:.9g}", done in C): the per-value
+    # f-strings were most of an emulated run's export time.
     if with_time:
         lines.append(f"t [s];{col} [{record.unit}]")
         t = np.arange(values.size) / record.sample_rate_hz + record.trigger_delay_s
-        ts = [f"{x:.9f}" for x in t]
-        rows = [f"{a};{b}" for a, b in zip(ts, vals)]
+        pairs = np.empty(2 * values.size)
+        pairs[0::2], pairs[1::2] = t, values
+        data = (f"%.9f;%.{int(digits)}g\n" * values.size) % tuple(pairs.tolist())
     else:
         lines.append(f"{col} [{record.unit}]")
-        rows = vals
+        data = (f"%.{int(digits)}g\n" * values.size) % tuple(values.tolist())
     if decimal == ",":
-        rows = [r.replace(".", ",") for r in rows]
-    return "\n".join(lines + rows) + "\n"
+        data = data.replace(".", ",")
+    return "\n".join(lines) + "\n" + data
 
 
 def _norm(key: str) -> str:
