@@ -543,3 +543,25 @@ def test_writer_reader_round_trip_exact():
         for k, v in rec.metadata.items():
             assert back.metadata[k] == v
         assert math.isclose(back.t[-1], rec.t[-1], rel_tol=1e-15)
+
+
+@pytest.mark.parametrize("decimal", [".", ","])
+@pytest.mark.parametrize("with_time", [True, False])
+def test_writer_rows_are_the_per_value_formats(decimal, with_time):
+    """The writer formats all rows at once; each must still be f"{t:.9f};{v:.9g}" of its sample
+    (with the decimal mark asked for), extremes included."""
+    from rig.vibxpert.record import ExportRecord
+    from rig.vibxpert.writer import format_export
+
+    rng = np.random.default_rng(5)
+    v = rng.normal(0, 3, 300) * 10.0 ** rng.integers(-15, 15, 300)
+    v[:5] = [0.0, -0.0, 1e300, -5e-324, 123456789.0]
+    rec = ExportRecord("acceleration", "m/s²", 25600.0, v, trigger_delay_s=-0.0125)
+    text = format_export(rec, decimal=decimal, with_time=with_time)
+    rows = text.split("[Data]\n", 1)[1].split("\n")[1:-1]
+    t = np.arange(v.size) / 25600.0 - 0.0125
+    want = [(f"{a:.9f};{b:.9g}" if with_time else f"{b:.9g}") for a, b in zip(t, v)]
+    if decimal == ",":
+        want = [w.replace(".", ",") for w in want]
+    assert rows == want
+    assert text.endswith("\n") and not text.endswith("\n\n")
