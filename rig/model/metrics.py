@@ -13,6 +13,9 @@ Conventions:
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -159,27 +162,57 @@ def fit_harmonics_many(
         raise MetricsError("the analysis window holds NaN or infinite values")
     w = 2 * np.pi * frequency_hz
     k = np.arange(1, k_max + 1)
-    phase = w * np.multiply.outer(ts, k)
-    cols = [np.ones_like(ts)]
-    if quantity == "displacement":
-        cols.append(ts - ts.mean())
-    a = np.column_stack(cols + [np.cos(phase), np.sin(phase)])
-    # Normal equations: the columns (constant, trend, cos and sin of whole
-    # harmonics over whole periods) are nearly orthogonal, so the 22x22 Gram
-    # matrix is well conditioned and this is as accurate as an SVD solve at a
-    # fraction of the cost. lstsq stays as the fallback for a poor window.
-    gram = a.T @ a
-    if np.linalg.cond(gram) < 1e10:
-        coef = np.linalg.solve(gram, a.T @ ysel)
-    else:
-        coef, *_ = np.linalg.lstsq(a, ysel, rcond=None)
-    off = len(cols)
+    trend = quantity == "displacement"
+    kind, m = _solver(ts, w, k_max, trend)
+    coef = m @ ysel if kind == "projector" else np.linalg.lstsq(m, ysel, rcond=None)[0]
+    off = 2 if trend else 1
     h = coef[off : off + k_max] - 1j * coef[off + k_max : off + 2 * k_max]  # (k_max, n_runs)
     if quantity == "velocity":
         h = h / (1j * k * w)[:, None]
     elif quantity == "acceleration":
         h = h / (-((k * w) ** 2))[:, None]
     return [Harmonics(float(frequency_hz), h[:, j].copy()) for j in range(h.shape[1])]
+
+
+# The fit's solver for one time grid, kept for the next fit on the same grid: a diagnosis fits the
+# same few grids (one per frequency) thousands of times, and building the design matrix and its
+# Gram matrix was 0.85 s of a 4.7 s diagnosis (issue 28). Keyed on the grid's exact bytes, so only
+# an identical grid shares it; at most SOLVER_CACHE_BYTES are kept, the least recently used go first.
+SOLVER_CACHE_BYTES = 32 * 2**20
+_solvers: OrderedDict[tuple, tuple[str, np.ndarray]] = OrderedDict()
+_solver_bytes = 0
+_solver_lock = threading.Lock()
+
+
+def _solver(ts: np.ndarray, w: float, k_max: int, trend: bool) -> tuple[str, np.ndarray]:
+    """("projector", P) with coefficients P @ y, or ("lstsq", A) for a poorly conditioned window.
+
+    The columns are a constant, a linear trend about the window's mean time (displacement only),
+    then cos and sin of harmonics 1..k_max. They are nearly orthogonal (whole harmonics over whole
+    periods), so the Gram matrix is well conditioned and P = (AᵀA)⁻¹Aᵀ is as accurate as an SVD
+    solve at a fraction of the cost; lstsq stays as the fallback for a poor window.
+    """
+    global _solver_bytes
+    key = (ts.size, hashlib.blake2b(ts.tobytes(), digest_size=16).digest(), float(w), int(k_max), bool(trend))
+    with _solver_lock:
+        hit = _solvers.get(key)
+        if hit is not None:
+            _solvers.move_to_end(key)
+            return hit
+    phase = w * np.multiply.outer(ts, np.arange(1, k_max + 1))
+    cols = [np.ones_like(ts)] + ([ts - ts.mean()] if trend else [])
+    a = np.column_stack(cols + [np.cos(phase), np.sin(phase)])
+    gram = a.T @ a
+    entry = ("projector", np.linalg.solve(gram, a.T)) if np.linalg.cond(gram) < 1e10 else ("lstsq", a)
+    entry[1].flags.writeable = False
+    with _solver_lock:
+        if key not in _solvers and entry[1].nbytes <= SOLVER_CACHE_BYTES:
+            _solvers[key] = entry
+            _solver_bytes += entry[1].nbytes
+            while _solver_bytes > SOLVER_CACHE_BYTES:
+                _, (_, old) = _solvers.popitem(last=False)
+                _solver_bytes -= old.nbytes
+    return entry
 
 
 @dataclass(frozen=True)

@@ -72,3 +72,59 @@ def test_bad_inputs_are_named():
         analysis_window(20, 0.4, 4)
     with pytest.raises(MetricsError, match="need"):
         analysis_window(20, 0.2, 8)
+
+
+def _lstsq_fit(t, y, f, window, k_max, trend):
+    """The fit written out independently: numpy's SVD least squares on an explicit design."""
+    sel = (t >= window[0] - 1e-9) & (t < window[1] - 1e-9)
+    ts = t[sel]
+    ph = 2 * np.pi * f * np.outer(ts, np.arange(1, k_max + 1))
+    cols = [np.ones_like(ts)] + ([ts - ts.mean()] if trend else [])
+    coef = np.linalg.lstsq(np.column_stack(cols + [np.cos(ph), np.sin(ph)]), y[sel], rcond=None)[0]
+    off = len(cols)
+    return coef[off : off + k_max] - 1j * coef[off + k_max :]
+
+
+def test_fits_on_one_grid_share_a_solver_and_match_an_svd_fit(monkeypatch):
+    from rig.model import metrics
+
+    monkeypatch.setattr(metrics, "_solvers", type(metrics._solvers)())
+    monkeypatch.setattr(metrics, "_solver_bytes", 0)
+    rng = np.random.default_rng(3)
+    f, t = 20.0, np.arange(0, 0.4, 1 / 1000)
+    window = analysis_window(f, 0.4, 8)
+    for quantity, trend in (("displacement", True), ("velocity", False)):
+        for _ in range(3):
+            y = rng.normal(size=t.size) + 0.01 * t
+            h = fit_harmonics(t, y, f, window, quantity=quantity)
+            want = _lstsq_fit(t, y, f, window, 10, trend)
+            if quantity == "velocity":
+                want = want / (1j * np.arange(1, 11) * 2 * np.pi * f)
+            np.testing.assert_allclose(h.coeffs, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    assert len(metrics._solvers) == 2  # one per quantity's design, not one per fit
+    # A grid of the same size and frequency but 1 ns later is another grid: its own solver, its own fit.
+    t2 = t + 1e-9
+    y = rng.normal(size=t.size)
+    h = fit_harmonics(t2, y, f, window)
+    np.testing.assert_allclose(h.coeffs, _lstsq_fit(t2, y, f, window, 10, True), rtol=1e-9, atol=1e-12)
+    assert len(metrics._solvers) == 3
+
+
+def test_the_solver_cache_keeps_to_its_byte_budget(monkeypatch):
+    from rig.model import metrics
+
+    monkeypatch.setattr(metrics, "_solvers", type(metrics._solvers)())
+    monkeypatch.setattr(metrics, "_solver_bytes", 0)
+    t = np.arange(0, 0.4, 1 / 1000)
+    one = 22 * 200 * 8  # the displacement design of a 20 Hz window: 22 columns, 200 samples
+    monkeypatch.setattr(metrics, "SOLVER_CACHE_BYTES", 2 * one)
+    for f in (20.0, 20.0 + 1e-6, 20.0 + 2e-6, 20.0 + 3e-6):
+        h = fit_harmonics(t, np.cos(2 * np.pi * f * t), f, analysis_window(f, 0.4, 8))
+        assert h.amplitude(1) == pytest.approx(1.0, rel=1e-9)
+        assert metrics._solver_bytes == sum(m.nbytes for _, m in metrics._solvers.values()) <= 2 * one
+    assert len(metrics._solvers) == 2
+    monkeypatch.setattr(metrics, "SOLVER_CACHE_BYTES", 0)  # off: nothing kept
+    metrics._solvers.clear()
+    metrics._solver_bytes = 0
+    fit_harmonics(t, np.cos(2 * np.pi * 20 * t), 20.0, analysis_window(20.0, 0.4, 8))
+    assert len(metrics._solvers) == 0
