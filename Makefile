@@ -41,13 +41,14 @@ demo: $(STAMP)
 TEST_WORKERS ?= 4
 # rig.model.warmup first: numba compiles the kernels into its cache once, not in every worker at once.
 # --durations=15: the slowest tests, at the end of every run (where make test's time goes, issue 28).
-# The collection beside lint and the warm-up: a fresh clone's first pytest process compiles what the
-# suite imports and rewrites its test modules (22 s; 7 s once cached). Done once here on the idle
-# core, the workers find it all cached; four of them at once had each done it (about 60 CPU seconds).
-# Its own result is not the test's: the run after it reports any collection error.
+# The warm-up, then a collection, beside lint on the other core: a fresh clone's first pytest process
+# compiles what the suite imports and rewrites its test modules (22 s; 7 s once cached). Done once
+# here, the workers find it all cached; four of them at once had each done it (about 60 CPU seconds).
+# The collection's own result is not the test's: the run after it reports any collection error.
+# The warm-up's and lint's are.
 test: $(STAMP)
-	$(PY) -m pytest -q --collect-only >/dev/null 2>&1 & \
-	  $(MAKE) --no-print-directory lint && $(PY) -m rig.model.warmup; rc=$$?; wait; exit $$rc
+	( $(PY) -m rig.model.warmup && { $(PY) -m pytest -q --collect-only >/dev/null 2>&1 || true; } ) & w=$$!; \
+	  $(MAKE) --no-print-directory lint; rc=$$?; wait $$w || rc=1; exit $$rc
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not serial" --durations=15
 	$(PY) -m pytest -q -m serial
 
