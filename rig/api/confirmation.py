@@ -26,6 +26,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,12 +34,14 @@ from rig.errors import RigError
 from rig.protocol.errors import SweepConflict
 from rig.model.params import RigParams
 from rig.protocol.states import LIVE_SWEEP_STATES
-from rig.model.simulate import Mode, RunSpec, simulate_batch
 from rig.model.table import command_table
 from rig.store import model_versions as stored
 from rig.store.errors import NotFoundError, StoreError
 from rig.sweep.model_versions import ModelInvalid, check_feasible, resolve
 from rig.sweep.paths import NotFound
+
+if TYPE_CHECKING:
+    from rig.model.simulate import RunSpec
 
 
 class ResimulationBusy(SweepConflict):
@@ -132,12 +135,17 @@ def _finite(x):
 
 
 def _spec(p: RigParams, f: float, c: float, mode: str, periods: int, counts) -> RunSpec:
+    # the kernel (numba) is loaded by the first re-simulation, not by every API process at its start
+    from rig.model.simulate import Mode, RunSpec
+
     t = command_table(f, c, p.plc_period)
     table = t.counts if counts is None else np.asarray(counts, dtype=np.int16)
     return RunSpec(p, table, t.run_samples(periods), t.frequency_hz, Mode(mode), periods)
 
 
 def _simulate(mruns, tables: dict, index_of: dict, p: RigParams) -> list:
+    from rig.model.simulate import simulate_batch
+
     specs = [_spec(p, r.frequency_hz, r.command_pct, r.mode, r.periods, tables.get((index_of[r.point], r.mode)))
              for r in mruns]
     return simulate_batch(specs, raise_errors=False)

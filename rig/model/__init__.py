@@ -1,29 +1,62 @@
-"""The dual-valve EHES model (spec model.md). All physics of the project lives here."""
+"""The dual-valve EHES model (spec model.md). All physics of the project lives here.
+
+The names below load their module on first use (PEP 562): a process that needs only the
+parameters, tables or metrics (the API process, the store, the parser) does not load numba and
+the kernel, 0.25 s of CPU and ~30 MB a process.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 # first, before any kernel can run: the thread pools beneath it (rig/model/threads.py says why)
 from rig.model import threads as _threads  # noqa: F401 - it acts on import
 
-from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, point_metrics
-from rig.model.params import RigParams, load_params, make_params
-from rig.model.simulate import (
-    Mode,
-    PointResult,
-    RigStepper,
-    RunSpec,
-    Trajectory,
-    run_spec,
-    simulate_batch,
-    simulate_counts,
-    simulate_points,
-    simulate_table,
-    trajectory_harmonics,
-)
-from rig.model.table import PointTable, command_table, counts_to_volts, expand_table, volts_to_counts
-
-__all__ = [
+_EXPORTS = {
+    "metrics": ("Harmonics", "PointMetrics", "analysis_window", "fit_harmonics", "point_metrics"),
+    "params": ("RigParams", "load_params", "make_params"),
+    "simulate": ("Mode", "PointResult", "RigStepper", "RunSpec", "Trajectory", "run_spec", "simulate_batch",
+                 "simulate_counts", "simulate_points", "simulate_table", "trajectory_harmonics"),
+    "table": ("PointTable", "command_table", "counts_to_volts", "expand_table", "volts_to_counts"),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = [  # a literal, for the linters; tests/unit/test_model_catalogue.py holds it to _EXPORTS
     "Harmonics", "PointMetrics", "analysis_window", "fit_harmonics", "point_metrics",
     "RigParams", "load_params", "make_params", "Mode", "PointResult", "RigStepper", "RunSpec",
     "Trajectory", "run_spec", "simulate_batch", "simulate_counts", "simulate_points",
     "simulate_table", "trajectory_harmonics", "PointTable", "command_table", "counts_to_volts",
     "expand_table", "volts_to_counts",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'rig.model' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"rig.model.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:
+    from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harmonics, point_metrics
+    from rig.model.params import RigParams, load_params, make_params
+    from rig.model.simulate import (
+        Mode,
+        PointResult,
+        RigStepper,
+        RunSpec,
+        Trajectory,
+        run_spec,
+        simulate_batch,
+        simulate_counts,
+        simulate_points,
+        simulate_table,
+        trajectory_harmonics,
+    )
+    from rig.model.table import PointTable, command_table, counts_to_volts, expand_table, volts_to_counts

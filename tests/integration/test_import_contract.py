@@ -144,3 +144,18 @@ def test_the_api_imports_the_rig_processs_own_modules_lazily_only_where_listed()
         found.update((name, m) for m in _imports_of(Path(spec.origin)) if m in internal)
     assert found == set(LAZY_FROM_THE_RIG_PROCESS), (
         f"new: {sorted(found - set(LAZY_FROM_THE_RIG_PROCESS))}; gone: {sorted(set(LAZY_FROM_THE_RIG_PROCESS) - found)}")
+
+
+KERNEL = ("numba", "llvmlite", "rig.model.kernel", "rig.model.simulate")
+
+
+def test_the_api_process_loads_the_kernel_only_when_it_simulates():
+    """`rig serve` and its workers start without numba (0.25 s of CPU and ~30 MB a process):
+    rig.model's names load their module on first use, and the API loads the kernel at its first
+    re-simulation (rig.api.confirmation), not at import."""
+    api = _in("rig.api")
+    bad = _pulled_in(api, KERNEL)
+    assert not bad, f"an API module loads the model's kernel at import: {bad}"
+    # the kernel is still where a caller asks for it by the package's name
+    code = "import sys, rig.model as m; m.simulate_batch; sys.exit(0 if 'numba' in sys.modules else 1)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
