@@ -1,24 +1,57 @@
-"""The S7-300 PLC client (docs/plc-interface.md)."""
+"""The S7-300 PLC client (docs/plc-interface.md).
 
-from rig.plc.client import PlcClient, UploadResult, validate_counts
-from rig.plc.errors import (
-    PlcCommandRejected,
-    PlcConnectionError,
-    PlcError,
-    PlcFault,
-    PlcProgramMismatch,
-    PlcProtocolError,
-    PlcRunAborted,
-    PlcStateError,
-    PlcStopMode,
-    PlcTimeout,
-    PlcValueError,
-    PlcVerifyError,
-)
-from rig.plc.interface import CpuMode, Fault, State, StatusBlock
+The names below load their module on first use (PEP 562), as rig.model's do: a process that needs
+only the PLC's error kinds or its data-block layout (the API process, through the channel's
+refusals) does not load python-snap7; the rig process is the only PLC client.
+"""
 
-__all__ = [
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS = {
+    "client": ("PlcClient", "UploadResult", "validate_counts"),
+    "errors": ("PlcCommandRejected", "PlcConnectionError", "PlcError", "PlcFault", "PlcProgramMismatch",
+               "PlcProtocolError", "PlcRunAborted", "PlcStateError", "PlcStopMode", "PlcTimeout", "PlcValueError",
+               "PlcVerifyError"),
+    "interface": ("CpuMode", "Fault", "State", "StatusBlock"),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = [  # a literal, for the linters; tests/unit/test_plc_client_units.py holds it to _EXPORTS
     "PlcClient", "UploadResult", "validate_counts", "PlcError", "PlcConnectionError", "PlcProgramMismatch", "PlcProtocolError",
     "PlcTimeout", "PlcStopMode", "PlcStateError", "PlcValueError", "PlcVerifyError", "PlcCommandRejected",
     "PlcFault", "PlcRunAborted", "CpuMode", "Fault", "State", "StatusBlock",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'rig.plc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"rig.plc.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:
+    from rig.plc.client import PlcClient, UploadResult, validate_counts
+    from rig.plc.errors import (
+        PlcCommandRejected,
+        PlcConnectionError,
+        PlcError,
+        PlcFault,
+        PlcProgramMismatch,
+        PlcProtocolError,
+        PlcRunAborted,
+        PlcStateError,
+        PlcStopMode,
+        PlcTimeout,
+        PlcValueError,
+        PlcVerifyError,
+    )
+    from rig.plc.interface import CpuMode, Fault, State, StatusBlock

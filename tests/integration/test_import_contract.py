@@ -147,15 +147,18 @@ def test_the_api_imports_the_rig_processs_own_modules_lazily_only_where_listed()
 
 
 KERNEL = ("numba", "llvmlite", "rig.model.kernel", "rig.model.simulate")
+PLC_CLIENT = ("snap7", "rig.plc.client")
 
 
-def test_the_api_process_loads_the_kernel_only_when_it_simulates():
-    """`rig serve` and its workers start without numba (0.25 s of CPU and ~30 MB a process):
-    rig.model's names load their module on first use, and the API loads the kernel at its first
-    re-simulation (rig.api.confirmation), not at import."""
+def test_the_api_process_loads_neither_the_kernel_nor_the_plc_client_at_import():
+    """`rig serve` and its workers start without numba (0.25 s of CPU and ~30 MB a process) and
+    without python-snap7 (the rig process is the only PLC client): rig.model's and rig.plc's names
+    load their module on first use, and the API loads the kernel at its first re-simulation
+    (rig.api.confirmation), not at import."""
     api = _in("rig.api")
-    bad = _pulled_in(api, KERNEL)
-    assert not bad, f"an API module loads the model's kernel at import: {bad}"
-    # the kernel is still where a caller asks for it by the package's name
-    code = "import sys, rig.model as m; m.simulate_batch; sys.exit(0 if 'numba' in sys.modules else 1)"
+    bad = _pulled_in(api, KERNEL + PLC_CLIENT)
+    assert not bad, f"an API module loads the model's kernel or the PLC client at import: {bad}"
+    # both are still where a caller asks for them by the package's name
+    code = ("import sys, rig.model as m, rig.plc as p; m.simulate_batch; p.PlcClient; "
+            "sys.exit(0 if {'numba', 'snap7'} <= set(sys.modules) else 1)")
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
