@@ -7,8 +7,9 @@ the kernel, 0.25 s of CPU and ~30 MB a process.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rig.lazy import lazy_names
 
 # first, before any kernel can run: the thread pools beneath it (rig/model/threads.py says why)
 from rig.model import threads as _threads  # noqa: F401 - it acts on import
@@ -20,8 +21,7 @@ _EXPORTS = {
                  "simulate_counts", "simulate_points", "simulate_table", "trajectory_harmonics"),
     "table": ("PointTable", "command_table", "counts_to_volts", "expand_table", "volts_to_counts"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
-__all__ = [  # a literal, for the linters; tests/unit/test_model_catalogue.py holds it to _EXPORTS
+__all__ = [  # a literal, for the linters; tests/unit/test_lazy_names.py holds it to _EXPORTS
     "Harmonics", "PointMetrics", "analysis_window", "fit_harmonics", "point_metrics",
     "RigParams", "load_params", "make_params", "Mode", "PointResult", "RigStepper", "RunSpec",
     "Trajectory", "run_spec", "simulate_batch", "simulate_counts", "simulate_points",
@@ -29,18 +29,7 @@ __all__ = [  # a literal, for the linters; tests/unit/test_model_catalogue.py ho
     "expand_table", "volts_to_counts",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module 'rig.model' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"rig.model.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, globals(), _EXPORTS)
 
 
 if TYPE_CHECKING:

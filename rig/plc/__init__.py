@@ -7,8 +7,9 @@ refusals) does not load python-snap7; the rig process is the only PLC client.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rig.lazy import lazy_names
 
 _EXPORTS = {
     "client": ("PlcClient", "UploadResult", "validate_counts"),
@@ -17,25 +18,13 @@ _EXPORTS = {
                "PlcVerifyError"),
     "interface": ("CpuMode", "Fault", "State", "StatusBlock"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
-__all__ = [  # a literal, for the linters; tests/unit/test_plc_client_units.py holds it to _EXPORTS
+__all__ = [  # a literal, for the linters; tests/unit/test_lazy_names.py holds it to _EXPORTS
     "PlcClient", "UploadResult", "validate_counts", "PlcError", "PlcConnectionError", "PlcProgramMismatch", "PlcProtocolError",
     "PlcTimeout", "PlcStopMode", "PlcStateError", "PlcValueError", "PlcVerifyError", "PlcCommandRejected",
     "PlcFault", "PlcRunAborted", "CpuMode", "Fault", "State", "StatusBlock",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module 'rig.plc' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"rig.plc.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, globals(), _EXPORTS)
 
 
 if TYPE_CHECKING:

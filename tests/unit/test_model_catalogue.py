@@ -177,18 +177,3 @@ def test_symbols_name_the_new_fields():
 
     assert [canonical_name(s) for s in ("tau_m", "k_L", "m_L", "p_T", "tau_2")] == [
         "measurement_delay", "load_stiffness", "load_mass", "tank_pressure", "valve2_lag"]
-
-
-def test_the_packages_names_are_its_modules_loaded_on_first_use():
-    """rig.model's names (PEP 562, rig/model/__init__.py): the literal __all__ is the table of
-    exports, each name is its module's own object, and a name it does not have is an AttributeError."""
-    import importlib
-
-    import rig.model as m
-
-    assert sorted(m.__all__) == sorted(m._MODULE_OF)
-    for name, module in m._MODULE_OF.items():
-        assert getattr(m, name) is getattr(importlib.import_module(f"rig.model.{module}"), name)
-        assert name in dir(m)
-    with pytest.raises(AttributeError, match="no attribute 'simulate_everything'"):
-        m.simulate_everything  # noqa: B018

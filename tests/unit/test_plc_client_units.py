@@ -161,18 +161,3 @@ def test_a_refused_chunk_is_named_by_its_db_and_byte_offset():
         cli._write_chunked(I.DB_WAVEFORM, 10, bytes(600))
     assert str(exc.value) == (f"write DB{I.DB_WAVEFORM}.214: the PLC refused or sent an unexpected answer: "
                               "CLI : address out of range")
-
-
-def test_the_packages_names_are_its_modules_loaded_on_first_use():
-    """rig.plc's names (PEP 562, rig/plc/__init__.py): the literal __all__ is the table of
-    exports, each name is its module's own object, and a name it does not have is an AttributeError."""
-    import importlib
-
-    import rig.plc as p
-
-    assert sorted(p.__all__) == sorted(p._MODULE_OF)
-    for name, module in p._MODULE_OF.items():
-        assert getattr(p, name) is getattr(importlib.import_module(f"rig.plc.{module}"), name)
-        assert name in dir(p)
-    with pytest.raises(AttributeError, match="no attribute 'PlcServer'"):
-        p.PlcServer  # noqa: B018
