@@ -2,7 +2,8 @@
 
 The names below load their module on first use (PEP 562): a process that needs only the
 parameters, tables or metrics (the API process, the store, the parser) does not load numba and
-the kernel, 0.25 s of CPU and ~30 MB a process.
+the kernel. With rig.plc's names loaded the same way, importing rig.api.app took 0.90 CPU s and
+127 MB (max RSS) before, 0.50 s and 60 MB after.
 """
 
 from __future__ import annotations

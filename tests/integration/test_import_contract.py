@@ -151,10 +151,11 @@ PLC_CLIENT = ("snap7", "rig.plc.client")
 
 
 def test_the_api_process_loads_neither_the_kernel_nor_the_plc_client_at_import():
-    """`rig serve` and its workers start without numba (0.25 s of CPU and ~30 MB a process) and
+    """`rig serve` and its workers start without numba and
     without python-snap7 (the rig process is the only PLC client): rig.model's and rig.plc's names
     load their module on first use, and the API loads the kernel at its first re-simulation
-    (rig.api.confirmation), not at import."""
+    (rig.api.confirmation), not at import. Importing rig.api.app: 0.90 CPU s and 127 MB max RSS
+    before, 0.50 s and 60 MB after."""
     api = _in("rig.api")
     bad = _pulled_in(api, KERNEL + PLC_CLIENT)
     assert not bad, f"an API module loads the model's kernel or the PLC client at import: {bad}"
