@@ -30,7 +30,7 @@ from rig.sweep.model_versions import ModelVersions
 from rig.sweep.paths import NotFound, check_folder_in_root, resolve_in_root
 from rig.protocol.request import SweepRequest
 from rig.sweep.runner import RunnerSettings, SweepConflict, SweepRunner
-from rig.sweep.simulator import LiveSimulator
+from rig.sweep.simulator import LiveSimulator, _exit_with_parent, close_pool
 from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
 
 log = logging.getLogger(__name__)
@@ -202,8 +202,6 @@ class RigCore:
                 raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
                                     "one runs at a time: retry when it has ended")
             if self._diagnosis_pool is None:
-                from rig.sweep.simulator import _exit_with_parent
-
                 self._diagnosis_pool = ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                     initializer=_exit_with_parent, initargs=(os.getpid(),))
@@ -232,8 +230,6 @@ class RigCore:
             if broken and self._diagnosis_pool is not None:
                 dead, self._diagnosis_pool = self._diagnosis_pool, None  # replaced at the next call
         if dead is not None:
-            from rig.sweep.simulator import close_pool
-
             close_pool(dead)  # joined, outside the lock: a stop right after leaves no semaphore behind
         if error is None:
             assert result is not None
@@ -274,8 +270,6 @@ class RigCore:
                 log.warning("could not end the active sweep before the stop: %s", err)
         finally:
             if self._diagnosis_pool is not None:
-                from rig.sweep.simulator import close_pool
-
                 close_pool(self._diagnosis_pool)
                 self._diagnosis_pool = None
             self.inbox.stop()
