@@ -81,6 +81,11 @@ class SweepSettings(BaseModel):
     on_point_failure: Literal["continue", "stop"] = "continue"
     recover_timeout_s: float = Field(30.0, ge=0, le=3600, description="after a failed point, wait this long for the PLC link and RUN mode")
     lease_s: float = Field(1.5, gt=0, le=60, description="the PLC heartbeat stops when the sweep's loop has not shown life for this long (rig.sweep.lease)")
+    presence_timeout_s: float = Field(1.0, ge=0.3, le=5.0, description="an attended sweep e-stops when no valid operator "
+                                      "presence message came for this long (rig.sweep.presence)")
+    emulated_chain: bool = Field(False, description="the PLC is this package's emulator, whose e-stop chain is software: "
+                                 "an unattended sweep needs no commissioning record. Set by rig demo and the tests; "
+                                 "refused in a config file")
 
 
 TOKEN_ENV = "RIG_API_TOKEN"
@@ -110,6 +115,10 @@ def load_settings(path: str | Path | None = None) -> Settings:
     path = found if found is not None else "built-in defaults"
     cfg = load_config(found)
     values = {k: cfg[k] for k in ("plc", "service", "sweep") if k in cfg}
+    if "emulated_chain" in values.get("sweep", {}):
+        raise ConfigError(f"{path}: [sweep] emulated_chain may not be set in a config file: it tells the rig process "
+                          "that its PLC is the emulator, so that a sweep may run unattended without a proven e-stop "
+                          "chain; rig demo sets it for its own emulated rig")
     try:
         return Settings(**values, source=str(path))
     except ValidationError as err:

@@ -159,7 +159,8 @@ class Stack:
                                        "export_root": str(tmp / "sweeps"), "api_token": TOKEN, "port": free_port(),
                                        "estop_port": 0,  # the e-stop listener on a free port
                                        **(service_settings or {})}),
-            sweep=sweep_settings or SweepSettings(export_timeout_s=20.0),
+            # the emulator's e-stop chain is software: an unattended sweep needs no commissioning record
+            sweep=(sweep_settings or SweepSettings(export_timeout_s=20.0)).model_copy(update={"emulated_chain": True}),
         )
         params = load_params()
         self.rig = self.endpoints = None
@@ -188,7 +189,18 @@ class Stack:
         self.auth = {"Authorization": f"Bearer {TOKEN}"}
 
     def post(self, path, json=None, auth=True):
+        """A POST with the token. A sweep started here runs unattended unless the body says
+        ``"unattended": false`` (then the test keeps the operator's presence itself, tests.presence):
+        the tests that are not about the presence would otherwise each need a presence keeper."""
+        if path == "/api/sweeps" and isinstance(json, dict) and "unattended" not in json:
+            json = {**json, "unattended": True}
         return self.http.post(path, json=json, headers=self.auth if auth else {})
+
+    @property
+    def listener_url(self) -> str:
+        """The rig process's e-stop listener (POST /estop, POST /presence)."""
+        port = self.http.get("/api/health").json()["estop_listener"]["port"]
+        return f"http://127.0.0.1:{port}"
 
     def sweep(self, sid):
         r = self.http.get(f"/api/sweeps/{sid}")

@@ -105,7 +105,8 @@ class RigService:
             status = wire.RigStatus.model_validate(self.channel.call(wire.StatusQuery(), timeout=5.0)).model_dump()
         except (RigUnavailable, RigError) as err:  # health must answer even when the rig process does not
             status = {"pid": None, "plc": {"connected": False, "error": str(err)}, "export_folder": None,
-                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": None, "estop_listener": None}
+                      "active_sweep": None, "diagnosing": None, "interrupted_on_startup": None, "estop_listener": None,
+                      "presence": None}
         finally:
             with self._view_lock:
                 self._status_refreshing = False
@@ -138,6 +139,8 @@ class RigService:
             "interrupted_on_startup": rig["interrupted_on_startup"],
             # the e-stop's own listener in the rig process (POST /estop on this port, bearer token)
             "estop_listener": rig.get("estop_listener"),
+            # the operator's presence (POST /presence on the listener): which sweep needs it, how fresh it is
+            "presence": rig.get("presence"),
             "event_listeners": self.bus.listener_count,
             # answered: the fields above come from the rig process itself (False: it did not answer
             # the status call, e.g. while it restarts; the supervisor's pid below may already be set)

@@ -32,6 +32,7 @@ class EventKind(StrEnum):
     point_done = "point_done"
     point_failed = "point_failed"
     estop = "estop"
+    presence_lost = "presence_lost"
     pause_requested = "pause_requested"
     resume_requested = "resume_requested"
     abort_requested = "abort_requested"
@@ -95,6 +96,13 @@ class Estop(_Payload):
     sweep_id: int | None
 
 
+class PresenceLost(_Payload):
+    """An attended sweep's operator was not heard within the bound: the rig e-stops (rig.sweep.presence)."""
+
+    sweep_id: int
+    reason: str
+
+
 class SweepRequestDone(_Payload):
     sweep_id: int
 
@@ -118,6 +126,7 @@ PAYLOADS: Mapping[EventKind, type[_Payload]] = {
     EventKind.point_done: PointDone,
     EventKind.point_failed: PointFailed,
     EventKind.estop: Estop,
+    EventKind.presence_lost: PresenceLost,
     EventKind.pause_requested: SweepRequestDone,
     EventKind.resume_requested: SweepRequestDone,
     EventKind.abort_requested: AbortRequested,

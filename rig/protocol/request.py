@@ -42,6 +42,10 @@ class SweepRequest(BaseModel):
     target_max_runs: StrictCount = Field(3, ge=1, le=10, description="with amplitudes_mm: measured runs per point at most")
     periods: StrictCount = Field(8, ge=SETTLING_PERIODS + 1, le=200, description="periods per run (4 of them settle)")
     label: str = Field("", max_length=200)
+    unattended: Annotated[bool, Strict()] = Field(
+        False, description="run without an operator's presence messages (POST /presence on the e-stop listener): "
+                           "allowed only where the last commissioning proved the hardwired e-stop chain. An attended "
+                           "sweep (the default) e-stops when its operator is not heard for [sweep] presence_timeout_s")
 
     @field_validator("frequencies_hz")
     @classmethod

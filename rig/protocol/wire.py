@@ -156,6 +156,7 @@ class RigStatus(_Record):
     diagnosing: int | None
     interrupted_on_startup: list[int]
     estop_listener: dict[Any, Any] | None = None  # {"port", "path", "error"} of rig.sweep.estop_http
+    presence: dict[Any, Any] | None = None  # the operator's presence (rig.sweep.presence.Presence.info)
 
 
 # ------------------------------------------------------------------ errors both ways

@@ -63,6 +63,8 @@ def cmd_demo(args) -> int:
     service = None
     try:
         settings = with_overrides(settings, "plc", {"host": "127.0.0.1", "port": emulator.port})
+        # the emulated rig's e-stop chain is software: its own sweep may run unattended
+        settings = with_overrides(settings, "sweep", {"emulated_chain": True})
         service = build_service(settings, params)  # the rig process beside this one (rig.api.supervisor)
         app = create_app(service, guard)
         url = f"http://{args.host}:{args.port}/"
@@ -78,7 +80,8 @@ def cmd_demo(args) -> int:
             if effects:
                 print(f"  hidden effect in the emulated rig: {effects}", flush=True)
             if not args.fast:
-                req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)")
+                req = SweepRequest(frequencies_hz=DEMO_FREQUENCIES, commands_pct=DEMO_COMMANDS, periods=8, label="paper grid (demo)",
+                                   unattended=True)
                 sid = service.start_sweep(req)
                 print(f"  started the paper sweep {sid}: {len(DEMO_FREQUENCIES) * len(DEMO_COMMANDS)} points, live on the dashboard", flush=True)
             print("  Ctrl-C stops the demo.", flush=True)

@@ -11,6 +11,7 @@ import multiprocessing
 import os
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 
 from rig import __version__
@@ -36,6 +37,22 @@ from rig.sweep.unrecorded import UnrecordedEnds, unrecorded_path
 log = logging.getLogger(__name__)
 
 INTERRUPT_WAIT_S = 10.0  # how long a stop of the rig process waits for the active sweep's end to be stored
+
+
+def chain_not_proven(store: Store) -> str | None:
+    """Why the store's last commissioning does not prove the e-stop chain, or None when it does."""
+    from rig.store.commissioning import get_commissioning
+
+    latest = store.latest_commissioning()
+    if latest.get("id") is None:
+        return "this store has no commissioning record"
+    stages = get_commissioning(store, latest["id"])["report"].get("stages", [])
+    chain = next((s for s in stages if s.get("name") == "chain"), None)
+    if chain is None:
+        return f"commissioning record {latest['id']} has no e-stop chain stage"
+    if chain.get("passed") is not True:
+        return f"commissioning record {latest['id']}'s e-stop chain stage did not pass ({chain.get('reason') or 'not run'})"
+    return None
 
 
 class DiagnosisFailed(RigError):
@@ -65,7 +82,8 @@ def _diagnose_in_worker(database: str, sweep_id: int, params_json: dict) -> dict
 def runner_settings(settings: Settings) -> RunnerSettings:
     s = settings.sweep
     return RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
-                          recover_timeout_s=s.recover_timeout_s, lease_s=s.lease_s)
+                          recover_timeout_s=s.recover_timeout_s, lease_s=s.lease_s,
+                          presence_timeout_s=s.presence_timeout_s)
 
 
 class RigCore:
@@ -88,6 +106,8 @@ class RigCore:
         self._control_lock = threading.Lock()  # start, diagnose: which of them may run now
         self._diagnosis_pool: ProcessPoolExecutor | None = None
         self._diagnosing: tuple[int, float] | None = None  # (sweep id, monotonic start) of the running diagnosis
+        # the e-stop listener's state, for an attended start: None when it serves (set by rig.sweep.rig_process)
+        self.presence_path: Callable[[], str | None] | None = None
         self.models = ModelVersions(self.store, params, lambda: self.runner.active_id, __version__)  # issue 12
 
     # ------------------------------------------------------------ the wire protocol
@@ -130,6 +150,7 @@ class RigCore:
             plc = {"connected": False, "error": str(err)}
         plc["lease_age_s"] = self.runner.lease.age_s()
         return wire.RigStatus(pid=os.getpid(), plc=plc, export_folder=self.inbox.state(),
+                              presence=self.runner.presence.info(),
                               active_sweep=self.runner.active_id,
                               diagnosing=self._diagnosing[0] if self._diagnosing else None,
                               interrupted_on_startup=self.interrupted)
@@ -147,12 +168,35 @@ class RigCore:
                     "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
         # the active model version (issue 12; 404/422 for a bad 'confirms'), looked up once no sweep is active
         model = lambda: self.models.for_sweep(confirms, snapshot)  # noqa: E731
+        self.check_attendance(request)
         with self._control_lock:
             if self._diagnosing is not None:
                 sid, t0 = self._diagnosing
                 raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
                                     "start the sweep when it has ended (GET /api/health shows 'diagnosing')")
             return self.runner.start(request, snapshot, __version__, model=model)
+
+    def check_attendance(self, request: SweepRequest) -> None:
+        """An attended sweep needs a path for its operator's presence; an unattended one, a proven chain.
+
+        Unattended: the last commissioning record must have passed with its e-stop chain stage
+        (the hardwired chain, which stops the rig without any software); the emulator's chain is
+        software and needs none (``[sweep] emulated_chain``, set by rig demo and the tests only)."""
+        if request.unattended:
+            if self.settings.sweep.emulated_chain:
+                return
+            missing = chain_not_proven(self.store)
+            if missing is not None:
+                raise SweepConflict(f"an unattended sweep needs the hardwired e-stop chain proven at the last "
+                                    f"commissioning: {missing}. Run `rig commission` (its chain stage), or start the "
+                                    "sweep attended (keep POST /presence going, as the dashboard does)")
+            return
+        problem = self.presence_path() if self.presence_path is not None else \
+            "this rig process has no e-stop listener to hear the operator's presence on"
+        if problem is not None:
+            raise SweepConflict(f"an attended sweep needs its operator's presence messages (POST /presence on the "
+                                f"e-stop listener), and {problem}; free the listener's port, or start the sweep "
+                                "unattended where the chain is proven")
 
     def abort(self, sweep_id: int) -> wire.AbortResult:
         """Outputs to 0 V at once, then wait (up to ``ABORT_WAIT_S``) until the sweep has ended and

@@ -54,6 +54,7 @@ import selectors
 import socket
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -67,6 +68,7 @@ from rig.auth.listener import ListenerAuth
 log = logging.getLogger(__name__)
 
 PATH = "/estop"
+PRESENCE_PATH = "/presence"  # the operator's presence (rig.sweep.presence): the e-stop's own path, its own bound
 HEAD_TIMEOUT_S = 1.0
 MAX_HEAD_BYTES = 8192
 MAX_CONNECTIONS = 64
@@ -77,7 +79,7 @@ RESTART_DELAY_S = 0.05
 PREFLIGHT_MAX_AGE_S = 600
 ACT_TRIES = 3  # the PLC e-stop write, when the client found both links busy
 REASONS = {200: "OK", 204: "No Content", 400: "Bad Request", 401: "Unauthorized", 403: "Forbidden",
-           404: "Not Found", 405: "Method Not Allowed", 500: "Internal Server Error", 503: "Service Unavailable"}
+           404: "Not Found", 405: "Method Not Allowed", 409: "Conflict", 500: "Internal Server Error", 503: "Service Unavailable"}
 
 
 def _head_size(request: h11.Request) -> int:
@@ -114,9 +116,11 @@ class EstopListener:
 
     def __init__(self, host: str, port: int, act: Callable[[], wire.EstopResult],
                  after: Callable[[wire.EstopResult], None], allowed_hosts: frozenset[str],
-                 inherited: socket.socket | None = None):
+                 inherited: socket.socket | None = None,
+                 presence: Callable[[str | None, str | None], tuple[int, dict]] | None = None):
         self.host, self.requested_port = host, port
         self._act, self._after = act, after
+        self._presence = presence
         self.allowed_hosts = allowed_hosts
         self.auth = ListenerAuth()
         self.port: int | None = None
@@ -311,17 +315,27 @@ class EstopListener:
                 log.warning("e-stop listener: refused a page of the foreign origin %r", origin[:100])
                 return self._finish(conns, c, 403, {"detail": "a page of another site may not e-stop the rig"})
             cors = [("Access-Control-Allow-Origin", origin), ("Vary", "Origin")]
-        if target.split("?", 1)[0] != PATH:
-            return self._finish(conns, c, 404, {"detail": f"this listener serves POST {PATH} only"}, cors)
+        path, _, query = target.partition("?")
+        if path not in (PATH, PRESENCE_PATH) or (path == PRESENCE_PATH and self._presence is None):
+            return self._finish(conns, c, 404, {"detail": f"this listener serves POST {PATH} and POST {PRESENCE_PATH} only"},
+                                cors)
         if method == "OPTIONS":  # the dashboard's CORS preflight (it sends Authorization)
             return self._finish(conns, c, 204, None, cors + [
                 ("Access-Control-Allow-Methods", "POST"), ("Access-Control-Allow-Headers", "Authorization"),
                 ("Access-Control-Max-Age", str(PREFLIGHT_MAX_AGE_S))])
         if method != "POST":
-            return self._finish(conns, c, 405, {"detail": f"POST {PATH}"}, cors + [("Allow", "POST, OPTIONS")])
+            return self._finish(conns, c, 405, {"detail": f"POST {path}"}, cors + [("Allow", "POST, OPTIONS")])
         refused = self.auth.check(headers.get("authorization"))
         if refused is not None:
             return self._finish(conns, c, refused[0], {"detail": refused[1]}, cors)
+        if path == PRESENCE_PATH:
+            assert self._presence is not None
+            try:
+                q = urllib.parse.parse_qs(query, max_num_fields=4)
+            except ValueError:
+                return self._finish(conns, c, 400, {"detail": "POST /presence takes nonce= and leave= only"}, cors)
+            status, body = self._presence(q.get("nonce", [None])[0], q.get("leave", [None])[0])
+            return self._finish(conns, c, status, body, cors)
         try:
             result = self._act_with_retries()
         except Exception as err:  # noqa: BLE001 - the caller must learn that it failed

@@ -84,7 +84,8 @@ class RigEndpoints:
         self.core = core
         s = core.settings.service
         self.listener = EstopListener(s.host, s.estop_port, core.estop_now, core.estop_after, allowed_hosts(s),
-                                      inherited=estop_sock)
+                                      inherited=estop_sock, presence=core.runner.presence.message)
+        core.presence_path = self._presence_path
         # the service's token record (rig serve: shared with every API worker), when there is one
         self.listener.auth.record = TokenRecord.in_dir(d)
         if estop_auth is not None:
@@ -92,6 +93,12 @@ class RigEndpoints:
         self.listener.start()
         self.estop = EstopServer(d / ESTOP, core.estop_now, core.estop_after).start()
         self.commands = CommandServer(d / COMMANDS, self.handle).start()
+
+    def _presence_path(self) -> str | None:
+        """Why an operator's presence cannot reach this rig process now, or None."""
+        if self.listener.port is None or self.listener.error is not None:
+            return f"the e-stop listener is not serving ({self.listener.error or 'not bound yet'})"
+        return None
 
     def handle(self, command) -> object:
         if isinstance(command, wire.EstopAuth):  # the API's token, as its hash (start, rotation)

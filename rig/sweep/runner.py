@@ -44,6 +44,8 @@ from rig.sweep.events import EventBus
 from rig.sweep.inbox import ExportInbox
 from rig.sweep.lease import DEFAULT_BOUND_S as DEFAULT_LEASE_S
 from rig.sweep.lease import Lease
+from rig.sweep.presence import DEFAULT_TIMEOUT_S as DEFAULT_PRESENCE_S
+from rig.sweep.presence import Presence
 from rig.protocol.request import SweepRequest
 from rig.sweep.simulator import LiveSimulator
 from rig.sweep.targets import CommandQueue, TargetQueue, check_command_grid, plan_targets
@@ -103,6 +105,7 @@ class RunnerSettings:
     simulation_timeout_s: float = 120.0
     recover_timeout_s: float = 30.0  # after a failed point: wait this long for the link and RUN, then reset
     lease_s: float = DEFAULT_LEASE_S  # the heartbeat stops when the sweep's loop has not shown life for this long
+    presence_timeout_s: float = DEFAULT_PRESENCE_S  # an attended sweep e-stops when its operator is not heard for this long
 
 
 class SweepRunner:
@@ -143,9 +146,29 @@ class SweepRunner:
         # and from inside every wait; the driver's heartbeat asks it before each beat.
         self.lease = Lease(self.settings.lease_s)
         self.on_tick: Callable[[], None] | None = None  # test hook: called in the sweep thread's waits
+        # The operator's presence (rig.sweep.presence): an attended sweep e-stops when it lapses, and
+        # the heartbeat beats only while both the lease and the presence hold.
+        self.presence = Presence(self.settings.presence_timeout_s, on_lapse=self._presence_lapsed)
         bind = getattr(driver, "bind_lease", None)
         if bind is not None:
-            bind(self.lease.alive, self.tick)
+            bind(self._may_beat, self.tick)
+
+    def _may_beat(self) -> bool:
+        """The heartbeat's gate: the sweep's loop is alive and, for an attended sweep, its operator too."""
+        lease = self.lease.alive()
+        return self.presence.alive() and lease
+
+    def _presence_lapsed(self, sweep_id: int, reason: str) -> None:
+        """The presence monitor's act: an e-stop with the lapse as its reason (latched: a person resets)."""
+        if self.active_id != sweep_id:
+            return
+        self._publish("presence_lost", {"sweep_id": sweep_id, "reason": reason})
+        try:
+            sid = self.estop_now(reason)
+        except Exception:  # noqa: BLE001 - the heartbeat's gate is shut: the watchdog zeroes the outputs
+            log.exception("sweep %s: the e-stop after the presence lapse failed; the watchdog stops the rig", sweep_id)
+            return
+        self.estop_published(sid)
 
     # ------------------------------------------------------------ control (any thread)
 
@@ -201,6 +224,10 @@ class SweepRunner:
             prog.run_seconds_total = sum(self._nominal_point_s(f, request.periods) for f, _ in points)
             self._progress = prog
             self.estop_cleared()  # the PLC runs again: a new e-stop is news
+            if request.unattended:
+                self.presence.disarm()
+            else:
+                self.presence.arm(sweep_id)
             self._abort.clear()
             self._abort_state = "aborted"
             self._abort_at = None
@@ -281,7 +308,7 @@ class SweepRunner:
         self.estop_published(sid)
         return sid
 
-    def estop_now(self) -> int | None:
+    def estop_now(self, reason: str = "e-stop") -> int | None:
         """The e-stop's urgent half: the active sweep told to end, then the PLC's e-stop; no store write.
 
         The sweep is told to end even when the PLC write fails (both links busy or down: the
@@ -291,7 +318,7 @@ class SweepRunner:
         # would otherwise take it for a failed point, and the sweep would end `failed`, not `aborted`.
         sid = self.active_id
         if sid is not None:
-            self._abort_reason = "e-stop"
+            self._abort_reason = reason if reason.startswith("e-stop") else f"e-stop: {reason}"
             self._abort_at = time.monotonic()
             self._abort.set()
             self._resume.set()
@@ -488,6 +515,7 @@ class SweepRunner:
                     log.exception("could not mark the point of sweep %s failed", sweep_id)
             self._end_sweep(sweep_id, "failed", f"unexpected error: {type(err).__name__}: {err}")
         finally:
+            self.presence.disarm(sweep_id)
             self.lease.release()
             with self._lock:
                 if self._progress is not None:

@@ -21,6 +21,7 @@ from rig.plc.interface import Fault, State, StatusFlags
 from rig.settings import SweepSettings
 from rig.store import Store
 from rig.sim.testing import wait_until as poll_until
+from tests.presence import PresenceKeeper
 from tests.stack import TOKEN, free_port, rig_stack
 
 pytestmark = pytest.mark.timeout(240)
@@ -360,6 +361,7 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
         return proc
 
     proc = start()
+    keeper = PresenceKeeper.for_service(url, TOKEN)  # attended sweeps: the operator is here throughout
     try:
         # 20 periods: point 1 (5 Hz) plays 4 s, so on a busy machine it is still playing when the
         # service dies after the look-ups below (with 1.6 s it could end first: no watchdog trip).
@@ -391,6 +393,7 @@ def test_sigkill_of_the_service_mid_run(tmp_path):
         assert h["plc"]["state"] == "fault" and h["plc"]["watchdog_tripped"]
         assert emu.outputs == (0, 0)
     finally:
+        keeper.stop()
         proc.kill()
         proc.wait(10)
         emu.stop()
@@ -415,6 +418,7 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
         wait_until(lambda: _get(f"{url}/api/health") is not None, 60, "rig serve up")
         rig_pid = httpx.get(f"{url}/api/health", timeout=5).json()["rig_process"]["pid"]
         assert rig_pid in _children(proc.pid)  # the rig process is the API process's child
+        keeper = PresenceKeeper.for_service(url, TOKEN)  # attended sweeps: the operator is here throughout
         # 40 periods: point 1 (5 Hz) plays 8 s, so on a busy machine it still plays when the kill comes
         sid = httpx.post(f"{url}/api/sweeps", json={**SWEEP, "periods": 40}, headers=auth, timeout=10).json()["id"]
         wait_until(lambda: emu.status().state == State.RUNNING and emu.status().run_samples == 8000, 60, "point 1 running")
@@ -450,6 +454,8 @@ def test_sigkill_of_the_rig_process_mid_run(tmp_path):
                    "the next sweep ended")
         assert httpx.get(f"{url}/api/sweeps/{sid2}", timeout=5).json()["state"] == "done"
     finally:
+        if "keeper" in locals():
+            keeper.stop()
         proc.terminate()
         try:
             assert proc.wait(30) == 0  # a clean stop: the rig process zeroed the outputs and closed the store

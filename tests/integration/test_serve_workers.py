@@ -18,6 +18,7 @@ import pytest
 
 from rig.sim.testing import wait_until
 from tests.serve_rig import stop_served
+from tests.presence import PresenceKeeper
 from tests.stack import TOKEN, free_port
 
 NEW_TOKEN = "rotated-token-abcdefgh"
@@ -162,6 +163,7 @@ def test_two_workers_share_the_token_serve_a_sweep_and_survive_a_sigkill(two_wor
 
     # a sweep, followed over SSE; one worker SIGKILLed while it runs
     sse = SseReader(url)
+    keeper = PresenceKeeper.for_service(url, NEW_TOKEN)  # an attended sweep: the operator is here throughout
     try:
         wait_until(lambda: sse.connects >= 1, 30, 0.05, "SSE connected")
         r = httpx.post(f"{url}/api/sweeps", json=SWEEP, headers=new, timeout=30)
@@ -181,6 +183,7 @@ def test_two_workers_share_the_token_serve_a_sweep_and_survive_a_sigkill(two_wor
         wait_until(ended, 120, 0.2, "the sweep ended")
         wait_until(lambda: sse.kinds().count("point_done") >= 3, 30, 0.05, "all point_done over SSE")
     finally:
+        keeper.stop()
         sse.close()
     # reads from every worker now alive agree, and nothing was lost
     alive = workers_answering(url, want={survivor} | replacement)

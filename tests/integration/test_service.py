@@ -15,6 +15,7 @@ import pytest
 from rig.sim.testing import wait_until
 from rig.store import Store
 from rig.vibxpert.sweep_folder import point_reports, read_sweep
+from tests.presence import PresenceKeeper
 from tests.stack import TOKEN, free_port, rig_stack
 
 SWEEP_2x2 = {"frequencies_hz": [20, 50], "commands_pct": [40, 100], "periods": 8, "label": "2x2"}
@@ -240,6 +241,7 @@ def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
         raise AssertionError("rig serve did not come up")
 
     proc = start()
+    keeper = PresenceKeeper.for_service(url, TOKEN)  # an attended sweep: the operator is here throughout
     try:
         sid = httpx.post(f"{url}/api/sweeps", json={"frequencies_hz": [50, 40, 30, 20, 10], "commands_pct": [60]},
                          headers=auth, timeout=10).json()["id"]
@@ -267,6 +269,7 @@ def test_kill_and_restart_shows_interrupted_with_no_point_lost(tmp_path):
             assert after[i]["measured"] == p["measured"] and after[i]["simulated"] == p["simulated"]
         assert Store(db).integrity_check(samples=True)
     finally:
+        keeper.stop()
         proc.kill()
         proc.wait(10)
         emu.stop()

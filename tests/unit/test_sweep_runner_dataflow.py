@@ -33,7 +33,7 @@ pytestmark = pytest.mark.timeout(60)
 BOUND_S = 10.0  # generous: a condition, never a speed
 TS = 2e-3  # the PLC period of these tests
 PERIODS = 6
-REQUEST = SweepRequest(frequencies_hz=[50.0, 25.0], commands_pct=[60.0], periods=PERIODS)
+REQUEST = SweepRequest(frequencies_hz=[50.0, 25.0], commands_pct=[60.0], periods=PERIODS, unattended=True)
 P0, P1 = 100, 101
 SETTINGS = dict(export_timeout_s=4.5, run_timeout_factor=2.5, run_timeout_margin_s=7.0)
 
@@ -354,7 +354,7 @@ def test_a_model_result_that_comes_after_the_measurement_has_a_negative_lead(mat
     runner, bus = make(rec)
     helper = threading.Thread(target=finish_later, daemon=True)
     helper.start()
-    runner.start(SweepRequest(frequencies_hz=[50.0], commands_pct=[60.0], periods=PERIODS), {}, "test")
+    runner.start(SweepRequest(frequencies_hz=[50.0], commands_pct=[60.0], periods=PERIODS, unattended=True), {}, "test")
     assert runner.wait_ended(BOUND_S)
     helper.join(BOUND_S)
     leads = [e.data["simulation_lead_s"] for e in bus.since(0) if e.kind == "point_done"]
@@ -463,7 +463,7 @@ def test_the_drivers_heartbeat_is_bound_to_the_sweeps_lease():
     bound = []
     rec.bind_lease = lambda alive, tick: bound.append((alive, tick))
     runner, _ = make(rec)
-    assert bound == [(runner.lease.alive, runner.tick)]
+    assert bound == [(runner._may_beat, runner.tick)]  # the lease and the operator's presence (tests/unit/test_presence.py)
 
 
 def test_a_model_that_comes_up_after_several_waits_is_still_waited_for(maths):

@@ -204,7 +204,7 @@ def make(script=None, settings=None, store_fail=None, recover_error=None):
     return runner, store, driver, calls, bus
 
 
-REQUEST = SweepRequest(frequencies_hz=[50.0, 40.0, 30.0], commands_pct=[60.0], periods=8)
+REQUEST = SweepRequest(frequencies_hz=[50.0, 40.0, 30.0], commands_pct=[60.0], periods=8, unattended=True)
 P0, P1, P2 = 100, 101, 102
 
 
@@ -464,7 +464,7 @@ def test_a_second_sweep_is_refused_while_one_runs_and_while_an_aborted_one_ends(
 
 def test_start_records_the_request_the_config_and_the_rig_identity():
     runner, store, driver, calls, bus = make()
-    request = SweepRequest(frequencies_hz=[50.0, 40.0], commands_pct=[60.0, 80.0], periods=8, label="first light")
+    request = SweepRequest(frequencies_hz=[50.0, 40.0], commands_pct=[60.0, 80.0], periods=8, label="first light", unattended=True)
     sid = runner.start(request, {"model": "baseline"}, "1.2.3")
     thread = runner._thread
     assert thread is not None and thread.name == "sweep-7" and thread.daemon  # never outlives the service

@@ -75,6 +75,7 @@ $("start-form").addEventListener("submit", async (ev) => {
       ...(targets ? { amplitudes_mm: parseList(targets, "targets") } : { commands_pct: parseList($("f-commands").value, "commands") }),
       periods: Number($("f-periods").value),
       label: $("f-label").value,
+      unattended: $("f-unattended").checked,
     };
   } catch (err) { message(err.message); return; }
   const r = await act(() => api("POST", "/api/sweeps", body));
@@ -129,6 +130,65 @@ $("estop").addEventListener("click", async () => {
   scheduleRefresh();
 });
 
+// ---------------------------------------------------------------- the operator's presence
+// A black-channel heartbeat (docs/service.md, "The operator's presence"): while this page is
+// visible and holds the token, it sends POST /presence to the rig process's e-stop listener every
+// PRESENCE_MS, each message carrying the nonce of the last answer. An attended sweep e-stops when
+// the rig stops hearing every dashboard for its bound, so whatever blocks this path (the e-stop's
+// own) stops the rig. A hidden tab is no operator: browsers throttle its timers (Chromium down to
+// once a minute), so on hiding it says so and stops; the rig then stops at the bound.
+const PRESENCE_MS = 250;
+const presence = { nonce: null, timer: null, counted: 0, lastOk: 0, last: null, hidden: document.hidden };
+function presenceUrl(query) {
+  return `http://${location.hostname}:${state.estopPort}/presence${query ? "?" + query : ""}`;
+}
+async function presenceBeat() {
+  presence.timer = null;
+  if (presence.hidden) return;
+  if (state.estopPort && token() && location.protocol === "http:") {
+    try {
+      const q = presence.nonce ? "nonce=" + encodeURIComponent(presence.nonce) : "";
+      const r = await fetch(presenceUrl(q), { method: "POST", credentials: "omit", headers: { Authorization: "Bearer " + token() },
+        signal: AbortSignal.timeout(800) });
+      const body = await r.json();
+      presence.nonce = body.next || null;
+      presence.last = body;
+      if (r.ok && body.counted) { presence.counted += 1; presence.lastOk = Date.now(); }
+    } catch (err) { presence.nonce = null; presence.last = { detail: String(err) }; }
+  }
+  showPresence();
+  if (!presence.hidden && !presence.timer) presence.timer = setTimeout(presenceBeat, PRESENCE_MS);
+}
+document.addEventListener("visibilitychange", () => {
+  presence.hidden = document.hidden;
+  if (presence.hidden) {
+    if (presence.timer) { clearTimeout(presence.timer); presence.timer = null; }
+    if (presence.nonce && state.estopPort && token()) {  // keepalive: sent even while the page goes away
+      fetch(presenceUrl("nonce=" + encodeURIComponent(presence.nonce) + "&leave=hidden"), { method: "POST",
+        credentials: "omit", keepalive: true, headers: { Authorization: "Bearer " + token() } }).catch(() => {});
+    }
+    presence.nonce = null;
+  } else if (!presence.timer) {
+    presence.timer = setTimeout(presenceBeat, 0);
+  }
+  showPresence();
+});
+function showPresence(h) {
+  const el = $("presence-state");
+  const info = h ? h.presence : state.presenceInfo;
+  if (h) state.presenceInfo = h.presence;
+  const fresh = Date.now() - presence.lastOk < 1000;
+  const mine = presence.hidden ? "this tab is hidden: it is no operator"
+    : !token() ? "this dashboard has no token: it cannot tell the rig an operator is here"
+    : !state.estopPort ? "the e-stop listener is not serving: no presence can reach the rig"
+    : fresh ? "this dashboard is telling the rig an operator is here" : `this dashboard's presence is not getting through${presence.last && presence.last.detail ? " (" + presence.last.detail + ")" : ""}`;
+  const sweep = info && info.armed_sweep ? `attended sweep ${info.armed_sweep} (stops after ${info.timeout_s} s without presence)`
+    : state.sweep && state.sweep.state === "running" && state.sweep.request && state.sweep.request.unattended ? "unattended sweep" : "";
+  el.textContent = sweep ? `${sweep} · ${mine}` : mine;
+  el.className = presence.hidden || !fresh ? (info && info.armed_sweep ? "bad" : "") : "good";
+}
+presenceBeat();
+
 $("diagnose").addEventListener("click", async () => {
   if (state.sweepId === null) { message("no sweep selected"); return; }
   $("diagnosis-body").textContent = "diagnosing…";
@@ -141,6 +201,7 @@ async function refreshHealth() {
   let h;
   try { h = await api("GET", "/api/health"); } catch (err) { $("plc-mode").textContent = "service unreachable"; return; }
   state.estopPort = (h.estop_listener && !h.estop_listener.error) ? h.estop_listener.port : null;
+  showPresence(h);
   const p = h.plc || {};
   $("plc-address").textContent = p.address || "–";
   $("plc-cpu").textContent = p.cpu || "–";
