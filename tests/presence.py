@@ -25,6 +25,7 @@ class PresenceKeeper:
         self.counted = 0
         self.refused: list[dict] = []
         self.last_ok: float | None = None  # monotonic time of the last counted message
+        self.oks: list[float] = []  # every counted message's answer, monotonic
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="presence-keeper", daemon=True)
 
@@ -55,11 +56,16 @@ class PresenceKeeper:
                     if r.status_code == 200 and body.get("counted"):
                         self.counted += 1
                         self.last_ok = time.monotonic()
+                        self.oks.append(self.last_ok)
                     elif r.status_code != 200:
                         self.refused.append(body)
                 except (httpx.HTTPError, ValueError):
                     nonce = None  # a lost answer: start a new chain
                 self._stop.wait(self.period_s)
+
+    def last_before(self, t: float) -> float:
+        """The last counted message's answer before ``t`` (0.0: none)."""
+        return max((x for x in self.oks if x < t), default=0.0)
 
     def stop(self) -> None:
         self._stop.set()

@@ -25,7 +25,8 @@ def plotly_js_path() -> Path:
 
 def mount_dashboard(app: FastAPI) -> None:
     plotly_js = plotly_js_path()
-    files = {"app.js": "text/javascript", "models.js": "text/javascript", "style.css": "text/css"}
+    files = {"app.js": "text/javascript", "models.js": "text/javascript", "presence.js": "text/javascript",
+             "style.css": "text/css"}
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index() -> HTMLResponse:

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 from rig.errors import RigError
 from rig.protocol.errors import SweepConflict
+from rig.protocol.states import TERMINAL_SWEEP_STATES
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.table import command_table
@@ -160,8 +161,8 @@ class SweepRunner:
 
     def _presence_lapsed(self, sweep_id: int, reason: str) -> None:
         """The presence monitor's act: an e-stop with the lapse as its reason (latched: a person resets)."""
-        if self.active_id != sweep_id:
-            return
+        if self.active_id != sweep_id or self._abort.is_set():
+            return  # ended, or ending (its outputs at 0 V already): a reset meanwhile must not be undone
         self._publish("presence_lost", {"sweep_id": sweep_id, "reason": reason})
         try:
             sid = self.estop_now(reason)
@@ -370,6 +371,8 @@ class SweepRunner:
         self.bus.publish(kind, data)
 
     def _set_sweep(self, sweep_id: int, state: str, reason: str | None = None) -> None:
+        if state in TERMINAL_SWEEP_STATES:
+            self.presence.disarm(sweep_id)  # before the end is seen: a reset after it must stay a reset
         self.store.set_sweep_state(sweep_id, state, reason)
         self._publish("sweep_state", {"sweep_id": sweep_id, "state": state, "reason": reason})
 

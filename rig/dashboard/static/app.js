@@ -15,6 +15,7 @@ $("token-save").addEventListener("click", () => {
   sessionStorage.setItem("rigToken", $("token").value.trim());
   $("token").value = "";
   showToken();
+  presenceConfig();
 });
 
 function message(text, ok = false) {  // ok: true (green), "warn" (amber: an e-stop is no success), false (red)
@@ -132,62 +133,49 @@ $("estop").addEventListener("click", async () => {
 
 // ---------------------------------------------------------------- the operator's presence
 // A black-channel heartbeat (docs/service.md, "The operator's presence"): while this page is
-// visible and holds the token, it sends POST /presence to the rig process's e-stop listener every
-// PRESENCE_MS, each message carrying the nonce of the last answer. An attended sweep e-stops when
-// the rig stops hearing every dashboard for its bound, so whatever blocks this path (the e-stop's
-// own) stops the rig. A hidden tab is no operator: browsers throttle its timers (Chromium down to
-// once a minute), so on hiding it says so and stops; the rig then stops at the bound.
-const PRESENCE_MS = 250;
-const presence = { nonce: null, timer: null, counted: 0, lastOk: 0, last: null, hidden: document.hidden };
-function presenceUrl(query) {
-  return `http://${location.hostname}:${state.estopPort}/presence${query ? "?" + query : ""}`;
+// visible and holds the token, a worker (presence.js) sends POST /presence to the rig process's
+// e-stop listener every 250 ms. An attended sweep e-stops when the rig stops hearing every
+// dashboard for its bound, so whatever blocks this path (the e-stop's own) stops the rig. A hidden
+// tab is no operator: browsers throttle a hidden page (Chromium its timers down to once a minute),
+// so on hiding the page ends its chain and goes silent; the rig then stops at the bound.
+const presence = { worker: null, lastOk: 0, last: null, hidden: document.hidden };
+function presenceConfig() {
+  if (!presence.worker) return;
+  const url = state.estopPort && location.protocol === "http:" ? `http://${location.hostname}:${state.estopPort}/presence` : null;
+  presence.worker.postMessage({ config: { url, token: token() } });
 }
-async function presenceBeat() {
-  presence.timer = null;
-  if (presence.hidden) return;
-  if (state.estopPort && token() && location.protocol === "http:") {
-    try {
-      const q = presence.nonce ? "nonce=" + encodeURIComponent(presence.nonce) : "";
-      const r = await fetch(presenceUrl(q), { method: "POST", credentials: "omit", headers: { Authorization: "Bearer " + token() },
-        signal: AbortSignal.timeout(800) });
-      const body = await r.json();
-      presence.nonce = body.next || null;
-      presence.last = body;
-      if (r.ok && body.counted) { presence.counted += 1; presence.lastOk = Date.now(); }
-    } catch (err) { presence.nonce = null; presence.last = { detail: String(err) }; }
-  }
-  showPresence();
-  if (!presence.hidden && !presence.timer) presence.timer = setTimeout(presenceBeat, PRESENCE_MS);
+function startPresence() {
+  try { presence.worker = new Worker("/static/presence.js"); } catch (err) { presence.last = { detail: String(err) }; return; }
+  presence.worker.onmessage = (ev) => {
+    presence.last = ev.data.body;
+    if (ev.data.ok) presence.lastOk = Date.now();
+    showPresence();
+  };
+  presenceConfig();
+  if (presence.hidden) presence.worker.postMessage({ leave: "hidden" });
 }
 document.addEventListener("visibilitychange", () => {
   presence.hidden = document.hidden;
-  if (presence.hidden) {
-    if (presence.timer) { clearTimeout(presence.timer); presence.timer = null; }
-    if (presence.nonce && state.estopPort && token()) {  // keepalive: sent even while the page goes away
-      fetch(presenceUrl("nonce=" + encodeURIComponent(presence.nonce) + "&leave=hidden"), { method: "POST",
-        credentials: "omit", keepalive: true, headers: { Authorization: "Bearer " + token() } }).catch(() => {});
-    }
-    presence.nonce = null;
-  } else if (!presence.timer) {
-    presence.timer = setTimeout(presenceBeat, 0);
-  }
+  if (presence.worker) presence.worker.postMessage(presence.hidden ? { leave: "hidden" } : { resume: true });
   showPresence();
 });
 function showPresence(h) {
   const el = $("presence-state");
-  const info = h ? h.presence : state.presenceInfo;
   if (h) state.presenceInfo = h.presence;
+  const info = state.presenceInfo;
   const fresh = Date.now() - presence.lastOk < 1000;
+  const why = presence.last && presence.last.detail ? ` (${presence.last.detail})` : "";
   const mine = presence.hidden ? "this tab is hidden: it is no operator"
     : !token() ? "this dashboard has no token: it cannot tell the rig an operator is here"
     : !state.estopPort ? "the e-stop listener is not serving: no presence can reach the rig"
-    : fresh ? "this dashboard is telling the rig an operator is here" : `this dashboard's presence is not getting through${presence.last && presence.last.detail ? " (" + presence.last.detail + ")" : ""}`;
+    : fresh ? "this dashboard is telling the rig an operator is here" : `this dashboard's presence is not getting through${why}`;
   const sweep = info && info.armed_sweep ? `attended sweep ${info.armed_sweep} (stops after ${info.timeout_s} s without presence)`
     : state.sweep && state.sweep.state === "running" && state.sweep.request && state.sweep.request.unattended ? "unattended sweep" : "";
   el.textContent = sweep ? `${sweep} · ${mine}` : mine;
   el.className = presence.hidden || !fresh ? (info && info.armed_sweep ? "bad" : "") : "good";
 }
-presenceBeat();
+setInterval(() => showPresence(), 500);
+startPresence();
 
 $("diagnose").addEventListener("click", async () => {
   if (state.sweepId === null) { message("no sweep selected"); return; }
@@ -201,6 +189,7 @@ async function refreshHealth() {
   let h;
   try { h = await api("GET", "/api/health"); } catch (err) { $("plc-mode").textContent = "service unreachable"; return; }
   state.estopPort = (h.estop_listener && !h.estop_listener.error) ? h.estop_listener.port : null;
+  presenceConfig();
   showPresence(h);
   const p = h.plc || {};
   $("plc-address").textContent = p.address || "–";

@@ -1,0 +1,153 @@
+"""The e-stop fails safe under a flood of the e-stop listener (rig.sweep.presence, docs/service.md
+"The operator's presence"): 400 connections that send nothing, each reopened as soon as it is
+closed, in a process of their own, while an attended sweep runs with an operator present.
+
+For each of 20 presses made the dashboard's way (the listener with a 1 s bound, then
+``/api/estop``), either the PLC latched the e-stop within 500 ms of the press, or the rig had
+already stopped by itself within 1.5 s of the operator's last presence message that got through.
+And over the whole attack, sampled every few ms from the emulated PLC itself: the outputs are
+never live more than 1.5 s after the last presence message that got through. Loopback only;
+every loop is bounded in count and time."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import httpx
+import pytest
+
+from rig.sim.testing import wait_until
+from tests.presence import PresenceKeeper
+from tests.stack import TOKEN, rig_stack
+
+pytestmark = [pytest.mark.serial, pytest.mark.timeout(600)]
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+PRESSES = 20
+FLOOD = 400
+SWEEP = {"frequencies_hz": [5, 10, 15, 20], "commands_pct": [40], "periods": 40, "unattended": False}
+
+SILENT = r"""
+import socket, sys, threading, time
+port, n, stop = int(sys.argv[1]), int(sys.argv[2]), time.monotonic() + float(sys.argv[3])
+opened = [0]
+lock = threading.Lock()
+def hold():
+    while time.monotonic() < stop:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=2) as sock:
+                with lock:
+                    opened[0] += 1
+                    if opened[0] == n:
+                        print("held", flush=True)
+                sock.settimeout(0.2)
+                while time.monotonic() < stop:
+                    try:
+                        if not sock.recv(4096):
+                            break  # closed by the server: reopen at once
+                    except TimeoutError:
+                        continue
+        except OSError:
+            time.sleep(0.01)
+threads = [threading.Thread(target=hold, daemon=True) for _ in range(n)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+"""
+
+
+class Watch:
+    """Samples the emulated PLC every 2 ms: when were the outputs live, against the operator's last
+    evidence (the keeper's last counted message, or the start of the sweep, which counts too)."""
+
+    def __init__(self, st, keeper: PresenceKeeper):
+        self.st, self.keeper = st, keeper
+        self.started_at = 0.0  # the last start request's answer
+        self.worst_live_after_s = 0.0
+        self.samples = 0
+        self.latches: list[float] = []  # when the PLC's e-stop latch was first seen set, each time
+        self._was_clear = True
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._loop, daemon=True)
+        self._t.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.002):
+            s = self.st.emulator.status()
+            live = (s.out1 != 0 or s.out2 != 0) and not s.estop_active
+            if s.estop_active and (not self.latches or self._was_clear):
+                self.latches.append(time.monotonic())
+            self._was_clear = not s.estop_active
+            self.samples += 1
+            if live:
+                self.worst_live_after_s = max(self.worst_live_after_s, time.monotonic() - self.evidence())
+
+    def evidence(self) -> float:
+        return max(self.keeper.last_ok or 0.0, self.started_at)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._t.join(5)
+
+
+def press(st) -> str:
+    """The dashboard's e-stop: its listener with a 1 s bound, then /api/estop."""
+    try:
+        if httpx.post(f"{st.listener_url_cached}/estop", headers=AUTH, timeout=1.0).status_code == 200:
+            return "listener"
+    except httpx.HTTPError:
+        pass
+    try:
+        return "api" if st.http.post("/api/estop", timeout=3.0).status_code == 200 else "refused"
+    except httpx.HTTPError:
+        return "lost"
+
+
+def test_a_flooded_listener_never_leaves_the_rig_running_with_a_lost_press(tmp_path):
+    with rig_stack(tmp_path, time_scale=1.0) as st:
+        st.listener_url_cached = st.listener_url
+        port = int(st.listener_url_cached.rsplit(":", 1)[1])
+        keeper = PresenceKeeper(st.listener_url_cached, TOKEN, period_s=0.25).start()
+        watch = Watch(st, keeper)
+        flood = subprocess.Popen([sys.executable, "-c", SILENT, str(port), str(FLOOD), "400"],
+                                 stdout=subprocess.PIPE, text=True)
+        outcomes = []
+        try:
+            for i in range(PRESSES):
+                t_start = time.monotonic()
+                r = st.post("/api/sweeps", SWEEP)
+                watch.started_at = t_start  # the start counts as the operator's presence (before its answer)
+                if r.status_code != 202:
+                    outcomes.append(("no start", r.status_code, r.text[:120]))
+                    continue
+                sid = r.json()["id"]
+                # running, or already stopped by itself because the presence could not get through
+                wait_until(lambda: st.emulator.status().state.name == "RUNNING" or st.emulator.status().estop_active
+                           or st.sweep(sid)["state"] not in ("created", "running"), 60, 0.005, "the first run")
+                time.sleep(0.3 + 0.05 * (i % 5))
+                t_press = time.monotonic()
+                path = press(st)
+                wait_until(lambda: watch.latches and watch.latches[-1] > t_start, 10, 0.002, "the e-stop latched")
+                t_latch = watch.latches[-1]
+                # by itself: latched within 1.5 s of the operator's last evidence before it (the press was lost)
+                evidence = max(t for t in (keeper.last_before(t_latch), t_start))
+                ended = st.wait_state(sid, {"aborted", "done", "failed"}, 60)
+                outcomes.append((path, round(t_latch - t_press, 3), round(t_latch - evidence, 3), ended["reason"][:40]))
+                assert st.post("/api/reset").status_code == 200
+                wait_until(lambda: not st.emulator.status().estop_active, 20, 0.01, "the reset")
+        finally:
+            flood.terminate()
+            flood.wait(10)
+            watch.stop()
+            keeper.stop()
+        print("outcomes", outcomes, "worst live after the last presence", round(watch.worst_live_after_s, 3))
+        assert all(o[0] != "no start" for o in outcomes), outcomes  # a reset is a reset: every trial starts
+        for path, press_to_latch_s, evidence_to_latch_s, _ in outcomes:
+            assert press_to_latch_s <= 0.5 or evidence_to_latch_s <= 1.5, outcomes
+        # never a running rig without a fresh operator: the bound (1 s) + the monitor's look (50 ms)
+        # + the e-stop's write, within 1.5 s
+        assert watch.samples > 1000 and watch.worst_live_after_s <= 1.5, watch.worst_live_after_s
