@@ -87,13 +87,13 @@ def _short(value: float) -> str:
     """A number as an engineer reads it, never 300 digits: 0.005, 300, 1e5, 6e6, 1e-6, 5.65e-3."""
     if value == 0 or not math.isfinite(value):
         return f"{value:g}"
-    e = math.floor(math.log10(abs(value)))
+    # mantissa and exponent from the formatted number itself: dividing by 10**e underflows to 0
+    # for a subnormal value (5e-324 gave ZeroDivisionError) and overflows for a huge one
+    mantissa, _, exponent = f"{value:.5e}".partition("e")
+    e = int(exponent)
     if -3 <= e < 4:
         return f"{value:.6g}"
-    m = float(f"{value / 10**e:.6g}")
-    if abs(m) >= 10:  # rounding carried over
-        m, e = m / 10, e + 1
-    return f"{m:g}e{e}"
+    return f"{float(mantissa):g}e{e}"
 
 
 def range_of(name: str) -> Range:

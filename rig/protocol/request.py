@@ -12,9 +12,18 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
 
 from rig.errors import RigError, TableError
-from rig.model.table import SETTLING_PERIODS, command_table
+from rig.model.table import FULL_SCALE_COUNTS, SETTLING_PERIODS, command_table
 
 MAX_POINTS = 500
+# The smallest command a point may ask for: the SM332 outputs whole counts, one count being
+# 100/27648 = 0.0036 % of 10 V, so 0.01 % is under 3 counts of sine; below one count nothing
+# leaves the output at all (5e-324 % passed validation and failed later).
+MIN_COMMAND_PCT = 0.01
+ONE_COUNT_PCT = 100.0 / FULL_SCALE_COUNTS
+# The smallest target amplitude: 1 µm at 5 Hz already needs about 0.013 % of command (under 4
+# counts, rig.model.target.plan); a smaller target would ask for a command the output cannot
+# resolve.
+MIN_AMPLITUDE_MM = 0.001
 
 
 class SweepRequestError(RigError, ValueError):
@@ -65,6 +74,10 @@ class SweepRequest(BaseModel):
         for i, c in enumerate(values):
             if not 0 < c <= 100:
                 raise ValueError(f"commands_pct[{i}] = {c:g} % is outside 0–100 % (0 % would measure nothing)")
+            if c < MIN_COMMAND_PCT:
+                raise ValueError(f"commands_pct[{i}] = {c:g} % is below the smallest command, {MIN_COMMAND_PCT:g} %: "
+                                 f"the analog output resolves 1 count = {ONE_COUNT_PCT:.4f} % of 10 V, and a smaller "
+                                 "command is a sine of under 3 counts (under 1 count: nothing at all)")
         if len(set(values)) != len(values):
             raise ValueError("commands_pct holds the same command twice")
         return values
@@ -75,6 +88,10 @@ class SweepRequest(BaseModel):
         for i, a in enumerate(values or []):
             if not 0 < a <= 50:
                 raise ValueError(f"amplitudes_mm[{i}] = {a:g} mm is outside 0–50 mm (the half-stroke)")
+            if a < MIN_AMPLITUDE_MM:
+                raise ValueError(f"amplitudes_mm[{i}] = {a:g} mm is below the smallest target, {MIN_AMPLITUDE_MM:g} mm "
+                                 f"(1 µm): it would need a command under {MIN_COMMAND_PCT:g} %, which the analog "
+                                 "output cannot resolve")
         if values is not None and len(set(values)) != len(values):
             raise ValueError("amplitudes_mm holds the same amplitude twice")
         return values
