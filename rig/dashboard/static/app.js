@@ -24,13 +24,16 @@ function message(text, ok = false) {  // ok: true (green), "warn" (amber: an e-s
   m.hidden = !text;
 }
 
+// Every request omits cookies: the API authenticates by bearer token alone, and any page on this
+// host can set cookies for it (cookies ignore the port); enough of them made the service answer
+// the e-stop and health with 400 (request head too large).
 async function api(method, path, body) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (method !== "GET" && token()) headers["Authorization"] = "Bearer " + token();
   let resp;
   try {
-    resp = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+    resp = await fetch(path, { method, headers, credentials: "omit", body: body === undefined ? undefined : JSON.stringify(body) });
   } catch (err) {
     throw new Error(`${method} ${path}: the service did not answer (${err})`);
   }
@@ -101,7 +104,7 @@ async function estopDirect() {
   if (!port || !token() || location.protocol !== "http:") return null;
   try {
     const r = await fetch(`http://${location.hostname}:${port}/estop`, {
-      method: "POST", headers: { Authorization: "Bearer " + token() }, signal: AbortSignal.timeout(1000) });
+      method: "POST", headers: { Authorization: "Bearer " + token() }, credentials: "omit", signal: AbortSignal.timeout(1000) });
     return r.ok ? await r.json() : null;
   } catch (err) { return null; }
 }
@@ -117,7 +120,7 @@ $("estop").addEventListener("click", async () => {
   let data = await estopDirect(), ok = !!data && await estopConfirmed(1500), why = "the PLC does not confirm it";
   if (!ok) {
     try {
-      const r = await fetch("/api/estop", { method: "POST" });
+      const r = await fetch("/api/estop", { method: "POST", credentials: "omit" });
       data = await r.json();
       ok = r.ok && await estopConfirmed(3000);
       if (!r.ok) why = data.detail;
