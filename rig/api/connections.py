@@ -26,6 +26,13 @@ e-stop timed out (issue 15). Here:
   the cap, at least 8), so that many connections stay for ``POST /api/estop`` and the other
   short calls. The streams' count is this process's (each API worker has its own cap).
 
+- **no Cookie header reaches h11** (``CookieStrip``): the API authenticates by bearer token alone
+  and reads no cookie, but a browser sends the cookies of the host with every request it makes of
+  its own accord (the page, its scripts, the event stream), and any page served from 127.0.0.1, on
+  any port, can set about 156 KB of them. That head was over ``max_header_bytes``, so h11 answered
+  400 before any guard ran, the e-stop's included. The request head's ``Cookie`` lines are dropped
+  as the bytes arrive, before h11 buffers them, so the limit counts only the rest of the head.
+
 uvicorn's own ``limit_concurrency`` is not used: it answers *every* request, the e-stop's
 included, with 503 once the open connections reach it, which is what an attacker wants.
 """
@@ -118,6 +125,85 @@ class StreamBudget:
 STREAMS = StreamBudget()
 
 
+class CookieStrip:
+    """A filter over the bytes of one connection that drops the ``Cookie`` lines of each request
+    head (and their obsolete folded continuations), passing every other byte through unchanged.
+
+    Lines end at ``\n`` (an ``\r`` before it is part of the line), as h11 splits them; the first
+    line of a head (the request line) is never dropped; the head ends at an empty line, after
+    which everything passes (the body). ``reset`` starts the next head. A dropped line is never
+    buffered, so a cookie header of any length costs no memory."""
+
+    NAME = b"cookie:"
+
+    def __init__(self) -> None:
+        self.dropped = 0  # bytes dropped on this connection (all its heads)
+        self.reset()
+
+    def reset(self) -> None:
+        self.done = False  # the head's empty line has passed: the rest is body
+        self._first = True  # the next line is the request line
+        self._mode = "start"  # start: the line's first bytes are undecided; keep / drop: to its end
+        self._start = b""  # the undecided first bytes of the line (fewer than len(NAME), no newline)
+        self._last_dropped = False  # the last header line was a cookie (an obs-fold line continues it)
+
+    def feed(self, data: bytes) -> bytes:
+        if self.done:
+            return data
+        out = bytearray()
+        i, n = 0, len(data)
+        while i < n:
+            if self.done:
+                out += data[i:]
+                break
+            if self._mode != "start":
+                j = data.find(b"\n", i)
+                end = n if j < 0 else j + 1
+                if self._mode == "keep":
+                    out += data[i:end]
+                else:
+                    self.dropped += end - i
+                i = end
+                if j >= 0:
+                    self._mode = "start"
+                continue
+            take = min(n - i, len(self.NAME) - len(self._start))
+            nl = data.find(b"\n", i, i + take)
+            if nl >= 0:
+                take = nl + 1 - i
+            line = self._start + data[i:i + take]
+            i += take
+            if not line.endswith(b"\n") and len(line) < len(self.NAME):
+                self._start = line  # too few bytes yet to tell
+                continue
+            self._start = b""
+            self._decide(line, out)
+        return bytes(out)
+
+    def _decide(self, line: bytes, out: bytearray) -> None:
+        """``line``: the first bytes of a line, as many as decide what it is (or all of it, newline included)."""
+        ended = line.endswith(b"\n")
+        if self._first:
+            self._first = False
+            if line in (b"\n", b"\r\n"):  # no request line: h11 refuses it; pass it on as it is
+                self.done = True
+        elif line in (b"\n", b"\r\n"):
+            self.done = True  # the empty line: the head is complete
+        elif line[:1] in (b" ", b"\t"):
+            if self._last_dropped:  # obs-fold: the dropped cookie's value goes on
+                self.dropped += len(line)
+                self._mode = "start" if ended else "drop"
+                return
+        else:
+            self._last_dropped = line[:len(self.NAME)].lower() == self.NAME
+            if self._last_dropped:
+                self.dropped += len(line)
+                self._mode = "start" if ended else "drop"
+                return
+        out += line
+        self._mode = "start" if ended else "keep"
+
+
 class _Registry:
     """The connections of one server that wait for a request head, oldest first."""
 
@@ -137,6 +223,7 @@ class GuardedH11Protocol(H11Protocol):
     def connection_made(self, transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         self._head_timer = None
+        self._cookies = CookieStrip()
         if len(self.connections) > self.limits.max_connections:
             victim = next(iter(self.registry.waiting), None)
             if victim is None:  # every connection is busy with a request: the newcomer cannot stay
@@ -152,7 +239,12 @@ class GuardedH11Protocol(H11Protocol):
         super().connection_lost(exc)
 
     def data_received(self, data: bytes) -> None:
-        super().data_received(data)
+        strip = self._cookies
+        if strip.done and self.conn.their_state is h11.IDLE:  # the previous request is over: a new head
+            strip.reset()
+        data = strip.feed(data)
+        if data:  # never b"": h11 takes that for the end of the connection
+            super().data_received(data)
         self._update_wait()
 
     def on_response_complete(self) -> None:
