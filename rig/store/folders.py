@@ -21,10 +21,15 @@ from rig.store.store import Store
 from rig.vibxpert.sweep_folder import MANIFEST, SweepRun, read_sweep, write_sweep
 
 
+PRIVATE_DIR = 0o700
+PRIVATE_FILE = 0o600
+
+
 def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike[str]) -> tuple[Path, list[SweepRun]]:
     """Write sweep ``sweep_id`` as a sweep folder; returns the manifest's path and the runs written.
 
-    ``folder`` must not exist or be empty: an export never overwrites files.
+    ``folder`` must not exist or be empty: an export never overwrites files. The folder is
+    0700 and its files 0600, as private as the store they come from.
     It is written under a hidden temporary name next to it and renamed when
     complete, so a failed export leaves no half-written folder.
     """
@@ -38,11 +43,16 @@ def export_sweep(store: Store, sweep_id: int, folder: str | os.PathLike[str]) ->
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = folder.parent / f".{folder.name}.{os.getpid()}.{secrets.token_hex(4)}.part"
-        tmp.mkdir()
+        # The store is private (0600), and so is what is exported from it: the folder is 0700 from
+        # its creation (nobody else can open a file in it while it is written), each file 0600.
+        tmp.mkdir(mode=PRIVATE_DIR)
+        os.chmod(tmp, PRIVATE_DIR)  # mkdir's mode passes through the umask; chmod's does not
     except OSError as err:
         raise StoreError(store.path, op, f"cannot create the folder: {err}") from None
     try:
         write_sweep(tmp, runs)
+        for f in tmp.iterdir():
+            os.chmod(f, PRIVATE_FILE)
         if folder.exists():
             folder.rmdir()  # empty, checked above
         os.replace(tmp, folder)

@@ -631,6 +631,30 @@ def test_failed_export_leaves_no_folder(store, tmp_path):
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith("rig.db")] == []  # no temporary folder
 
 
+@pytest.mark.parametrize("umask", [0o022, 0o000])
+def test_an_export_is_as_private_as_the_store(store, tmp_path, capsys, umask):
+    """``rig export`` writes from a 0600 store: the folder it makes is 0700 and every file in it 0600,
+    whatever the umask (files were 0644 before)."""
+    import os
+    import stat
+
+    from rig.cli import main
+
+    sid = new_sweep(store)
+    pid = store.add_point(sid, 0, 5.0, 20.0)
+    store.add_run(pid, "single", record(1), "0001.txt")
+    store.add_run(pid, "dual", record(2), "0002.txt")
+    out = tmp_path / "exports" / "sweep"
+    old = os.umask(umask)
+    try:
+        assert main(["export", str(sid), str(out), "--db", str(store.path)]) == 0, capsys.readouterr().err
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in out.iterdir()}
+    assert modes == {"0001.txt": 0o600, "0002.txt": 0o600, "sweep.csv": 0o600}
+
+
 # ---------------------------------------------------------------- issue 14: enums, readers
 
 
