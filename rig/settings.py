@@ -84,6 +84,41 @@ class SweepSettings(BaseModel):
 
 
 TOKEN_ENV = "RIG_API_TOKEN"
+TOKEN_FILE_MAX_BYTES = 4096  # a token is 8 to 200 characters; a larger file is the wrong file
+
+
+def read_token_file(path: str | os.PathLike[str], option: str = "--token-file") -> str:
+    """The token in file ``path`` (one line; the newline after it is not part of it).
+
+    A token on the command line is readable by every local user (``ps``, /proc/PID/cmdline); a
+    file is not, unless its mode lets others read it: such a file is refused, naming it and its
+    mode. The mode is checked on the file opened, not on the name (no swap between the two)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOCTTY", 0))
+    except OSError as err:
+        raise ConfigError(f"{option} {path}: cannot open the token file: {err.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        mode = st.st_mode & 0o7777
+        if not (st.st_mode & 0o170000) == 0o100000:  # S_IFREG
+            raise ConfigError(f"{option} {path}: the token file is not a regular file")
+        if mode & 0o077:
+            raise ConfigError(f"{option} {path}: the token file has mode {mode:04o}, so other users can read or "
+                              f"change it; it must be private to its owner (chmod 600 {path})")
+        data = os.read(fd, TOKEN_FILE_MAX_BYTES + 1)
+    finally:
+        os.close(fd)
+    if len(data) > TOKEN_FILE_MAX_BYTES:
+        raise ConfigError(f"{option} {path}: the token file is over {TOKEN_FILE_MAX_BYTES} bytes; it holds one token")
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{option} {path}: the token file is not ASCII text") from None
+    token = text[:-1] if text.endswith("\n") else text
+    token = token[:-1] if token.endswith("\r") else token
+    if not token:
+        raise ConfigError(f"{option} {path}: the token file is empty")
+    return token  # TokenGuard checks what a token may be
 
 
 class Settings(BaseModel):
@@ -96,11 +131,12 @@ class Settings(BaseModel):
     def token(self) -> str:
         return os.environ.get(TOKEN_ENV) or self.service.api_token
 
-    def take_token(self) -> str:
-        """The token, as ``token()``, and ``RIG_API_TOKEN`` removed from this process's environment,
-        so that no process started from here (the rig process, the API workers, a diagnosis)
-        inherits it: the token is in no environment (issue 25)."""
-        token = self.token()
+    def take_token(self, token_file: str | None = None) -> str:
+        """The token: from ``token_file`` if given (``read_token_file``), else as ``token()``; and
+        ``RIG_API_TOKEN`` removed from this process's environment, so that no process started from
+        here (the rig process, the API workers, a diagnosis) inherits it: the token is in no
+        environment (issue 25)."""
+        token = read_token_file(token_file) if token_file is not None else self.token()
         os.environ.pop(TOKEN_ENV, None)
         return token
 

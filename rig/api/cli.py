@@ -100,9 +100,11 @@ def cmd_serve(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = _settings(args)
-    token = settings.take_token()  # read, and out of the environment before any process is started
+    # read, and out of the environment before any process is started
+    token = settings.take_token(getattr(args, "token_file", None))
     if not token:
-        raise ConfigError("no API token: set RIG_API_TOKEN or [service] api_token in the config; the service refuses to run unguarded")
+        raise ConfigError("no API token: give --token-file PATH, or set RIG_API_TOKEN or [service] api_token in the config; "
+                          "the service refuses to run unguarded")
     TokenGuard(token, settings.service.token_lifetime_s)  # a bad token stops here, before anything starts
     params = load_params(args.config)
     for d in (Path(settings.service.database).parent, Path(settings.service.export_dir)):
@@ -156,4 +158,6 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, metavar="N",
                    help="API worker processes (default from config: [service] api_workers = 1, the API in this process)")
     p.add_argument("--model", metavar="FILE.toml", help="a model overlay (rig diagnose --save-model) to make the active version")
+    p.add_argument("--token-file", metavar="PATH",
+                   help="read the API token from this file (mode 0600 or stricter); before RIG_API_TOKEN and [service] api_token")
     p.set_defaults(func=cmd_serve)

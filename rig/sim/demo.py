@@ -7,13 +7,35 @@ It lives with the emulator so that it travels with the installed package; ``rig.
 from __future__ import annotations
 
 import logging
+import os
 import secrets
+import sys
 from pathlib import Path
 
 from rig.errors import ConfigError
 
 DEMO_FREQUENCIES = [5.0 * k for k in range(1, 11)]
 DEMO_COMMANDS = [20.0, 40.0, 60.0, 80.0, 100.0]
+
+
+def demo_token(args) -> str:
+    """The demo's API token: ``--token-file``, else ``--token`` (``cmd_demo`` warns that a command
+    line is readable by every local user), else ``RIG_API_TOKEN``, else a random one. ``RIG_API_TOKEN`` is
+    taken out of the environment, so the rig process started from here does not inherit it."""
+    from rig.settings import TOKEN_ENV, read_token_file
+
+    from_env = os.environ.pop(TOKEN_ENV, None)
+    if args.token is not None and args.token_file is not None:
+        raise ConfigError("give --token or --token-file, not both")
+    if args.token_file is not None:
+        return read_token_file(args.token_file)
+    if args.token is not None:
+        return args.token
+    return from_env or secrets.token_urlsafe(18)
+
+
+TOKEN_ON_COMMAND_LINE = ("rig demo: warning: --token puts the token on the command line, which every local user can "
+                         "read (ps, /proc/PID/cmdline); use --token-file PATH (mode 0600) or RIG_API_TOKEN instead")
 
 
 def cmd_demo(args) -> int:
@@ -40,8 +62,10 @@ def cmd_demo(args) -> int:
     }, {"host": "--host", "port": "--port", "estop_port": "--estop-port", "database": "--data",
         "export_dir": "--data", "export_root": "--data"})
     params = load_params(args.config)
-    token = args.token or secrets.token_urlsafe(18)
-    guard = TokenGuard(token, settings.service.token_lifetime_s)  # ConfigError for a short --token
+    token = demo_token(args)
+    guard = TokenGuard(token, settings.service.token_lifetime_s)  # ConfigError for a short token
+    if args.token is not None:  # after the token's own check: a refused token is one line, not two
+        print(TOKEN_ON_COMMAND_LINE, file=sys.stderr, flush=True)
     # a taken port is one line naming its option, before the emulator or the rig process starts
     # (uvicorn's own "address already in use" came after both, among INFO lines, with exit 3)
     check_ports_free(settings.service.host, [(settings.service.port, "--port"),
@@ -98,7 +122,9 @@ def register(sub) -> None:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--estop-port", type=int, help="port of the e-stop listener (default from config: 8001)")
     p.add_argument("--plc-port", type=int, default=0, help="emulated PLC port (default: a free one)")
-    p.add_argument("--token", help="API token (default: a random one, printed)")
+    p.add_argument("--token", help="API token (readable by every local user on the command line: prefer --token-file "
+                                   "or RIG_API_TOKEN; default: a random one, printed)")
+    p.add_argument("--token-file", metavar="PATH", help="read the API token from this file (mode 0600 or stricter)")
     p.add_argument("--data", default="var/demo", help="folder for the database and the exports")
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE", help="hidden effect in the emulated rig")
     p.add_argument("--seed", type=int, default=0)
