@@ -81,6 +81,9 @@ class SweepSettings(BaseModel):
     on_point_failure: Literal["continue", "stop"] = "continue"
     recover_timeout_s: float = Field(30.0, ge=0, le=3600, description="after a failed point, wait this long for the PLC link and RUN mode")
     lease_s: float = Field(1.5, gt=0, le=60, description="the PLC heartbeat stops when the sweep's loop has not shown life for this long (rig.sweep.lease)")
+    step_timeout_s: float = Field(60.0, gt=0, le=3600, description="a step of the sweep thread between the PLC's waits "
+                                  "(a run's record stored, its harmonics, the metrics, a target's correction) at most; "
+                                  "the sweep thread shows life while it waits for one, and a longer one fails the sweep")
 
 
 TOKEN_ENV = "RIG_API_TOKEN"

@@ -65,7 +65,7 @@ def _diagnose_in_worker(database: str, sweep_id: int, params_json: dict) -> dict
 def runner_settings(settings: Settings) -> RunnerSettings:
     s = settings.sweep
     return RunnerSettings(s.export_timeout_s, s.run_timeout_factor, s.run_timeout_margin_s, s.on_point_failure,
-                          recover_timeout_s=s.recover_timeout_s, lease_s=s.lease_s)
+                          recover_timeout_s=s.recover_timeout_s, lease_s=s.lease_s, step_timeout_s=s.step_timeout_s)
 
 
 class RigCore:

@@ -2,7 +2,8 @@
 shows that it is alive.
 
 While a sweep runs, its thread holds the lease and stamps it from its loop, and from inside every
-wait (the PLC's run, the export, the model's result). The heartbeat thread asks ``alive()`` before
+wait (the PLC's run, the export, the model's result, and each bounded step it hands to a thread of
+its own: rig.sweep.runner, ``SweepRunner._step``). The heartbeat thread asks ``alive()`` before
 each beat: once the last stamp of the holder is older than ``bound_s``, it stops beating, and the
 PLC's watchdog zeroes the outputs 500 ms later. A hung runner therefore cannot keep the valves
 driven. Stamps from any other thread do not count. With no holder (no sweep running) the lease

@@ -20,6 +20,13 @@ connected and identified, or reports an e-stop or a fault. A store failure (disk
 the sweep: what is measured could not be kept. An unexpected exception stops
 the sweep as ``failed`` with outputs at 0 V. Nothing measured is held only in memory: each run's
 record is committed as soon as it is ingested.
+
+What the sweep thread computes or stores between the PLC's waits (a run's record, its harmonics,
+the point's metrics, a target's correction) runs as a *step* (``_step``): in a thread of its own,
+while the sweep thread waits for it and shows life every 100 ms, as it does for the model's
+result. A 5 Hz run of 200 periods has a record of a million samples, and handling it took longer
+than the lease; a step that takes longer than ``step_timeout_s`` is given up, naming it, and ends
+the sweep: the lease is kept alive for a slow step, never for ever for a hung one.
 """
 
 from __future__ import annotations
@@ -50,6 +57,10 @@ from rig.sweep.targets import CommandQueue, TargetQueue, check_command_grid, pla
 from rig.vibxpert.sweep_folder import SweepRun, run_harmonics
 
 log = logging.getLogger(__name__)
+
+
+class StepTimeout(FutureTimeout):
+    """A step of the sweep thread gave no result within its bound (``_result``'s timeout)."""
 
 
 class _Abort(Exception):
@@ -103,6 +114,7 @@ class RunnerSettings:
     simulation_timeout_s: float = 120.0
     recover_timeout_s: float = 30.0  # after a failed point: wait this long for the link and RUN, then reset
     lease_s: float = DEFAULT_LEASE_S  # the heartbeat stops when the sweep's loop has not shown life for this long
+    step_timeout_s: float = 60.0  # a step (a record stored, its harmonics, a target's correction) at most
 
 
 class SweepRunner:
@@ -366,9 +378,11 @@ class SweepRunner:
             if hook is not None:
                 hook()
 
-    def _result(self, future: Future, timeout: float | None, what: str, abortable: bool = False):
-        """``future.result(timeout)``, showing life every 100 ms meanwhile; a timeout names ``what``.
-        ``abortable``: an abort ends the wait (the model's start-up, before any point)."""
+    def _result(self, future: Future, timeout: float | None, what: str, abortable: bool = False,
+                setting: str = "simulation_timeout_s", timeout_error: type[FutureTimeout] = FutureTimeout):
+        """``future.result(timeout)``, showing life every 100 ms meanwhile; a timeout names ``what``
+        and the ``[sweep]`` setting that bounds it. ``abortable``: an abort ends the wait (the model's
+        start-up, before any point)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self.tick()
@@ -379,8 +393,27 @@ class SweepRunner:
                 return future.result(max(left, 0.0))
             except FutureTimeout:
                 if deadline is not None and time.monotonic() >= deadline:
-                    raise FutureTimeout(f"{what} gave no result within {timeout:g} s "
-                                        "([sweep] simulation_timeout_s)") from None
+                    raise timeout_error(f"{what} gave no result within {timeout:g} s ([sweep] {setting})") from None
+
+    def _step(self, what: str, fn: Callable, *args, **kwargs):
+        """``fn(*args, **kwargs)`` in a thread of its own, the sweep thread waiting for it and
+        showing life every 100 ms (``_result``); its exception is raised here as it is. Stamps count
+        only from the sweep thread, so it is this bounded wait that keeps the lease, never the step:
+        after ``step_timeout_s`` the wait ends with StepTimeout naming ``what`` (the sweep fails),
+        and a step that never returns is left in its daemon thread, holding nothing of the lease."""
+        future: Future = Future()
+
+        def work() -> None:
+            if not future.set_running_or_notify_cancel():
+                return
+            try:
+                future.set_result(fn(*args, **kwargs))
+            except BaseException as err:  # noqa: BLE001 - handed to the sweep thread, which decides
+                future.set_exception(err)
+
+        threading.Thread(target=work, name=f"sweep step: {what}", daemon=True).start()
+        return self._result(future, self.settings.step_timeout_s, what, setting="step_timeout_s",
+                            timeout_error=StepTimeout)
 
     def _checkpoint(self, sweep_id: int) -> None:
         """Point boundary: honour abort, block while paused."""
@@ -526,18 +559,23 @@ class SweepRunner:
             if self._abort.is_set():
                 raise _Abort(self._abort_reason)
             arrival = self.inbox.wait_for(run_id, self.settings.export_timeout_s, self._abort, on_wait=self.tick)
-            self.store.add_run(pid, valves, arrival.record, arrival.path.name, table.counts, periods=periods)
+            self._step(f"storing the {valves} run's record", self.store.add_run, pid, valves, arrival.record,
+                       arrival.path.name, table.counts, periods=periods)
             run = SweepRun(arrival.path.name, f, c, valves, periods, arrival.record)
-            harmonics[valves] = run_harmonics(run, self.params.plc_period)
+            harmonics[valves] = self._step(f"the {valves} run's harmonics", run_harmonics, run, self.params.plc_period)
             self._publish("run_done", {"sweep_id": sweep_id, "index": idx, "valves": valves, "run_id": run_id, "file": arrival.path.name})
         measured_at = time.monotonic()  # the dual run's record is in
-        measured = point_metrics(harmonics["single"], harmonics["dual"])
+        measured = self._step("the point's measured metrics", point_metrics, harmonics["single"], harmonics["dual"])
         simulated = self._result(sim, self.settings.simulation_timeout_s, "the model run of this point")
         # > 0: the model's result was there that long before the measurement ended.
         sim_lead_s = measured_at - (sim_done_at[0] if sim_done_at else time.monotonic())
-        self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
-        self.store.set_metrics(pid, "simulated", simulated["summary"], simulated["curves"])
-        miss = decide(harmonics) if decide is not None else None
+
+        def store_metrics() -> None:
+            self.store.set_metrics(pid, "measured", measured.summary(), measured.curves())
+            self.store.set_metrics(pid, "simulated", simulated["summary"], simulated["curves"])
+
+        self._step("storing the point's metrics", store_metrics)
+        miss = self._step("the target's correction", decide, harmonics) if decide is not None else None
         if miss is not None:
             self.store.set_point_state(pid, "failed", miss)
             self._publish("point_failed", {"sweep_id": sweep_id, "index": idx, "frequency_hz": f, "command_pct": c,
