@@ -243,8 +243,10 @@ class GuardedH11Protocol(H11Protocol):
         if strip.done and self.conn.their_state is h11.IDLE:  # the previous request is over: a new head
             strip.reset()
         data = strip.feed(data)
-        if data:  # never b"": h11 takes that for the end of the connection
+        if data:
             super().data_received(data)
+        else:  # all of it a cookie: never b"" to h11, which takes that for the end of the connection;
+            self._unset_keepalive_if_required()  # but bytes came, as uvicorn's own data_received notes
         self._update_wait()
 
     def on_response_complete(self) -> None:
