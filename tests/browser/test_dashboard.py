@@ -244,7 +244,7 @@ def test_estop_works_without_token_and_shows_in_page_and_api(tmp_path, page):
         assert st.emulator.outputs != (0, 0)
         assert page.is_visible("#estop")
         page.click("#estop")
-        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')", timeout=5000)
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP latched: outputs at 0 V')", timeout=5000)
         st.emulator.wait_cycles(2)  # zero within 2 PLC cycles of the write
         assert st.emulator.outputs == (0, 0)
         page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'aborted'", timeout=10000)
@@ -264,9 +264,10 @@ def test_an_open_estop_chain_and_the_valve_enable_show_on_the_dashboard(tmp_path
         assert plc["estop_chain_open"] is True and plc["valve_enable"] is False and plc["fault"] == "estop_chain"
 
 
-def test_estop_with_a_token_goes_to_the_rig_process_listener(tmp_path, page):
+def test_estop_with_a_token_goes_to_the_rig_process_listener_and_the_api_at_once(tmp_path, page):
     """With the token kept, the button e-stops through the rig process's own listener (CORS and
-    CSP let the page reach it), not through the API's /api/estop."""
+    CSP let the page reach it) and through the API's /api/estop at once: a flood of one path
+    delays nothing on the other."""
     with served(tmp_path, page) as st:
         page.goto(st.url + "/")
         _enter_token(page)
@@ -276,9 +277,9 @@ def test_estop_with_a_token_goes_to_the_rig_process_listener(tmp_path, page):
         page.on("request", lambda r: via_api.append(r.url) if r.url.endswith("/api/estop") else None)
         assert st.endpoints.listener.served == 0
         page.click("#estop")
-        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')", timeout=5000)
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP latched: outputs at 0 V')", timeout=5000)
         assert st.endpoints.listener.served == 1
-        assert not via_api
+        assert via_api
         assert st.emulator.status().estop_active
 
 

@@ -28,8 +28,8 @@ def test_a_200_that_did_not_estop_the_plc_is_not_taken_for_an_estop(tmp_path, pa
         via_api = []
         page.on("request", lambda r: via_api.append(r.url) if r.url.endswith("/api/estop") else None)
         page.click("#estop")
-        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP')", timeout=20000)
-        assert answered, "the page did not try the listener first"
-        assert via_api, "the page took the listener's 200 for an e-stop and did not fall back to /api/estop"
-        assert page.text_content("#message").startswith("E-STOP: outputs at 0 V (confirmed by the PLC)")
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP latched')", timeout=20000)
+        assert answered, "the page did not try the listener"
+        assert via_api, "the page took the listener's 200 for an e-stop and did not send /api/estop too"
+        assert page.text_content("#message").startswith("E-STOP latched: outputs at 0 V (the PLC's own state)")
         wait_until(lambda: st.emulator.status().estop_active, 10, 0.02, "the PLC's e-stop")

@@ -76,7 +76,7 @@ def test_the_e_stop_banner_holds_until_reset_and_start_is_disabled_meanwhile(tmp
             time.sleep(0.01)
         assert st.emulator.outputs != (0, 0), "the run plays"
         page.click("#estop")
-        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP: outputs at 0 V')",
+        page.wait_for_function("() => document.getElementById('message').textContent.startsWith('E-STOP latched: outputs at 0 V')",
                                timeout=10_000)
         page.wait_for_function(BANNER_VISIBLE, timeout=10_000)
         page.wait_for_function("() => document.getElementById('start').disabled", timeout=10_000)

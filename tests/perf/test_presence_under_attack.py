@@ -95,16 +95,29 @@ class Watch:
 
 
 def press(st) -> str:
-    """The dashboard's e-stop: its listener with a 1 s bound, then /api/estop."""
-    try:
-        if httpx.post(f"{st.listener_url_cached}/estop", headers=AUTH, timeout=1.0).status_code == 200:
-            return "listener"
-    except httpx.HTTPError:
-        pass
-    try:
-        return "api" if st.http.post("/api/estop", timeout=3.0).status_code == 200 else "refused"
-    except httpx.HTTPError:
-        return "lost"
+    """The dashboard's e-stop: its listener (1 s bound) and /api/estop at once; which answered 200 first."""
+    won: list[str] = []
+
+    def listener():
+        try:
+            if httpx.post(f"{st.listener_url_cached}/estop", headers=AUTH, timeout=1.0).status_code == 200:
+                won.append("listener")
+        except httpx.HTTPError:
+            pass
+
+    def api():
+        try:
+            if httpx.post(f"{st.url}/api/estop", timeout=3.0).status_code == 200:
+                won.append("api")
+        except httpx.HTTPError:
+            pass
+
+    threads = [threading.Thread(target=f, daemon=True) for f in (listener, api)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(5)
+    return won[0] if won else "lost"
 
 
 def test_a_flooded_listener_never_leaves_the_rig_running_with_a_lost_press(tmp_path):
@@ -146,8 +159,9 @@ def test_a_flooded_listener_never_leaves_the_rig_running_with_a_lost_press(tmp_p
             keeper.stop()
         print("outcomes", outcomes, "worst live after the last presence", round(watch.worst_live_after_s, 3))
         assert all(o[0] != "no start" for o in outcomes), outcomes  # a reset is a reset: every trial starts
-        for path, press_to_latch_s, evidence_to_latch_s, _ in outcomes:
-            assert press_to_latch_s <= 0.5 or evidence_to_latch_s <= 1.5, outcomes
+        for _path, press_to_latch_s, evidence_to_latch_s, reason in outcomes:
+            stopped_by_itself = reason.startswith("e-stop: operator presence lost") and evidence_to_latch_s <= 1.5
+            assert press_to_latch_s <= 0.5 or stopped_by_itself, outcomes
         # never a running rig without a fresh operator: the bound (1 s) + the monitor's look (50 ms)
         # + the e-stop's write, within 1.5 s
         assert watch.samples > 1000 and watch.worst_live_after_s <= 1.5, watch.worst_live_after_s

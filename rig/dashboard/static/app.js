@@ -25,13 +25,16 @@ function message(text, ok = false) {  // ok: true (green), "warn" (amber: an e-s
   m.hidden = !text;
 }
 
+// Every request omits cookies: the API authenticates by bearer token alone, and any page on this
+// host can set cookies for it (cookies ignore the port); enough of them made the service answer
+// the e-stop and health with 400 (request head too large).
 async function api(method, path, body) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (method !== "GET" && token()) headers["Authorization"] = "Bearer " + token();
   let resp;
   try {
-    resp = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+    resp = await fetch(path, { method, headers, credentials: "omit", body: body === undefined ? undefined : JSON.stringify(body) });
   } catch (err) {
     throw new Error(`${method} ${path}: the service did not answer (${err})`);
   }
@@ -93,40 +96,56 @@ function sweepCall(verb) {
 $("pause").addEventListener("click", sweepCall("pause"));
 $("resume").addEventListener("click", sweepCall("resume"));
 $("abort").addEventListener("click", sweepCall("abort"));
-$("reset").addEventListener("click", async () => { await act(() => api("POST", "/api/reset"), "PLC reset"); refreshHealth(); });
+$("reset").addEventListener("click", async () => {
+  state.estopMsg = null;
+  await act(() => api("POST", "/api/reset"), "PLC reset");
+  refreshHealth();
+});
 
-// The e-stop first goes to the rig process's own listener (POST /estop on its own port, with the
-// token; no queue of reads before it), then, if that fails or there is no token, to /api/estop
-// (no token needed). Never blocked by the token, the form or anything else.
+// The e-stop goes both ways at once: to the rig process's own listener (POST /estop on its own
+// port, with the token; no queue of reads before it) and to /api/estop (no token needed). Whichever
+// gets through stops the rig; a flood or a pinned connection on one path delays nothing on the
+// other. Never blocked by the token, the form or anything else.
 async function estopDirect() {
   const port = state.estopPort;
   if (!port || !token() || location.protocol !== "http:") return null;
   try {
     const r = await fetch(`http://${location.hostname}:${port}/estop`, {
-      method: "POST", headers: { Authorization: "Bearer " + token() }, signal: AbortSignal.timeout(1000) });
+      method: "POST", headers: { Authorization: "Bearer " + token() }, credentials: "omit", signal: AbortSignal.timeout(1000) });
     return r.ok ? await r.json() : null;
   } catch (err) { return null; }
 }
-// A 200 alone proves nothing (issue 25.3: a local user's server answered one): the e-stop counts
-// once the rig's health says the PLC's e-stop is active; else /api/estop, else the hardware e-stop.
+async function estopViaApi() {
+  try {
+    const r = await fetch("/api/estop", { method: "POST", credentials: "omit", signal: AbortSignal.timeout(5000) });
+    const data = await r.json();
+    return r.ok ? data : { failed: data.detail || r.statusText };
+  } catch (err) { return { failed: `the service did not answer (${err})` }; }
+}
+// A 200 alone proves nothing (a local user's server can answer one): the e-stop counts once the
+// rig's health says the PLC's own e-stop is active. What the page says follows the PLC's state:
+// "sent", then "latched" or "not confirmed", and an unconfirmed press turns to latched as soon as
+// the PLC shows it (refreshHealth).
 async function estopConfirmed(ms) {
   for (const end = Date.now() + ms; Date.now() < end; await new Promise(r => setTimeout(r, 100))) {
     try { if ((await api("GET", "/api/health")).plc?.estop_active) return true; } catch (err) { /* retry */ }
   }
   return false;
 }
+function estopMessage(kind, detail) {
+  state.estopMsg = kind;
+  message(kind === "sent" ? "E-STOP sent: waiting for the PLC to confirm…"
+    : kind === "latched" ? `E-STOP latched: outputs at 0 V (the PLC's own state)${detail || ""}. Reset clears it.`
+    : `E-STOP not confirmed by the PLC${detail ? ": " + detail : ""}. Use the hardware e-stop.`, "warn");  // never green
+}
 $("estop").addEventListener("click", async () => {
-  let data = await estopDirect(), ok = !!data && await estopConfirmed(1500), why = "the PLC does not confirm it";
-  if (!ok) {
-    try {
-      const r = await fetch("/api/estop", { method: "POST" });
-      data = await r.json();
-      ok = r.ok && await estopConfirmed(3000);
-      if (!r.ok) why = data.detail;
-    } catch (err) { why = `the service did not answer (${err})`; }
-  }
-  message(ok ? `E-STOP: outputs at 0 V (confirmed by the PLC)${data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : ""}`
-    : `E-STOP failed: ${why}. Use the hardware e-stop.`, ok && "warn");  // never green: the rig is stopped
+  estopMessage("sent");
+  const answers = [estopDirect(), estopViaApi()];
+  const ok = await estopConfirmed(3000);
+  const [direct, viaApi] = await Promise.all(answers.map((p) => Promise.race([p, new Promise((r) => setTimeout(() => r(null), 100))])));
+  const data = direct || (viaApi && !viaApi.failed ? viaApi : null);
+  if (ok) estopMessage("latched", data && data.aborted_sweep ? `, sweep ${data.aborted_sweep} aborted` : "");
+  else estopMessage("unconfirmed", viaApi && viaApi.failed ? viaApi.failed : "the PLC does not show it");
   refreshHealth();
   scheduleRefresh();
 });
@@ -205,6 +224,9 @@ async function refreshHealth() {
   $("estop-banner").textContent = !latched ? "" : (p.estop_active || p.fault === "estop") ? "E-STOP ACTIVE — press Reset to clear"
     : `PLC FAULT (${p.fault || "?"}) — press Reset to clear`;
   $("estop-banner").title = p.blocked || "";
+  // the e-stop's message follows the PLC: an unconfirmed press the PLC now shows is latched after all
+  if (state.estopMsg === "unconfirmed" && p.connected && p.estop_active) estopMessage("latched");
+  else if (state.estopMsg === "latched" && p.connected && !p.estop_active) { state.estopMsg = null; message(""); }
   $("start").disabled = latched || !p.connected;
   $("start").title = latched ? p.blocked || "the PLC is e-stopped or in fault: press Reset first" : p.connected ? "" : "the PLC is not connected";
   $("plc-mode").className = !p.connected || p.mode !== "RUN" ? "bad" : latched ? "" : "good";
