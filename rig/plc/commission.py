@@ -346,6 +346,7 @@ class Commissioning:
         if not st.enable:
             raise StageFailed("the valve enable (Q4.2) is off while running: check the program version and its wiring")
         self.confirm("OPEN the e-stop chain now (press an e-stop button), then answer yes")
+        self.log(f"waiting up to {CHAIN_WAIT_S:g} s for the PLC to see the e-stop chain open")
         t0 = time.monotonic()
         st = self._wait(cli, lambda s: s.chain_open or s.state != State.RUNNING, CHAIN_WAIT_S, "the chain to open",
                         soft=True)
@@ -371,6 +372,7 @@ class Commissioning:
         if not refused or cli.status().state != State.FAULT:
             raise StageFailed("RESET cleared the fault while the e-stop chain was open: no command may do that")
         self.confirm("CLOSE the e-stop chain again (release the button), then answer yes")
+        self.log(f"waiting up to {CHAIN_WAIT_S:g} s for the e-stop chain to close")
         if self._wait(cli, lambda s: not s.chain_open, CHAIN_WAIT_S, "the chain to close", soft=True) is None:
             raise StageFailed(f"the e-stop chain was not closed again within {CHAIN_WAIT_S:g} s")
         cli.reset()

@@ -35,6 +35,13 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _yes(prompt: str) -> bool:
+    """--yes: answer yes, and say so, so that an instruction for the operator (OPEN the e-stop
+    chain now) still reaches the operator."""
+    print(f"[--yes] {prompt} -> yes", file=sys.stderr, flush=True)
+    return True
+
+
 def _ask(prompt: str) -> bool:
     if not sys.stdin.isatty():
         print(f"{prompt} -> no (not a terminal; use --yes)", file=sys.stderr)
@@ -48,7 +55,7 @@ def run(args) -> int:
     from rig.plc.commission_figures import figures_line
 
     host, port = parse_address(args.plc)
-    confirm = (lambda prompt: True) if args.yes else _ask
+    confirm = _yes if args.yes else _ask
     progress = (lambda s: None) if args.json else (lambda s: print(s, file=sys.stderr))
     com = Commissioning(host, port, rack=args.rack, slot=args.slot, export_dir=args.export_dir, confirm=confirm,
                         params=load_params(args.config), log=progress)

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from rig.errors import ConfigError, RigError
+from rig.sim.operator import ACTIONS
 
 def parse_effect(text: str) -> tuple[str, float]:
     """``NAME=VALUE`` with a model parameter name or symbol (tau, g2, x_d, C_ip, ...)."""
@@ -44,6 +45,8 @@ def register(subparsers) -> None:
         help="run the emulated S7-300 PLC, rig and VIBXPERT",
         description="Serve the emulated CPU 314 (PDU 240, rack 0 slot 2) running the rig program; "
         "the emulated rig is the project's model with optional extensions; one VIBXPERT export per run.",
+        epilog="The person at the rig types on stdin, one action a line: " + ", ".join(ACTIONS)
+        + " (`help` says what each does).",
     )
     p.add_argument("--port", type=int, default=1102, help="TCP port (default 1102; a real CPU uses 102)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
@@ -97,6 +100,10 @@ def run(args) -> int:
     print(f"rig emulator: CPU 314 on {args.host}:{emu.port} (rack 0, slot 2, PDU {emu.negotiated_pdu}); "
           f"time scale {args.time_scale:g}; effects: {shown}; wiring: {args.wiring}; exports: {args.export_dir or 'off'}",
           flush=True)
+    from rig.sim.operator import start_reader
+
+    if start_reader(emu) is not None:  # the person at the rig: `chain open`, `chain close`, ... (`help`)
+        print("rig emulator: operator actions on stdin, one a line (`help` lists them)", flush=True)
     try:
         while emu.error is None:
             time.sleep(0.2)
