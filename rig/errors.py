@@ -24,3 +24,11 @@ class SimulationError(RigError, RuntimeError):
 
 class MetricsError(RigError, ValueError):
     """A record cannot be reduced to periodic displacement."""
+
+
+def not_text(what: str, err: UnicodeDecodeError, expected: str) -> str:
+    """The message for a file that is not UTF-8 text where text is expected (a PNG given for a CSV):
+    ``what`` names the file (and the option), ``expected`` what should be there."""
+    data = err.object
+    byte = f"byte {data[err.start]:#04x} at offset {err.start}" if isinstance(data, (bytes, bytearray)) and err.start < len(data) else err.reason
+    return f"{what}: not a UTF-8 text file ({byte}); expected {expected}"

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.errors import ConfigError, SimulationError
+from rig.errors import ConfigError, SimulationError, not_text
 from rig.model.metrics import point_metrics
 from rig.model.params import RigParams
 from rig.model.simulate import run_spec, simulate_batch
@@ -62,6 +62,9 @@ def load_summary(path: str | Path) -> list[SummaryRow]:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(not_text(f"--summary {path}", err, "a CSV of frequency_hz, command_pct, peak_bias_gain, "
+                                   "uncertainty")) from None
     except OSError as err:
         raise ConfigError(f"--summary {path}: {err.strerror}") from None
     lines = [(i, ln) for i, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]

@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from rig.errors import ConfigError
+from rig.errors import ConfigError, not_text
 from rig.model.params import RigParams, make_params
 
 TABLES = ("model", "extensions")
@@ -34,6 +34,8 @@ def read_overlay(path: str | Path) -> dict[str, float]:
         raise ConfigError(f"model overlay {path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"model overlay {path}: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(not_text(f"model overlay {path}", err, "a TOML overlay (rig diagnose --save-model)")) from None
     except OSError as err:
         raise ConfigError(f"model overlay {path}: {err.strerror}") from None
     out: dict[str, float] = {}

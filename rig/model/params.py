@@ -15,7 +15,7 @@ from typing import Annotated, Any, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
-from rig.errors import ConfigError
+from rig.errors import ConfigError, not_text
 
 # The config file of a source checkout. An installed package has none beside
 # it; see find_config() for where a config is looked for.
@@ -387,6 +387,8 @@ def load_config(path: str | Path | None = None) -> dict:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config file {found}: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(not_text(f"config file {found}", err, "a TOML config (config/rig.toml)")) from None
     except OSError as err:
         raise ConfigError(f"config file {found}: {err.strerror}") from None
 
