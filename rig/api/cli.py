@@ -118,6 +118,9 @@ def cmd_serve(args) -> int:
     # a taken port is one line naming what chose it, before the rig process starts
     estop_from = "--estop-port" if getattr(args, "estop_port", None) is not None else "[service] estop_port"
     check_ports_free(s.host, [(s.port, "--port"), (s.estop_port, estop_from)])
+    from rig.store.writer_lock import check_free
+
+    check_free(s.database)  # another service on this database: one line with its pid, before anything starts
     supervisor = RigSupervisor(settings, params)
     # one token record for every API worker and the rig process's e-stop listener (rig.auth.token_record)
     guard = TokenGuard(token, s.token_lifetime_s, shared=TokenRecord.in_dir(supervisor.channel_dir))

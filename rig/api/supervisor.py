@@ -103,12 +103,15 @@ class RigSupervisor:
         reader.join(self.ready_timeout_s)
         line = got[0] if got else b""
         try:
-            ready = json.loads(line).get("ready") if line else False
-        except ValueError:
-            ready = False
+            answer = json.loads(line) if line else {}
+            ready, refusal = answer.get("ready"), answer.get("error")
+        except (ValueError, AttributeError):
+            ready, refusal = False, None
         if not ready:
             proc.kill()
             proc.wait(10)
+            if isinstance(refusal, str):  # it said why (another service holds the store)
+                raise RigProcessFailed(refusal)
             raise RigProcessFailed(f"the rig process did not come up within {self.ready_timeout_s:g} s "
                                    f"(exit code {proc.returncode}); its log above says why")
         with self._lock:

@@ -47,6 +47,9 @@ def cmd_demo(args) -> int:
     check_ports_free(settings.service.host, [(settings.service.port, "--port"),
                                              (settings.service.estop_port, "--estop-port"),
                                              (args.plc_port, "--plc-port")])
+    from rig.store.writer_lock import check_free
+
+    check_free(settings.service.database)  # a demo (or rig serve) already on this database: its pid, exit 2
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     exports = data / "exports"

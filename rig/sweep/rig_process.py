@@ -6,6 +6,8 @@ serves no HTTP: the API process(es) read the store and send commands over the lo
 
 ``python -m rig.sweep.rig_process`` is started by the API process (rig.api.supervisor): its
 first stdin line is the configuration (``{"settings", "params", "channel_dir"}``), and it
+holds the store's writer lock for as long as it runs (rig.store.writer_lock: one service per
+database; a second is answered ``{"ready": false, "error": ...}``), and it
 answers ``ready`` on stdout once the store is open (interrupted sweeps marked) and both
 sockets listen. Its stdin stays open for as long as the API process lives: at end of file (the
 API process is gone, even by SIGKILL) the rig process exits at once without a word to the PLC,
@@ -130,6 +132,17 @@ def main() -> int:
     cfg = json.loads(line)
     settings = Settings.model_validate(cfg["settings"])
     params = RigParams.model_validate(cfg["params"])
+    from rig.store.writer_lock import EXITING_HOLDER_WAIT_S, StoreInUse, WriterLock
+
+    # this process owns the writable store: one service per database, before the PLC is touched
+    writer = WriterLock(settings.service.database)
+    try:
+        writer.acquire(EXITING_HOLDER_WAIT_S)
+    except StoreInUse as err:
+        log.error("%s", err)
+        sys.stdout.write(json.dumps({"ready": False, "error": str(err)}) + "\n")
+        sys.stdout.flush()
+        return 2
     stopping = threading.Event()
     stopped_by: list[int] = []  # the first signal that stopped us
 
@@ -170,6 +183,7 @@ def main() -> int:
         core.close(stop_reason(stopped_by[0] if stopped_by else None))
         log.info("rig process: core closed after %.2f s", time.monotonic() - t0)
         driver.close()
+        writer.release()
         log.info("rig process stopped: outputs at 0 V, store closed (%.2f s)", time.monotonic() - t0)
     return stopped_exit_code(stopped_by[0]) if stopped_by else 0
 
