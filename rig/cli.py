@@ -32,7 +32,10 @@ SUBCOMMAND_MODULES = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rig", description="Dual-valve EHES test-rig controller")
+    from rig.suggest import RigArgumentParser
+
+    # its subcommands' parsers are of its class (add_subparsers): every one names the closest option to a typo
+    parser = RigArgumentParser(prog="rig", description="Dual-valve EHES test-rig controller")
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Sequence
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -21,6 +22,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from rig.errors import RigError
+from rig.suggest import did_you_mean
 
 log = logging.getLogger(__name__)
 
@@ -93,16 +95,32 @@ def _text(obj) -> str:
         return f"<{type(obj).__name__}>"
 
 
-def validation_message(err: RequestValidationError) -> str:
-    """One line naming each bad field and what is wrong with it."""
-    parts = []
+def validation_message(err: RequestValidationError, fields: Sequence[str] = ()) -> str:
+    """One line naming each bad field and what is wrong with it. A field the body's model does not
+    have comes first (it is the likely cause of the rest: a mistyped ``frequency_hz`` leaves
+    ``frequencies_hz`` missing), named with the closest of ``fields`` (the model's own)."""
+    unknown, parts = [], []
     for e in err.errors():
-        loc = ".".join(_text(p) for p in e.get("loc", ()) if p != "body")
+        path = [p for p in e.get("loc", ()) if p != "body"]
+        loc = ".".join(_text(p) for p in path)
+        if e.get("type") == "extra_forbidden" and loc:
+            hint = did_you_mean(str(path[0]), fields) if len(path) == 1 and isinstance(path[0], str) else ""
+            unknown.append(f"unknown field {loc}{_text(hint)}")
+            continue
         msg = _text(e.get("msg", "invalid")).removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc else msg)
+    parts = unknown + parts
     # one line, whatever the client named its keys (a key "a\nb" used to break the line)
     text = "; ".join(parts).replace("\r", "\\r").replace("\n", "\\n")
     return safe_text(text, DETAIL_CHARS) or "invalid request"
+
+
+def body_fields(request: Request) -> list[str]:
+    """The field names of the route's request-body model (none if it has no model body)."""
+    field = getattr(request.scope.get("route"), "body_field", None)
+    model = getattr(getattr(field, "field_info", None), "annotation", None)
+    names = getattr(model, "model_fields", None)
+    return list(names) if isinstance(names, dict) else []
 
 
 def _validation_errors(err: RequestValidationError) -> list:
@@ -120,7 +138,8 @@ def install_error_handlers(app: FastAPI, status_of) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, err: RequestValidationError):
-        return SafeJSONResponse({"detail": validation_message(err), "errors": _validation_errors(err)}, status_code=422)
+        return SafeJSONResponse({"detail": validation_message(err, body_fields(request)), "errors": _validation_errors(err)},
+                                status_code=422)
 
     @app.exception_handler(RigError)
     async def _rig_error(request: Request, err: RigError):

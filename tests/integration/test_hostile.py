@@ -82,6 +82,13 @@ def test_non_finite_numbers_get_422_naming_the_field(stack, body, field):
     assert stack.rig.runner.active_id is None
 
 
+def test_a_mistyped_field_is_named_with_the_field_meant(stack):
+    r = raw_post(stack, SWEEP, '{"frequency_hz": [20], "commands_pct": [50]}')
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"].startswith("unknown field frequency_hz; did you mean frequencies_hz?"), r.json()
+    assert stack.rig.runner.active_id is None
+
+
 @pytest.mark.parametrize("path,body,field", [
     (SWEEP, '{"frequencies_hz": [50], "commands_pct": [50], "label": "\\ud83d"}', "label"),
     (SWEEP, '{"frequencies_hz": [50], "commands_pct": [50], "label": "ok \\udfff end"}', "label"),
