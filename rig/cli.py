@@ -111,6 +111,13 @@ def _drop_stdout() -> None:
 
 def _os_error_text(err: OSError) -> str:
     what = err.strerror or str(err) or type(err).__name__
+    if isinstance(err, FileNotFoundError) and isinstance(err.filename, (str, bytes, os.PathLike)):
+        # "No such file or directory" for a file to be written: it is its folder that is missing
+        from pathlib import Path
+
+        path = Path(os.fsdecode(err.filename))
+        if not path.parent.exists():
+            return f"{path}: no such folder: {path.parent}"
     if err.filename is not None:
         return f"{err.filename}: {what}"
     return what

@@ -55,6 +55,9 @@ def run(args) -> int:
     from rig.plc.commission_figures import figures_line
 
     host, port = parse_address(args.plc)
+    if args.export_dir is not None and not Path(args.export_dir).is_dir():  # not after 30 s of waiting in stage 5
+        what = "no such folder" if not Path(args.export_dir).exists() else "not a folder"
+        raise ConfigError(f"--export-dir: {what}: {args.export_dir} (the folder the VIBXPERT exports into)")
     confirm = _yes if args.yes else _ask
     progress = (lambda s: None) if args.json else (lambda s: print(s, file=sys.stderr))
     com = Commissioning(host, port, rack=args.rack, slot=args.slot, export_dir=args.export_dir, confirm=confirm,

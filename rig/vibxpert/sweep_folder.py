@@ -79,10 +79,19 @@ class PointReport:
 # --------------------------------------------------------------------------- reading
 
 
+class MissingFolder(SweepFolderError):
+    """The folder given is not there at all (not a file where a folder should be)."""
+
+    def __str__(self) -> str:
+        return f"no such folder: {self.file}"
+
+
 def read_manifest(folder: str | os.PathLike) -> list[SweepRun]:
     """The runs listed in ``folder/sweep.csv``, validated row by row (records not read)."""
     folder = Path(folder)
     path = folder / MANIFEST
+    if not folder.exists():
+        raise MissingFolder(str(folder), None, "no such folder")
     if not folder.is_dir():
         raise SweepFolderError(str(folder), None, "is not a folder")
     try:

@@ -233,4 +233,4 @@ def test_cli_import_bad_folder_is_a_clean_error(tmp_path, capsys):
     assert err.startswith("rig import: error: ") and runs[0].file in err and "line 7:" in err and "Samples says 14097" in err
     shutil.rmtree(tmp_path)
     assert main(["import", str(tmp_path)]) == 2
-    assert "is not a folder" in capsys.readouterr().err
+    assert f"no such folder: {tmp_path}" in capsys.readouterr().err  # gone, not a file where a folder should be
