@@ -32,7 +32,10 @@ SUBCOMMAND_MODULES = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rig", description="Dual-valve EHES test-rig controller")
+    from rig.suggest import RigArgumentParser
+
+    # its subcommands' parsers are of its class (add_subparsers): every one names the closest option to a typo
+    parser = RigArgumentParser(prog="rig", description="Dual-valve EHES test-rig controller")
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
@@ -108,6 +111,13 @@ def _drop_stdout() -> None:
 
 def _os_error_text(err: OSError) -> str:
     what = err.strerror or str(err) or type(err).__name__
+    if isinstance(err, FileNotFoundError) and isinstance(err.filename, (str, bytes, os.PathLike)):
+        # "No such file or directory" for a file to be written: it is its folder that is missing
+        from pathlib import Path
+
+        path = Path(os.fsdecode(err.filename))
+        if not path.parent.exists():
+            return f"{path}: no such folder: {path.parent}"
     if err.filename is not None:
         return f"{err.filename}: {what}"
     return what
