@@ -381,6 +381,8 @@ class PlcClient:
                 now = time.monotonic()
                 if now >= next_beat:
                     next_beat = max(next_beat + self.heartbeat_period, now)
+                    if self._doubt:
+                        self._deliver_pending_estop()
                     if self._hb_enabled and not self._doubt and self._gate_open():
                         self._beat()
                 self._wake.wait(max(0.0, next_beat - time.monotonic()))
@@ -725,6 +727,8 @@ class PlcClient:
         dashboard's Reset, ``rig commission``); the runner's recovery calls ``recover_reset()``."""
         with self._cmd_lock:
             self._require_program("reset")
+            if self._doubt:  # the pending e-stop first, so that it cannot land after this reset
+                self._deliver_pending_estop()
             self._release_estop()
             st = self._command(Command.RESET)
             self._own_estop = None
@@ -808,6 +812,27 @@ class PlcClient:
             "e-stop could not be delivered (" + "; ".join(errors) + "); the heartbeat is stopped, so the PLC watchdog "
             f"zeroes the outputs within {I.WATCHDOG_TIMEOUT_S * 1e3:g} ms"
         )
+
+    def _deliver_pending_estop(self) -> None:
+        """An e-stop that could not be delivered (both links held) is tried again once a beat,
+        from the heartbeat's thread, until it lands. Meanwhile no beat goes out, so the watchdog
+        has zeroed the outputs; once it lands the PLC holds the e-stop (a person's reset clears
+        it, as for any e-stop) and the heartbeat beats again, so a reset can bring the rig back.
+        Without this, a link that stayed up but busy left the heartbeat stopped for good and every
+        start failed with "the heartbeat is not running"."""
+        if self._program_problem is not None:
+            return
+        data = bytearray(struct.pack(">h", 1))
+        for link in (self._safety, self._main):
+            try:
+                self._io(link, "pending e-stop", lambda c: self._write_fast(c, I.DB_CONTROL, I.CTL_ESTOP, data),
+                         lock_timeout=0.005)
+            except PlcError:
+                continue
+            self._doubt = False
+            log.warning("the pending e-stop was delivered over the %s link: the PLC holds it until a person's "
+                        "reset, and the heartbeat beats again", link.name)
+            return
 
     def _write_fast(self, cli, db: int, start: int, data: bytearray) -> None:
         sock = cli.connection.socket if cli.connection is not None else None

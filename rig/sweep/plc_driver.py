@@ -82,8 +82,10 @@ class PlcDriver:
             raise
 
     def reset(self) -> None:
-        """A person's reset (POST /api/reset, the dashboard's Reset): clears an e-stop and any fault."""
+        """A person's reset (POST /api/reset, the dashboard's Reset): clears an e-stop and any fault,
+        and the last error with them (health shows it until the condition is gone)."""
         self.client.reset()
+        self.last_error = None
 
     def check_ready(self) -> None:
         """Raise PlcNotReady (PlcResetRequired for what only a person's reset clears), naming why,
