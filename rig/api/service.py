@@ -274,7 +274,9 @@ class RigService:
     # ------------------------------------------------------------ control: over the channel to the rig process
 
     def start_sweep(self, request: SweepRequest, confirms: int | None = None) -> int:
-        call = wire.StartSweep(request=request, confirms=confirms)  # confirms: a model version (issue 12)
+        # the rig process creates no sweep once the wait below is over (less a margin for the answer)
+        call = wire.StartSweep(request=request, confirms=confirms,  # confirms: a model version
+                               deadline_unix=time.time() + self.START_WAIT_S - 1.0)
         try:
             # the rig process runs the model before it answers (the target plan, the end-stop check
             # over whole runs: ~15 s for 200-period runs on the paper grid): a long grid waits for it

@@ -15,6 +15,12 @@ from rig.errors import RigError, TableError
 from rig.model.table import FULL_SCALE_COUNTS, SETTLING_PERIODS, command_table
 
 MAX_POINTS = 500
+# The model checks a grid before anything moves: the largest command of each frequency, single and
+# dual, for the whole run (rig.model.target.end_stop_runs). That costs about 30 simulated seconds a
+# CPU second here, and its answer must come within the API's wait for a start; 100 frequencies of
+# 200 periods (2,080 simulated seconds) took 109 s and 2.1 GB. A grid whose check would simulate
+# more than this is refused at validation.
+MAX_CHECK_SIMULATED_S = 2000.0
 # The smallest command a point may ask for: the SM332 outputs whole counts, one count being
 # 100/27648 = 0.0036 % of 10 V, so 0.01 % is under 3 counts of sine; below one count nothing
 # leaves the output at all (5e-324 % passed validation and failed later).
@@ -124,6 +130,21 @@ class SweepRequest(BaseModel):
                              f"{'amplitudes' if self.is_target else 'commands'} = {n} points "
                              f"exceed the limit of {MAX_POINTS} per sweep")
         return self
+
+    @model_validator(mode="after")
+    def _check_budget(self) -> "SweepRequest":
+        cost = self.check_simulated_s()
+        if cost > MAX_CHECK_SIMULATED_S:
+            raise ValueError(f"the model checks this grid before it runs by simulating {cost:,.0f} s of runs "
+                             f"(single and dual, {self.periods} periods at each of {len(self.frequencies_hz)} "
+                             f"frequencies); at most {MAX_CHECK_SIMULATED_S:,.0f} s: use fewer periods, fewer "
+                             "frequencies or fewer low ones, or split the grid into several sweeps")
+        return self
+
+    def check_simulated_s(self) -> float:
+        """The simulated seconds of the model's check of this grid: two runs (single, dual) of
+        ``periods`` at each frequency."""
+        return 2.0 * self.periods * sum(1.0 / f for f in self.frequencies_hz)
 
     @property
     def is_target(self) -> bool:

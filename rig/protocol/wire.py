@@ -38,6 +38,9 @@ class StartSweep(_Record):
     op: Literal["start"] = "start"
     request: SweepRequest
     confirms: int | None = None  # the model version this sweep confirms (issue 12)
+    # the caller's wait ends then (epoch seconds): a rig process still planning at that moment
+    # creates nothing, so a start whose caller was told "not known" never moves the outputs later
+    deadline_unix: float | None = None
 
 
 class SweepCommand(_Record):

@@ -117,7 +117,7 @@ class RigCore:
         if isinstance(command, wire.StatusQuery):
             return self.status()
         if isinstance(command, wire.StartSweep):
-            return wire.StartResult(id=self.start_sweep(command.request, command.confirms))
+            return wire.StartResult(id=self.start_sweep(command.request, command.confirms, command.deadline_unix))
         if isinstance(command, wire.CreateModel):
             if command.from_diagnosis is not None:
                 return self.models.create_from_diagnosis(command.from_diagnosis, command.created_by, command.label)
@@ -163,7 +163,7 @@ class RigCore:
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
 
-    def start_sweep(self, request: SweepRequest, confirms: int | None = None) -> int:
+    def start_sweep(self, request: SweepRequest, confirms: int | None = None, deadline_unix: float | None = None) -> int:
         snapshot = {"model": self.params.model_dump(mode="json"),
                     "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
         # the active model version (issue 12; 404/422 for a bad 'confirms'), looked up once no sweep is active
@@ -174,7 +174,7 @@ class RigCore:
                 sid, t0 = self._diagnosing
                 raise SweepConflict(f"a diagnosis of sweep {sid} is running (for {time.monotonic() - t0:.0f} s); "
                                     "start the sweep when it has ended (GET /api/health shows 'diagnosing')")
-            return self.runner.start(request, snapshot, __version__, model=model)
+            return self.runner.start(request, snapshot, __version__, model=model, deadline_unix=deadline_unix)
 
     def check_attendance(self, request: SweepRequest) -> None:
         """An attended sweep needs a path for its operator's presence; an unattended one, a proven chain.

@@ -108,6 +108,10 @@ class Progress:
         }
 
 
+class StartTooLate(SweepConflict):
+    """A start whose caller's wait ended while the model planned it: refused, nothing created."""
+
+
 @dataclass
 class RunnerSettings:
     export_timeout_s: float = 30.0  # after the run is done
@@ -199,7 +203,8 @@ class SweepRunner:
                 return None
             return p.as_dict()
 
-    def start(self, request: SweepRequest, config_snapshot: dict, software_version: str, model=None) -> int:
+    def start(self, request: SweepRequest, config_snapshot: dict, software_version: str, model=None,
+              deadline_unix: float | None = None) -> int:
         """``model``: a callable giving the rig.sweep.model_versions.SweepModel to run (the version the live simulation
         runs, recorded with the sweep), called once no other sweep is active.
 
@@ -220,6 +225,10 @@ class SweepRunner:
         with self._lock:
             self._check_idle()
             self.driver.check_ready()  # again: an e-stop may have come while the model ran
+            if deadline_unix is not None and time.time() > deadline_unix:
+                raise StartTooLate(f"the model's check of this grid outlasted the caller's wait "
+                                   f"({time.time() - deadline_unix:.1f} s past it): nothing was started; "
+                                   "use a smaller grid or fewer periods")
             identity = {**self._identity(), "commissioning": self.store.latest_commissioning()}  # the rig's last check
             sweep_id = self.store.create_sweep(
                 request.label, request.model_dump(), config_snapshot, software_version, identity,

@@ -150,3 +150,16 @@ def test_the_runners_heartbeat_gate_closes_on_a_lapse_and_the_lapse_e_stops_the_
 def test_a_request_is_attended_unless_it_says_unattended():
     assert SweepRequest(frequencies_hz=[20], commands_pct=[40]).unattended is False
     assert SweepRequest(frequencies_hz=[20], commands_pct=[40], unattended=True).unattended is True
+
+
+def test_a_grid_whose_model_check_would_simulate_too_long_is_refused_at_validation():
+    import pytest
+    from pydantic import ValidationError
+
+    from rig.protocol.request import MAX_CHECK_SIMULATED_S
+
+    big = {"frequencies_hz": [float(f) for f in range(1, 101)], "commands_pct": [1.0], "periods": 200}
+    with pytest.raises(ValidationError, match="simulating 2,075 s of runs"):
+        SweepRequest(**big)
+    ok = SweepRequest(frequencies_hz=[5.0], commands_pct=[1.0], periods=200)  # a long run at 5 Hz: 80 s
+    assert ok.check_simulated_s() == pytest.approx(80.0) and ok.check_simulated_s() < MAX_CHECK_SIMULATED_S

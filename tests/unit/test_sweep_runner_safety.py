@@ -718,3 +718,18 @@ def test_an_estop_while_the_model_checks_the_grid_refuses_the_start_and_stores_n
         runner.start(REQUEST, {}, "test")
     assert ("store.create_sweep",) not in calls and "driver.prepare" not in calls.names()
     assert runner.active_id is None
+
+
+def test_a_start_whose_callers_wait_has_ended_creates_nothing():
+    """The API waits a bounded time for a start; the rig process must not create (and later run)
+    a sweep whose caller was already told that it is not known whether it acted."""
+    import time
+
+    from rig.sweep.runner import StartTooLate
+
+    runner, store, driver, calls, _ = make()
+    with pytest.raises(StartTooLate, match="outlasted the caller's wait"):
+        runner.start(REQUEST, {}, "test", deadline_unix=time.time() - 0.01)
+    assert "store.create_sweep" not in calls.names() and runner.active_id is None
+    sid = runner.start(REQUEST, {}, "test", deadline_unix=time.time() + 60)
+    assert runner.wait_ended(BOUND_S) and sid is not None
