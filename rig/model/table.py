@@ -92,10 +92,32 @@ class PointTable:
         return int(round(periods / (self.frequency_hz * self.plc_period)))
 
 
+# The rig's frequency range, one for the API, the CLI and the model: at the top a period must
+# hold MIN_SAMPLES_PER_PERIOD PLC cycles (200 Hz at 1 ms: a sine of 5 steps, its harmonic 1 still
+# 0.94 of the command; fewer steps are a staircase, not an excitation); at the bottom the table
+# of whole periods stays within MAX_TABLE_SAMPLES (one period of 2,000 cycles: 0.5 Hz at 1 ms).
+MIN_SAMPLES_PER_PERIOD = 5
+
+
+def min_frequency_hz(plc_period: float = 1e-3) -> float:
+    return 1.0 / (MAX_TABLE_SAMPLES * plc_period)
+
+
+def max_frequency_hz(plc_period: float = 1e-3) -> float:
+    return 1.0 / (MIN_SAMPLES_PER_PERIOD * plc_period)
+
+
+def frequency_range_text(plc_period: float = 1e-3) -> str:
+    return (f"{min_frequency_hz(plc_period):g}–{max_frequency_hz(plc_period):g} Hz (a period of at most "
+            f"{MAX_TABLE_SAMPLES} and at least {MIN_SAMPLES_PER_PERIOD} PLC cycles of {plc_period * 1e3:g} ms)")
+
+
 def command_table(frequency_hz: float, command_pct: float, plc_period: float = 1e-3) -> PointTable:
     """Build the INT table U sin(2π f n Ts), U = c/100 * 10 V, for one point."""
     if not np.isfinite(frequency_hz) or frequency_hz <= 0:
         raise TableError(f"frequency {frequency_hz!r} Hz must be a positive number")
+    if not min_frequency_hz(plc_period) * (1 - 1e-12) <= frequency_hz <= max_frequency_hz(plc_period) * (1 + 1e-12):
+        raise TableError(f"frequency {frequency_hz:g} Hz is outside the rig's {frequency_range_text(plc_period)}")
     if not np.isfinite(command_pct) or not 0 <= command_pct <= 100:
         raise TableError(f"command {command_pct!r} % is outside 0–100 %")
     k = periods_in_table(frequency_hz, plc_period)

@@ -66,8 +66,6 @@ class SweepRequest(BaseModel):
     @classmethod
     def _frequencies(cls, values: list[float]) -> list[float]:
         for i, f in enumerate(values):
-            if not 0.1 <= f <= 200:
-                raise ValueError(f"frequencies_hz[{i}] = {f:g} Hz is outside 0.1–200 Hz")
             try:
                 command_table(f, 100.0)
             except TableError as err:

@@ -53,8 +53,9 @@ def _parent(pid: int) -> int:
 class Demo:
     def __init__(self, data: Path):
         self.proc = subprocess.Popen([str(RIG), "demo", "--fast", "--data", str(data), "--port", str(free_port()),
-                                      "--estop-port", str(free_port()), "--token", TOKEN],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=data.parent)
+                                      "--estop-port", str(free_port())],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=data.parent,
+                                     env={**os.environ, "RIG_API_TOKEN": TOKEN})
         self.lines: list[str] = []
         threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True).start()  # type: ignore[arg-type]
         deadline = time.monotonic() + 120
@@ -83,7 +84,7 @@ def test_a_second_service_on_one_database_is_refused_until_the_first_stops(tmp_p
     first = Demo(data)
     try:
         second = _refused(["demo", "--fast", "--data", str(data), "--port", str(free_port()),
-                           "--estop-port", str(free_port()), "--token", TOKEN])
+                           "--estop-port", str(free_port())], RIG_API_TOKEN=TOKEN)
         assert second.returncode == 2, second.stderr
         (line,) = second.stderr.strip().splitlines()
         assert line.startswith(f"rig demo: error: store {db}: ") and "in use by another rig service (pid " in line

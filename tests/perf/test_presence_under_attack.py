@@ -120,44 +120,61 @@ def press(st) -> str:
     return won[0] if won else "lost"
 
 
-def test_a_flooded_listener_never_leaves_the_rig_running_with_a_lost_press(tmp_path):
+BURN = "import time\nend = time.monotonic() + float(__import__('sys').argv[1])\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def _attack(kind: str, port: int) -> list[subprocess.Popen]:
+    if kind == "flood":  # 400 silent connections to the listener, each reopened at once
+        return [subprocess.Popen([sys.executable, "-c", SILENT, str(port), str(FLOOD), "400"],
+                                 stdout=subprocess.PIPE, text=True)]
+    return [subprocess.Popen([sys.executable, "-c", BURN, "400"]) for _ in range(2)]  # two CPU burners
+
+
+def _trials(st, keeper, watch) -> list[tuple]:
+    outcomes: list[tuple] = []
+    for i in range(PRESSES):
+        t_start = time.monotonic()
+        r = st.post("/api/sweeps", SWEEP)
+        watch.started_at = t_start  # the start counts as the operator's presence (before its answer)
+        if r.status_code != 202:
+            outcomes.append(("no start", r.status_code, r.text[:120], ""))
+            continue
+        sid = r.json()["id"]
+        # running, or already stopped by itself because the presence could not get through
+        wait_until(lambda: st.emulator.status().state.name == "RUNNING" or st.emulator.status().estop_active
+                   or st.sweep(sid)["state"] not in ("created", "running"), 60, 0.005, "the first run")
+        time.sleep(0.3 + 0.05 * (i % 5))
+        t_press = time.monotonic()
+        path = press(st)
+        wait_until(lambda: watch.latches and watch.latches[-1] > t_start, 10, 0.002, "the e-stop latched")
+        t_latch = watch.latches[-1]
+        # by itself: latched within 1.5 s of the operator's last evidence before it (the press was lost)
+        evidence = max(keeper.last_before(t_latch), t_start)
+        ended = st.wait_state(sid, {"aborted", "done", "failed"}, 60)
+        outcomes.append((path, round(t_latch - t_press, 3), round(t_latch - evidence, 3), ended["reason"][:40]))
+        assert st.post("/api/reset").status_code == 200
+        wait_until(lambda: not st.emulator.status().estop_active, 20, 0.01, "the reset")
+    return outcomes
+
+
+@pytest.mark.parametrize("attack", ["flood", "burn"])
+def test_under_attack_the_rig_never_runs_on_with_a_lost_press(tmp_path, attack):
+    """flood: the listener flooded; burn: two CPU-burning processes beside the service."""
     with rig_stack(tmp_path, time_scale=1.0) as st:
         st.listener_url_cached = st.listener_url
         port = int(st.listener_url_cached.rsplit(":", 1)[1])
         keeper = PresenceKeeper(st.listener_url_cached, TOKEN, period_s=0.25).start()
         watch = Watch(st, keeper)
-        flood = subprocess.Popen([sys.executable, "-c", SILENT, str(port), str(FLOOD), "400"],
-                                 stdout=subprocess.PIPE, text=True)
-        outcomes = []
+        procs = _attack(attack, port)
         try:
-            for i in range(PRESSES):
-                t_start = time.monotonic()
-                r = st.post("/api/sweeps", SWEEP)
-                watch.started_at = t_start  # the start counts as the operator's presence (before its answer)
-                if r.status_code != 202:
-                    outcomes.append(("no start", r.status_code, r.text[:120]))
-                    continue
-                sid = r.json()["id"]
-                # running, or already stopped by itself because the presence could not get through
-                wait_until(lambda: st.emulator.status().state.name == "RUNNING" or st.emulator.status().estop_active
-                           or st.sweep(sid)["state"] not in ("created", "running"), 60, 0.005, "the first run")
-                time.sleep(0.3 + 0.05 * (i % 5))
-                t_press = time.monotonic()
-                path = press(st)
-                wait_until(lambda: watch.latches and watch.latches[-1] > t_start, 10, 0.002, "the e-stop latched")
-                t_latch = watch.latches[-1]
-                # by itself: latched within 1.5 s of the operator's last evidence before it (the press was lost)
-                evidence = max(t for t in (keeper.last_before(t_latch), t_start))
-                ended = st.wait_state(sid, {"aborted", "done", "failed"}, 60)
-                outcomes.append((path, round(t_latch - t_press, 3), round(t_latch - evidence, 3), ended["reason"][:40]))
-                assert st.post("/api/reset").status_code == 200
-                wait_until(lambda: not st.emulator.status().estop_active, 20, 0.01, "the reset")
+            outcomes = _trials(st, keeper, watch)
         finally:
-            flood.terminate()
-            flood.wait(10)
+            for p in procs:
+                p.terminate()
+                p.wait(10)
             watch.stop()
             keeper.stop()
-        print("outcomes", outcomes, "worst live after the last presence", round(watch.worst_live_after_s, 3))
+        print(attack, "outcomes", outcomes, "worst live after the last presence", round(watch.worst_live_after_s, 3))
         assert all(o[0] != "no start" for o in outcomes), outcomes  # a reset is a reset: every trial starts
         for _path, press_to_latch_s, evidence_to_latch_s, reason in outcomes:
             stopped_by_itself = reason.startswith("e-stop: operator presence lost") and evidence_to_latch_s <= 1.5
