@@ -377,6 +377,7 @@ class _Published:
 def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, pause_s: float = READER_PAUSE_S,
              max_s: float = MAX_S, sweep: dict = SWEEP, presses: int = ESTOP_PRESSES) -> dict:
     from rig.store import Store
+    from tests.presence import PresenceKeeper
     from tests.stack import TOKEN, rig_stack
 
     emu = RemoteEmulator(tmp / "exports")
@@ -407,6 +408,9 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         threads = [threading.Thread(target=watch_plc, daemon=True)]
         for t in threads:
             t.start()
+        # the sweep is attended, as one started from the dashboard is: an operator's presence
+        # keeps it running (docs/service.md, "The operator's presence"), from this process, beside the load
+        keeper = PresenceKeeper.for_service(st.url, TOKEN)
         ctx = multiprocessing.get_context("spawn")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_load_main, args=(child, st.url, TOKEN, readers, listeners, pause_s, max_s, sweep, presses),
@@ -421,6 +425,7 @@ def run_load(tmp: Path, readers: int = READERS, listeners: int = LISTENERS, paus
         load = parent.recv()
         proc.join(10)
         t1 = time.monotonic()
+        keeper.stop()
         done.set()
         for t in threads:
             t.join(5)
