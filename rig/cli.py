@@ -24,6 +24,7 @@ SUBCOMMAND_MODULES = [
     "rig.sim.cli",  # emulator
     "rig.api.cli",  # serve
     "rig.plc.commission_cli",  # commission
+    "rig.plc.scl.cli",  # plc check
     "rig.sim.demo",  # demo
     "rig.store.cli",  # export
     "rig.diagnose.cli",  # diagnose
