@@ -149,7 +149,7 @@ class Checker:
         temps = [v for v in block.vars.values() if v.section == "VAR_TEMP"]
         size = T.layout([Var(v.name, v.type, v.section, v.line) for v in temps]) if temps else 0
         if size < 20:
-            self.err(block.line, f"{block.name}: STEP 7 expects an OB to declare at least 20 bytes of VAR_TEMP "
+            self.err(temps[0].line if temps else block.line, f"{block.name}: STEP 7 expects an OB to declare at least 20 bytes of VAR_TEMP "
                                  f"for its start information (e.g. info : ARRAY[0..19] OF BYTE); it has {size}")
 
     # ------------------------------------------------------------------ declarations

@@ -81,7 +81,7 @@ _CONTINUES = {"IF": ("END_IF", "ELSIF", "ELSE"), "CASE": ("END_CASE", "ELSE"), "
 def unclosed_by_indentation(text: str, word: str, end: int) -> int | None:
     """The first line before offset ``end`` opening ``word`` whose block, judged by its indentation,
     ends without its closer (the next line indented no deeper does not start with END_x, ELSIF,
-    ELSE or UNTIL); None if the indentation shows none. A hint for the reader: STEP 7 itself only
+    ELSE or UNTIL, which continue it); None if the indentation shows none. A hint for the reader: STEP 7 itself only
     sees where the construct should have been closed at the latest."""
     lines = mask(text[:end]).split("\n")
     for i, line in enumerate(lines):
@@ -94,9 +94,10 @@ def unclosed_by_indentation(text: str, word: str, end: int) -> int | None:
             if not body:
                 continue
             if len(later) - len(later.lstrip()) <= indent:
+                if re.match(rf"{CLOSERS[word]}\b", body, re.I):
+                    break
                 if not re.match(r"(%s)\b" % "|".join(_CONTINUES[word]), body, re.I):
                     return i + 1
-                break
     return None
 
 
@@ -157,7 +158,9 @@ def _syntax_error(err: lark.exceptions.UnexpectedInput, text: str, filename: str
                               "block's header or after a variable's name (STEP 7 does not read { } as a comment)")
     for word, opened in reversed(open_constructs(text, offset)):
         closer = CLOSERS[word]
-        if closer in expected:
+        if word == "REPEAT" and "UNTIL" in expected:
+            closer, expected = "UNTIL ... END_REPEAT", expected | {closer}
+        if CLOSERS[word] in expected:
             hint = unclosed_by_indentation(text, word, offset)
             where = f"the {word} of line {opened} is not closed"
             if hint is not None and hint != opened:
