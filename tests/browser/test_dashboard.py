@@ -166,6 +166,8 @@ def test_live_sweep_shows_measured_and_simulated_in_the_plots(tmp_path, page):
                 && !card.startsWith('0/') && row.children[3].textContent === card;
         }""", timeout=20000)
         page.wait_for_function("() => document.getElementById('sweep-state').textContent === 'done'", timeout=90000)
+        # the green "sweep N started" goes once that sweep has ended
+        page.wait_for_function("() => document.getElementById('message').hidden", timeout=10000)
         page.wait_for_function(
             "() => (document.getElementById('plot-peak-frequency').data || []).filter(t => t.y && t.y.length === 2).length === 4",
             timeout=10000)

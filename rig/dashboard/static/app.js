@@ -83,7 +83,7 @@ $("start-form").addEventListener("submit", async (ev) => {
     };
   } catch (err) { message(err.message); return; }
   const r = await act(() => api("POST", "/api/sweeps", body));
-  if (r) { message(`sweep ${r.id} started`, true); openSweep(r.id); }
+  if (r) { message(`sweep ${r.id} started`, true); state.startedMsg = r.id; openSweep(r.id); }
 });
 
 function sweepCall(verb) {
@@ -314,6 +314,11 @@ function fmt(x, d = 3) { return x === null || x === undefined ? "–" : Number(x
 function pct(x) { return x === null || x === undefined ? "–" : (100 * x).toFixed(1) + " %"; }
 
 function renderSweep(s) {
+  // the green "sweep N started" says what was true then: once that sweep has ended it goes
+  if (state.startedMsg === s.id && !sweepLive(s.state)) {
+    state.startedMsg = null;
+    if ($("message").textContent === `sweep ${s.id} started`) message("");  // never another message
+  }
   $("sweep-id").textContent = s.id;
   $("sweep-label").textContent = s.label ? `“${s.label}”` : "";
   $("sweep-state").textContent = s.state;
