@@ -33,12 +33,32 @@ e-stop timed out (issue 15). Here:
   400 before any guard ran, the e-stop's included. The request head's ``Cookie`` lines are dropped
   as the bytes arrive, before h11 buffers them, so the limit counts only the rest of the head.
 
+- **a deadline in every state of a connection**, enforced here, whatever the app does:
+  waiting for a request head (``header_timeout_s``, as above); waiting for the rest of a request
+  body (``body_timeout_s`` from the end of the head, plus ``BODY_GRACE_S`` so that the body
+  guard's own 408 goes first); an answer the client does not read (the transport's write buffer
+  stays full for ``SEND_STALL_S``); a connection being closed whose last bytes the client does
+  not take (``CLOSE_LINGER_S``). What the app itself takes to answer is its own bound (an event
+  stream lasts for as long as its client reads it). A connection waiting for the client's bytes,
+  a head's or a body's, is one the cap may close for a newcomer, the longest-waiting first;
+
+- **an answer sent before the request body was read ends the connection** (``Connection:
+  close``, and the server closes it): the guards answer 400, 403, 413 and the e-stop without
+  reading the body, and h11 then sat in ``SEND_BODY`` for ever. A client that sent one byte of
+  its body after the answer cancelled uvicorn's keep-alive timer, which nothing re-armed, and the
+  cap never closed such a connection: 1,024 of them locked out every newcomer, the e-stop's and
+  health's included.
+
+A cap per source address does not fit: every local client, the dashboard's browser included,
+comes from 127.0.0.1, so it would lock out the operator together with the flood.
+
 uvicorn's own ``limit_concurrency`` is not used: it answers *every* request, the e-stop's
 included, with 503 once the open connections reach it, which is what an attacker wants.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import resource
 from collections import OrderedDict
@@ -52,6 +72,9 @@ log = logging.getLogger(__name__)
 BACKLOG = 128  # listen backlog: also the most connections asyncio accepts in one go
 FD_RESERVE = 64  # descriptors kept for the store, the PLC link, the simulator, logs, imports
 NOFILE_TARGET = 65536  # the soft limit is raised towards this (never above the hard limit)
+BODY_GRACE_S = 2.0  # past the body guard's own deadline (its 408 goes first), the connection is closed
+SEND_STALL_S = 30.0  # an answer the client reads nothing of for this long is given up
+CLOSE_LINGER_S = 5.0  # a closing connection whose last bytes the client does not take is aborted after this
 
 
 @dataclass(frozen=True)
@@ -59,6 +82,8 @@ class ConnectionLimits:
     max_connections: int
     header_timeout_s: float
     keep_alive_timeout_s: float
+    body_timeout_s: float = 30.0
+    send_stall_s: float = SEND_STALL_S
 
 
 def raise_open_file_limit(target: int = NOFILE_TARGET) -> int:
@@ -205,24 +230,42 @@ class CookieStrip:
 
 
 class _Registry:
-    """The connections of one server that wait for a request head, oldest first."""
+    """The connections of one server that wait for the client's bytes (a request head or the rest
+    of a body), longest-waiting first, and what the guard did."""
 
     def __init__(self) -> None:
         self.waiting: OrderedDict[GuardedH11Protocol, None] = OrderedDict()
         self.evicted = 0
-        self.timed_out = 0
+        self.timed_out = 0  # deadlines that closed a connection, of every state
         self.refused = 0
+        self.closed_unread = 0  # answers sent before the request body was read: the connection closed
 
 
 class GuardedH11Protocol(H11Protocol):
-    """uvicorn's h11 protocol with a request-head deadline and a connection cap (see the module's doc)."""
+    """uvicorn's h11 protocol with a deadline in every state and a connection cap (see the module's doc)."""
 
     limits: ConnectionLimits
     registry: _Registry
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._timer: asyncio.TimerHandle | None = None
+        self._phase: str | None = None
+        inner = self.app
+
+        async def app(scope, receive, send):
+            async def guarded_send(message):
+                if message["type"] != "http.response.start":
+                    return await send(message)
+                self._answer_starts()
+                await send(message)
+                self._rearm()
+            await inner(scope, receive, guarded_send)
+
+        self.app = app
+
     def connection_made(self, transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
-        self._head_timer = None
         self._cookies = CookieStrip()
         if len(self.connections) > self.limits.max_connections:
             victim = next(iter(self.registry.waiting), None)
@@ -232,10 +275,10 @@ class GuardedH11Protocol(H11Protocol):
                 return
             self.registry.evicted += 1
             victim._drop()
-        self._update_wait()
+        self._rearm()
 
     def connection_lost(self, exc) -> None:
-        self._stop_waiting()
+        self._disarm()
         super().connection_lost(exc)
 
     def data_received(self, data: bytes) -> None:
@@ -247,39 +290,79 @@ class GuardedH11Protocol(H11Protocol):
             super().data_received(data)
         else:  # all of it a cookie: never b"" to h11, which takes that for the end of the connection;
             self._unset_keepalive_if_required()  # but bytes came, as uvicorn's own data_received notes
-        self._update_wait()
+        self._rearm()
 
     def on_response_complete(self) -> None:
         super().on_response_complete()
-        self._update_wait()
+        self._rearm()
 
-    # ---------------------------------------------------------------- the head deadline
+    def pause_writing(self) -> None:
+        super().pause_writing()
+        self._rearm()
 
-    def _update_wait(self) -> None:
-        """Waiting for a request head <=> h11 sees the client IDLE (between requests, or before the first)."""
-        waiting = self.conn.their_state is h11.IDLE and not self.transport.is_closing()
-        if waiting and self._head_timer is None:
-            self._head_timer = self.loop.call_later(self.limits.header_timeout_s, self._head_timeout)
+    def resume_writing(self) -> None:
+        super().resume_writing()
+        self._rearm()
+
+    def _answer_starts(self) -> None:
+        """An answer is about to be sent. Before the whole request body has arrived (a guard that
+        refuses, or the e-stop, never reads it), the answer says ``Connection: close`` and uvicorn
+        closes the connection after it: the rest of the body is never waited for."""
+        cycle = self.cycle
+        if cycle is not None and self.conn.their_state is h11.SEND_BODY and cycle.keep_alive:
+            cycle.keep_alive = False
+            self.registry.closed_unread += 1
+        self._rearm()
+
+    # ---------------------------------------------------------------- the deadlines
+
+    def _state(self) -> tuple[str | None, float, bool]:
+        """(phase, its deadline in seconds, whether the cap may close it for a newcomer)."""
+        if self.transport is None or self.transport.is_closing():
+            return "closing", CLOSE_LINGER_S, False
+        if self.flow is not None and self.flow.write_paused:
+            return "unread answer", self.limits.send_stall_s, False
+        their = self.conn.their_state
+        if their is h11.IDLE:
+            return "request head", self.limits.header_timeout_s, True
+        if their is h11.SEND_BODY:
+            if self.cycle is not None and self.cycle.response_started:
+                return "answer", self.limits.send_stall_s, False  # sent before the body: it closes once done
+            return "request body", self.limits.body_timeout_s + BODY_GRACE_S, True
+        return None, 0.0, False  # the app answers: its own bound (an event stream lasts while it is read)
+
+    def _rearm(self) -> None:
+        """Start the deadline of the state the connection is now in; a state it stays in keeps its
+        first deadline (trickled bytes do not extend it)."""
+        phase, timeout, evictable = self._state()
+        if phase == self._phase and (self._timer is not None or phase is None):
+            return
+        self._disarm()
+        self._phase = phase
+        if phase is None:
+            return
+        self._timer = self.loop.call_later(timeout, self._deadline_passed)
+        if evictable:
             self.registry.waiting[self] = None
-        elif not waiting:
-            self._stop_waiting()
 
-    def _stop_waiting(self) -> None:
-        timer = getattr(self, "_head_timer", None)
+    def _disarm(self) -> None:
+        timer = getattr(self, "_timer", None)
         if timer is not None:
             timer.cancel()
-            self._head_timer = None
+            self._timer = None
+        self._phase = None
         self.registry.waiting.pop(self, None)
 
-    def _head_timeout(self) -> None:
-        self._head_timer = None
+    def _deadline_passed(self) -> None:
+        self._timer = None
         self.registry.timed_out += 1
+        log.debug("HTTP connection closed: its %s took longer than its deadline", self._phase)
         self._drop()
 
     def _drop(self) -> None:
         """Close at once: ``abort`` frees the descriptor even if the client reads nothing of a pending reply."""
-        self._stop_waiting()
-        if not self.transport.is_closing():
+        self._disarm()
+        if self.transport is not None:
             self.transport.abort()
 
 
@@ -296,7 +379,8 @@ def server_config(app, host: str, port: int, service_settings, **kwargs):
 
     soft = raise_open_file_limit()
     s = service_settings
-    limits = ConnectionLimits(connection_cap(s.max_connections, soft), s.header_timeout_s, s.keep_alive_timeout_s)
+    limits = ConnectionLimits(connection_cap(s.max_connections, soft), s.header_timeout_s, s.keep_alive_timeout_s,
+                              s.body_timeout_s)
     protocol = guarded_protocol(limits)
     config = uvicorn.Config(
         app, host=host, port=port, http=protocol, backlog=listen_backlog(soft),

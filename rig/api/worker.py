@@ -56,7 +56,8 @@ def __getattr__(name: str):
     cfg = _worker_config()
     s = Settings.model_validate(cfg["settings"]).service
     cap = max(16, s.max_connections // max(1, s.api_workers))
-    limits = ConnectionLimits(connection_cap(cap, raise_open_file_limit()), s.header_timeout_s, s.keep_alive_timeout_s)
+    limits = ConnectionLimits(connection_cap(cap, raise_open_file_limit()), s.header_timeout_s, s.keep_alive_timeout_s,
+                              s.body_timeout_s)
     protocol = guarded_protocol(limits)
     globals()["GuardedProtocol"] = protocol
     return protocol
