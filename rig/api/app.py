@@ -93,7 +93,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     app.add_middleware(FastReads, service=service, gz=gz)
     app.state.gzip_cache = gz
     # POST /api/estop is answered by the outermost guard, before any check could refuse it (rig.api.guards)
-    install_guards(app, service.settings.service, estop=service.estop, status_of=_status_of,
+    install_guards(app, service.settings.service, estop=service.estop_async, status_of=_status_of,
                    estop_port=service.known_estop_port)
     install_error_handlers(app, _status_of)
     app.state.service = service
@@ -166,8 +166,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         # No token: an e-stop must always work. On the event loop itself, not in the worker
         # threads: a crowd of slow GETs holding every worker must not queue an e-stop. The call
         # is one line over the e-stop socket to its own thread in the rig process, which writes
-        # the PLC's e-stop word at once (rig.sweep.channel.EstopServer); 1 s budget.
-        return service.estop()
+        # the PLC's e-stop word at once (rig.sweep.channel.EstopServer); non-blocking, 1 s budget.
+        return await service.estop_async()
 
     @app.post("/api/reset", dependencies=[auth])
     def reset() -> dict:

@@ -162,6 +162,34 @@ class RigChannel:
             sock.close()
         return wire.EstopResult.model_validate(_result(line))
 
+    async def estop_async(self, timeout: float = 1.0) -> wire.EstopResult:
+        """``estop`` on the event loop's own non-blocking I/O, the whole exchange within ``timeout``:
+        the caller's loop is never blocked, whatever the rig process does (a blocking call took
+        ~0.93 s of the API's loop per press while a client trickled into the e-stop socket)."""
+        import asyncio
+
+        why = "the PLC watchdog zeroes the outputs within 500 ms of a silent rig process"
+        writer = None
+        try:
+            async with asyncio.timeout(timeout):
+                try:
+                    reader, writer = await asyncio.open_unix_connection(str(self.estop_path), limit=1 << 20)
+                except OSError as err:
+                    raise RigUnavailable(f"e-stop: the rig process does not answer ({err.strerror or err}); it is not "
+                                         f"running or is restarting, and nothing was sent to the PLC; {why}") from None
+                writer.write(wire.EstopCall().model_dump_json().encode() + b"\n")
+                await writer.drain()
+                line = await reader.readuntil(b"\n")
+        except TimeoutError:
+            raise RigUnavailable(f"the e-stop got no answer from the rig process within {timeout:g} s; {why}") from None
+        except (OSError, ConnectionError, asyncio.IncompleteReadError, asyncio.LimitOverrunError) as err:
+            raise RigUnavailable(f"the e-stop got no answer from the rig process ({type(err).__name__}: {err}); "
+                                 f"{why}") from None
+        finally:
+            if writer is not None:
+                writer.close()
+        return wire.EstopResult.model_validate(_result(line[:-1]))
+
 
 
 def _result(line: bytes):

@@ -20,10 +20,11 @@ From the outside in (``install_guards`` registers them in this order):
 from __future__ import annotations
 
 import asyncio
+import inspect
 import json
 import logging
 import re
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 
 from rig.api.errors import json_safe, safe_text
 from rig.auth.origins import allowed_hosts, host_port, origin_allowed, origin_malformed
@@ -110,7 +111,8 @@ class SecurityHeaders:
 class EstopFirst:
     """``POST /api/estop`` acts here, before a size, auth, Host or parse check could refuse it."""
 
-    def __init__(self, app, act: Callable[[], dict], status_of: Callable[[RigError], int], hosts: frozenset[str]):
+    def __init__(self, app, act: Callable[[], dict | Awaitable[dict]], status_of: Callable[[RigError], int],
+                 hosts: frozenset[str]):
         self.app = app
         self.act = act
         self.status_of = status_of
@@ -128,7 +130,11 @@ class EstopFirst:
             return await _answer(send, 403, {"detail": f"a page of another site ({safe_text(origin, 100)}) may not "
                                                        "e-stop the rig; use the dashboard or a client without Origin"})
         try:
-            result = self.act()  # the body is never read: uvicorn discards what of it still arrives
+            # the body is never read: the answer closes the connection (rig.api.connections).
+            # An act that returns an awaitable is awaited: it does its I/O on the loop without blocking it
+            result = self.act()
+            if inspect.isawaitable(result):
+                result = await result
         except RigError as err:
             return await _answer(send, self.status_of(err), {"detail": safe_text(str(err), 2000), "error": type(err).__name__})
         except Exception as err:  # noqa: BLE001 - the client must learn that its e-stop did not reach the PLC
@@ -219,7 +225,7 @@ class BodyLimit:
         return await self.app(scope, replay, send)
 
 
-def install_guards(app, service_settings, estop: Callable[[], dict], status_of: Callable[[RigError], int],
+def install_guards(app, service_settings, estop: Callable[[], dict | Awaitable[dict]], status_of: Callable[[RigError], int],
                    estop_port: Callable[[], int | None] | None = None) -> None:
     """Register the guards on a FastAPI app, in the order of the module's doc (the last added is the outermost)."""
     hosts = allowed_hosts(service_settings)

@@ -333,6 +333,13 @@ class RigService:
         finally:
             self._expire_status()
 
+    async def estop_async(self) -> dict:
+        """``estop`` without blocking the caller's event loop (rig.api.channel.RigChannel.estop_async)."""
+        try:
+            return (await self.channel.estop_async()).model_dump()
+        finally:
+            self._expire_status()
+
     def reset(self) -> None:
         try:
             self.channel.call(wire.ResetPlc())
