@@ -24,6 +24,7 @@ from rig.api.connections import STREAMS
 from rig.api.errors import install_error_handlers, parse_event_id
 from rig.api.fast_reads import GZIP_MIN_BYTES, FastReads, GzipCache, conditional_parts
 from rig.api.guards import install_guards
+from rig.api.heavy_reads import HeavyReads
 from rig.api.model_versions import StartRequest, model_router, resolve_start
 from rig.errors import RigError
 from rig.protocol.errors import catalogue as errors_catalogue
@@ -91,6 +92,8 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     gz = GzipCache()
     # the polled GETs of an unchanged store, from the cache on the event loop (rig.api.fast_reads)
     app.add_middleware(FastReads, service=service, gz=gz)
+    # exports and re-simulations: a few at once, so that they cannot take every worker thread
+    app.add_middleware(HeavyReads)
     app.state.gzip_cache = gz
     # POST /api/estop is answered by the outermost guard, before any check could refuse it (rig.api.guards)
     install_guards(app, service.settings.service, estop=service.estop_async, status_of=_status_of,

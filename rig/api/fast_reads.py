@@ -98,6 +98,8 @@ class FastReads:
         self.gz = gz
         # path -> the revalidation under way (its answer: (body, ETag), or None to go to the route)
         self._inflight: dict[str, asyncio.Future] = {}
+        # health's revalidation has a thread of its own: it never waits behind the shared worker threads
+        self._health_limiter: anyio.CapacityLimiter | None = None
 
     def _cached(self, path: str):
         svc = self.service
@@ -152,7 +154,12 @@ class FastReads:
         self._inflight[path] = future
         answer = None  # also when this poll is cancelled (its client left): the waiters go to the route
         try:
-            answer = await anyio.to_thread.run_sync(self._revalidate, path)
+            limiter = None
+            if path == "/api/health":
+                if self._health_limiter is None:
+                    self._health_limiter = anyio.CapacityLimiter(1)
+                limiter = self._health_limiter
+            answer = await anyio.to_thread.run_sync(self._revalidate, path, limiter=limiter)
         except Exception:  # noqa: BLE001 - the route answers it (404, 503, ...), with its error mapping
             pass
         finally:
