@@ -1,8 +1,9 @@
 """The local channel between the API process and the rig process: JSON lines over unix sockets.
 
 Two sockets, in a directory only this user can enter:
-- ``commands.sock``: a ``wire.Call`` per connection, answered by a ``wire.Reply``; a thread per
-  connection in the rig process (a diagnosis may take seconds and must not hold the others);
+- ``commands.sock``: a ``wire.Call`` per connection, answered by a ``wire.Reply``; the lines are
+  read by one thread, the calls run in a bounded pool in the rig process (a diagnosis may take
+  seconds and must not hold the others; rig.sweep.channel gives the bounds);
 - ``estop.sock``: the e-stop only, served by one thread of its own that calls the PLC's e-stop as
   soon as the line has arrived. Nothing else is ever queued there.
 

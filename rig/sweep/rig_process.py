@@ -77,7 +77,7 @@ def build_rig(settings: Settings, params: RigParams, driver) -> RigCore:
 
 
 class RigEndpoints:
-    """The sockets of a rig core: commands (a thread per call), the API's e-stop (a thread of its
+    """The sockets of a rig core: commands (a bounded pool of threads), the API's e-stop (a thread of its
     own) and the e-stop's HTTP listener (rig.sweep.estop_http, a thread of its own)."""
 
     def __init__(self, core: RigCore, channel_dir: str | os.PathLike, estop_auth: dict | None = None,
