@@ -138,7 +138,10 @@ class RigChannel:
     def call(self, command, timeout: float = 15.0) -> Any:
         sock = self._connect(self.commands_path, timeout)
         try:
-            _send_line(sock, wire.Call(command=command).model_dump_json().encode())
+            try:
+                _send_line(sock, wire.Call(command=command).model_dump_json().encode())
+            except OSError:  # closed at once: a refusal (another uid, too many unfinished lines) may wait
+                sock.settimeout(min(timeout, 0.5))
             line = _read_line(sock)
         except (OSError, ConnectionError) as err:
             raise RigUnavailable(f"the rig process did not answer {command.op!r} ({err}); whether it acted is "

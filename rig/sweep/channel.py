@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import selectors
 import socket
 import struct
@@ -19,7 +20,6 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -249,6 +249,54 @@ class LineServer:
             pass
 
 
+class _DaemonPool:
+    """At most ``size`` daemon threads, started as they are needed, serving a queue: a call that
+    never returns (a diagnosis awaited for an hour) holds one thread and never an interpreter's exit
+    (``concurrent.futures`` joins its threads at exit)."""
+
+    def __init__(self, size: int, name: str):
+        self.size, self.name = size, name
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads: list[threading.Thread] = []
+        self._idle = 0  # idle threads less the jobs queued for them
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, fn: Callable[..., None], *args) -> None:
+        if self._closed:
+            raise RuntimeError("the pool is closed")
+        self._jobs.put((fn, args))
+        with self._lock:
+            if self._idle <= 0 and len(self._threads) < self.size:
+                t = threading.Thread(target=self._work, name=f"{self.name}_{len(self._threads)}", daemon=True)
+                self._threads.append(t)
+                t.start()
+            else:
+                self._idle -= 1  # one idle thread takes this job
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            fn, args = job
+            try:
+                fn(*args)
+            except Exception:  # noqa: BLE001 - one call's failure ends only that call
+                log.exception("%s: a call failed", self.name)
+            with self._lock:
+                self._idle += 1
+
+    @property
+    def threads(self) -> int:
+        return len(self._threads)
+
+    def close(self) -> None:
+        self._closed = True
+        for _ in self._threads:
+            self._jobs.put(None)
+
+
 class CommandServer:
     """Serves ``wire.Call`` lines with ``handle(command) -> result``: the lines are read by one
     thread (``LineServer``), the calls run in a bounded pool of ``COMMAND_THREADS`` threads, and
@@ -259,7 +307,7 @@ class CommandServer:
                  queued: int = COMMAND_QUEUED, read_s: float = COMMAND_READ_S, max_line: int = MAX_CALL_BYTES,
                  max_pending: int = COMMAND_PENDING):
         self._handle = handle
-        self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="rig-command")
+        self._pool = _DaemonPool(threads, "rig-command")
         self._limit = threads + queued
         self._inflight = 0
         self._lock = threading.Lock()
@@ -326,7 +374,7 @@ class CommandServer:
 
     def close(self) -> None:
         self.lines.close()
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool.close()
 
 
 class EstopServer:

@@ -232,7 +232,7 @@ def test_a_real_peer_of_another_uid_is_refused(served):
     os.chmod(channel.directory, 0o755)  # only for this test: let another uid reach the socket
     os.chmod(channel.commands_path, 0o777)
     code = ("import socket, sys; s = socket.socket(socket.AF_UNIX); s.connect(sys.argv[1]); "
-            "s.sendall(b'{}\\n'); s.settimeout(5); print(s.recv(4096).decode())")
+            "s.settimeout(5); print(s.recv(4096).decode())")
     out = subprocess.run([SYSTEM_PYTHON, "-c", code, str(channel.commands_path)], capture_output=True, text=True,
                          timeout=30, user=65534, cwd="/")
     assert "serves only uid" in out.stdout, out
