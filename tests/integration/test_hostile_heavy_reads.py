@@ -67,6 +67,7 @@ print(json.dumps(counts), flush=True)
 '''
 
 
+@pytest.mark.serial  # holds the e-stop's 1 s budget while it loads both cores with exports
 def test_eight_export_downloads_leave_health_and_the_estop_answering(tmp_path):
     root = tmp_path / "sweeps"
     root.mkdir()
