@@ -24,12 +24,22 @@ CONFIG_ENV = "RIG_CONFIG"
 # A spool lag is 0 (ideal valve) or at least this [s]. Below it no fixed step is
 # both fast and accurate (rig.model.numerics), and no real servo valve is that fast.
 MIN_SPOOL_LAG = 1e-5
-# The tee's margin (issue 30): eps = (C_d W x_v / A_p)^2 at full opening, the ratio of
-# a branch's velocity head to its orifice's own pressure drop. The closed form of
-# spec §3 holds to eps < 1; it is taken as credible to TEE_EPS_MAX (the spec's
-# defaults sit at 0.48) and refused beyond. Above TEE_EPS_CREDIBLE results are flagged.
-TEE_EPS_MAX = 0.5
+# The tee's margin: eps = (C_d W x_v / A_p)^2 = k_b C^2 at a valve's full opening, the ratio of a
+# branch's velocity head rho q^2/(2 A_p^2) to its orifice's own pressure drop q^2/C^2. The closed
+# form of spec §3 has g = C^2/(1 - eps): singular at eps = 1, where the orifice's vena contracta
+# fills the branch and the branch's conductance sqrt(g) grows without bound. A relative error in
+# a valve's C (its C_d, W or x_v) reaches sqrt(g) multiplied by d ln sqrt(g) / d ln C = 1/(1 - eps).
+# TEE_EPS_MAX = 0.75 keeps that factor at most 4 (1 - eps >= 1/4, a quarter of the way from the
+# singularity) and admits, each alone at the defaults (eps = 0.477), valve 2 up to 15 % stronger
+# (0.631), K_v 10 % higher (0.577) and a bore 10 % smaller (0.727). Beyond it a set is refused.
+# TEE_EPS_CREDIBLE = 0.25 is where the lossless tee is credible (the factor is 1.33, the branch's
+# velocity-of-approach correction 1/sqrt(1 - eps) 15 %); TEE_HEAD_CREDIBLE = 0.5 bounds the main
+# pipe's velocity head k_b S^2 as a fraction of p_s - p_j: the merged flow's sensitivity to an
+# unmodelled junction loss is d ln S / d zeta = -head/2, so at 0.5 a zeta of 0.4 (a typical
+# confluence loss coefficient) would move it by 10 %. Every result carries both (rig.model.tee).
+TEE_EPS_MAX = 0.75
 TEE_EPS_CREDIBLE = 0.25
+TEE_HEAD_CREDIBLE = 0.5
 
 
 @dataclass(frozen=True)
@@ -244,9 +254,10 @@ class RigParams(BaseModel):
             if eps > TEE_EPS_MAX:
                 raise ValueError(
                     f"{name} at full opening has tee ratio eps = (C_d*W*x_v/A_p)^2 = {eps:.3f}, beyond the "
-                    f"model's margin {TEE_EPS_MAX:g} (tee_bore = {self.tee_bore:g} m): the branch's velocity "
-                    "head would exceed half the orifice's own pressure drop, where the lossless tee and a "
-                    "free-jet C_d are no longer credible (docs/model.md, 'The tee's margin')"
+                    f"model's margin {TEE_EPS_MAX:g} (tee_bore = {self.tee_bore:g} m): the sink-flow closed form "
+                    f"(spec §3) is singular at eps = 1, and past {TEE_EPS_MAX:g} a 1 % error in the valve's "
+                    f"C_d W x_v becomes more than {1 / (1 - TEE_EPS_MAX):g} % in its branch's flow "
+                    "(docs/model.md, 'The tee's margin')"
                 )
         if self.accumulator_volume > 0 and self.accumulator_precharge >= self.supply_pressure:
             raise ValueError(

@@ -23,6 +23,7 @@ FULL_SCALE_COUNTS = 27648
 FULL_SCALE_V = 10.0
 FRICTION_VELOCITY = 1e-3  # m/s, spec §6 friction
 SUPPLY_VOLUME = 0.5e-3  # m³, spec §6 supply_droop
+TEE_MARGIN = 0.75  # the largest (C_d W x_v / A_p)² a valve may reach (docs/model.md)
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,10 @@ class Batch:
         full = p.Cd * p.W * p.Kv * FULL_SCALE_V * max(1.0, p.g2)
         if full >= p.Ap:
             raise ValueError(f"valve effective area {full:.3g} m² is not below the tee bore's {p.Ap:.3g} m² (spec §3)")
+        # docs/model.md "The tee's margin": (C_d W x_v / A_p)² at most 0.75, a quarter of the way
+        # from the closed form's singularity at 1
+        if (full / p.Ap) ** 2 > TEE_MARGIN:
+            raise ValueError(f"tee ratio {(full / p.Ap) ** 2:.3f} is beyond the tee's margin {TEE_MARGIN}")
         if p.pT >= p.ps:
             raise ValueError("the tank pressure must be below the supply pressure")
 

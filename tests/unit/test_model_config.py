@@ -52,8 +52,8 @@ def test_sink_flow_constraint_is_checked():
     with pytest.raises(ConfigError, match="valve 2"):
         make_params({"valve2_gain_ratio": 1.5})  # 1.5 * 0.69 A_p > A_p
     with pytest.raises(ConfigError, match="margin"):
-        make_params({"valve2_gain_ratio": 1.4})  # 0.97 A_p fits the closed form, not the tee's margin (issue 30)
-    make_params({"valve2_gain_ratio": 1.02})  # eps = 0.496 <= 0.5
+        make_params({"valve2_gain_ratio": 1.4})  # 0.97 A_p fits the closed form (eps 0.93), not the tee's margin 0.75
+    make_params({"valve2_gain_ratio": 1.25})  # eps = 0.745 <= 0.75
 
 
 def test_other_physical_checks():

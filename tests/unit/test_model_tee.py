@@ -31,13 +31,24 @@ def _chamber_flow(p, s, ds, j):
     return ds[K.P1 if j == 1 else K.P2] * v / p.bulk_modulus
 
 
-def test_tee_margin_refuses_a_valve_beyond_it_with_the_reason():
-    assert BASE.tee_epsilon == pytest.approx(0.477, abs=1e-3) and BASE.tee_epsilon <= TEE_EPS_MAX
-    with pytest.raises(ConfigError, match=r"eps = .*0\.6.*margin 0\.5"):
-        make_params({"valve2_gain_ratio": 1.15})
+def test_tee_margin_admits_valve_spread_and_refuses_near_the_singularity():
+    # The closed form's g = C^2/(1 - eps) is singular at eps = 1; the bound 0.75 keeps the error
+    # amplification d ln sqrt(g) / d ln C = 1/(1 - eps) at most 4 and admits what one valve type
+    # spreads by (each alone at the defaults, eps = 0.477): g2 0.85-1.15, K_v and the bore +-10 %.
+    assert BASE.tee_epsilon == pytest.approx(0.477, abs=1e-3)
+    assert TEE_EPS_MAX == 0.75 and 1 / (1 - TEE_EPS_MAX) == 4
+    for changes in ({"valve2_gain_ratio": 0.85}, {"valve2_gain_ratio": 1.15}, {"valve_gain": 0.9e-4},
+                    {"valve_gain": 1.1e-4}, {"tee_bore": 2.25e-3}, {"tee_bore": 2.75e-3}):
+        assert make_params(changes).tee_epsilon <= TEE_EPS_MAX, changes
+    assert make_params({"valve2_gain_ratio": 1.15}).tee_epsilon == pytest.approx(0.631, abs=1e-3)
+    assert make_params({"tee_bore": 2.25e-3}).tee_epsilon == pytest.approx(0.727, abs=1e-3)
+    # Refused with the reason: past 0.75, on the way to the singularity at 1.
+    with pytest.raises(ConfigError, match=r"eps = .*0\.78.*margin 0\.75.*singular at eps = 1"):
+        make_params({"valve2_gain_ratio": 1.28})
     with pytest.raises(ConfigError, match="margin"):
-        make_params({"tee_bore": 2.4e-3})
-    make_params({"valve2_gain_ratio": 1.02})  # just inside
+        make_params({"tee_bore": 2.2e-3})
+    with pytest.raises(ConfigError, match="margin"):  # two spreads together can pass it
+        make_params({"valve2_gain_ratio": 1.15, "tee_bore": 2.25e-3})
 
 
 def test_outflow_tee_loss_follows_its_bernoulli_equation():
@@ -89,3 +100,18 @@ def test_new_parameters_at_their_null_values_are_the_baseline_bit_for_bit():
         assert np.array_equal(a.coeffs, b.coeffs)
     changed = simulate_batch([run_spec(BASE.with_updates(drain_junction_loss=1.0), 20, 60, "single")])[0]
     assert changed.amplitude(1) < simulate_batch(specs[:1])[0].amplitude(1) * 0.99
+
+
+@pytest.mark.parametrize("base", [BASE, BASE.with_updates(tee_bore=2.707e-3, confluence_coefficient=0.7807)],
+                         ids=["defaults", "paper-variant"])
+def test_diagnosis_catalogue_searches_only_models_the_margin_admits(base):
+    from rig.diagnose.causes import catalogue
+
+    for cause in catalogue(base):
+        for q in cause.params:
+            for value in (q.low, q.high):
+                base.with_updates(**{q.field: value})  # every end of every range is accepted
+    g2 = next(c for c in catalogue(base) if c.name == "valve_mismatch").primary
+    # valve 2's spread 0.85-1.15 is inside the search now (before: clipped at 1.02)
+    assert g2.low <= 0.85 and g2.high >= 1.15
+    assert base.with_updates(valve2_gain_ratio=g2.high).tee_epsilon <= TEE_EPS_MAX
