@@ -76,9 +76,16 @@ def _feed(ca, cb, dp, kb, km, p_tr, ideal, alpha):
         return (ca + cb) * r
     if alpha != 1.0 and ca != 0.0 and cb != 0.0:
         # The paper variant (docs/model.md): where two jets merge, each loses
-        # lambda = 1/alpha^2 - 1 times its own orifice drop, i.e. C_i -> alpha C_i.
-        ca = alpha * ca
-        cb = alpha * cb
+        # 1/alpha_eff^2 - 1 times its own orifice drop, i.e. C_i -> alpha_eff C_i. The loss
+        # acts through the split of the lossless tee's branch flows q_i ~ sqrt(g_i):
+        # phi = 2 q_a q_b / (q_a^2 + q_b^2) is 1 at equal flows (alpha_eff = alpha exactly) and
+        # vanishes with the second jet (alpha_eff -> 1), so opening valve 2 never lowers S.
+        qa = math.sqrt(ca * ca / (1.0 - kb * ca * ca))
+        qb = math.sqrt(cb * cb / (1.0 - kb * cb * cb))
+        d = qa - qb
+        a_eff = alpha + (1.0 - alpha) * (d * d / (qa * qa + qb * qb))  # 1 - phi = (q_a - q_b)^2/(q_a^2 + q_b^2)
+        ca = a_eff * ca
+        cb = a_eff * cb
     # Sink flow at the tee (spec §3): S = G r / sqrt(1 + k_m G^2), G = sum sqrt(g_i).
     g_sum = 0.0
     if ca != 0.0:

@@ -115,3 +115,34 @@ def test_diagnosis_catalogue_searches_only_models_the_margin_admits(base):
     # valve 2's spread 0.85-1.15 is inside the search now (before: clipped at 1.02)
     assert g2.low <= 0.85 and g2.high >= 1.15
     assert base.with_updates(valve2_gain_ratio=g2.high).tee_epsilon <= TEE_EPS_MAX
+
+
+def test_confluence_loss_vanishes_with_the_second_jet():
+    # Valve 1 fully open into chamber 1 at 3 MPa; valve 2 opens from 0 to 10 V. The loss acts
+    # through the split phi = 2 q_a q_b/(q_a^2 + q_b^2) of the lossless tee's branch flows, so the
+    # merged flow starts at valve 1's own and rises; before, alpha switched on at any opening
+    # (16.61 -> 12.97 L/min at 1e-6 of valve 1's opening).
+    from rig.model.paper import paper_variant_params
+
+    p = paper_variant_params(BASE)
+
+    def q1(u2):
+        s, ds = _rhs(p, {K.P1: 3e6}, 10.0, u2)
+        return _chamber_flow(p, s, ds, 1)
+
+    alone = q1(0.0)
+    assert alone * 6e4 == pytest.approx(16.61, abs=0.01)
+    assert q1(1e-5) == pytest.approx(alone, rel=1e-6)  # no drop at 1e-6
+    u2 = np.concatenate([[0.0, 1e-5, 1e-3], np.linspace(0.01, 10.0, 400)])
+    q = np.array([q1(u) for u in u2])
+    assert np.all(np.diff(q) >= 0.0)  # monotone
+    assert np.max(np.abs(np.diff(q))) < 0.01 * alone  # continuous on a 25 mV grid: no step
+    # Equal split: the former form alpha*C_i in the closed form of spec §3, exactly.
+    c = p.discharge_coefficient * p.area_gradient * p.valve_gain * 10 * math.sqrt(2 / p.density)
+    kb = p.density / (2 * p.tee_area**2)
+    ac = p.confluence_coefficient * c
+    g = 2 * ac / math.sqrt(1 - kb * ac * ac)
+    dp = p.supply_pressure - 3e6
+    r = dp / (dp * dp + p.orifice_transition**2) ** 0.25
+    assert q[-1] == pytest.approx(g * r / math.sqrt(1 + kb * g * g), rel=1e-12)
+    assert q[-1] * 6e4 == pytest.approx(20.28, abs=0.01)
