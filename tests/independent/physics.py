@@ -57,6 +57,7 @@ class Physics:
     mL: float = 0.0  # external load mass
     pT: float = 0.0  # return-line back-pressure
     tau2: float = 0.0  # valve 2's extra lag
+    alpha: float = 1.0  # the paper variant's confluence coefficient (docs/model.md)
     ideal_tees: bool = False  # spec §3 "dual, no sink flow"
     relief: str = "ideal"  # "ideal" (docs/model.md deviation) or "spec" (q_r = 1e-8 (pS - ps)+)
 
@@ -172,6 +173,14 @@ def rhs(b: Batch, y: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
     if not b.all_ideal:  # spec §3 closed form
         sq1 = C1 / np.sqrt(1.0 - b.kb * C1 * C1)
         sq2 = C2 / np.sqrt(1.0 - b.kb * C2 * C2)
+        if p.alpha != 1.0:
+            # where both valves feed one chamber, each conductance is a C_i with
+            # a = 1 - (1 - alpha) * 2 q1 q2 / (q1² + q2²), q_i the lossless tee's branch flows
+            same = (pos1 == pos2) & (C1 > 0) & (C2 > 0)
+            phi = np.where(same, 2.0 * sq1 * sq2 / np.maximum(sq1 * sq1 + sq2 * sq2, 1e-300), 0.0)
+            a = 1.0 - (1.0 - p.alpha) * phi
+            sq1 = a * C1 / np.sqrt(1.0 - b.kb * (a * C1) ** 2)
+            sq2 = a * C2 / np.sqrt(1.0 - b.kb * (a * C2) ** 2)
         G1 = sq1 * pos1 + sq2 * pos2
         G2 = (sq1 + sq2) - G1
         S1 = G1 * r1 / np.sqrt(1.0 + b.km * G1 * G1)
