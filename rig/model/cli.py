@@ -7,9 +7,10 @@ import sys
 
 from rig.errors import ConfigError
 from rig.model.metrics import point_metrics
-from rig.model.params import canonical_name, check_range, load_params
+from rig.model.params import TEE_EPS_MAX, canonical_name, check_range, load_params
 from rig.model.simulate import Mode, run_spec, simulate_batch
 from rig.model.table import SETTLING_PERIODS
+from rig.model.tee import combine
 
 
 def parse_assignments(items: list[str] | None) -> dict[str, float]:
@@ -34,6 +35,7 @@ def _harmonics_row(h) -> dict:
         "h1_phase_deg": h.phase_deg(1),
         "h2_amp_mm": h.amplitude(2) * 1e3,
         "h3_amp_mm": h.amplitude(3) * 1e3,
+        "tee": h.tee.as_dict(),
     }
 
 
@@ -92,6 +94,7 @@ def cmd_simulate(args) -> int:
         "model": {"file": args.model, "parameters": model} if args.model else None,
         "runs": {m.value: _harmonics_row(h) for m, h in hs.items()},
         "target": None if target is None else target.as_dict(),
+        "tee": combine([h.tee for h in hs.values()]).as_dict(),
     }
     if Mode.single in hs and Mode.dual in hs:
         out["metrics"] = point_metrics(hs[Mode.single], hs[Mode.dual]).summary()
@@ -109,9 +112,16 @@ def cmd_simulate(args) -> int:
               f"{target.chamber_pressure_mpa[0]:.2f}–{target.chamber_pressure_mpa[1]:.2f} MPa, "
               f"peak flow {target.peak_flow_l_min:.3g} L/min")
     print(f"{args.frequency:g} Hz, {args.command:g} % command, {args.periods} periods")
-    print(f"{'run':8s} {'h1 [mm]':>10s} {'phase [°]':>10s} {'h2 [mm]':>10s} {'h3 [mm]':>10s}")
+    print(f"{'run':8s} {'h1 [mm]':>10s} {'phase [°]':>10s} {'h2 [mm]':>10s} {'h3 [mm]':>10s} {'tee eps':>8s} {'head':>6s}")
     for name, row in out["runs"].items():
-        print(f"{name:8s} {row['h1_amp_mm']:10.5f} {row['h1_phase_deg']:10.3f} {row['h2_amp_mm']:10.5f} {row['h3_amp_mm']:10.5f}")
+        tee = row["tee"]
+        mark = "" if tee["credible"] or name == Mode.ideal.value else "  beyond the credible tee"
+        print(f"{name:8s} {row['h1_amp_mm']:10.5f} {row['h1_phase_deg']:10.3f} {row['h2_amp_mm']:10.5f} "
+              f"{row['h3_amp_mm']:10.5f} {tee['tee_eps']:8.3f} {tee['tee_head']:6.3f}{mark}")
+    tee = out["tee"]
+    print(f"tee credibility: largest eps {tee['tee_eps']:.3f} (credible <= {tee['eps_credible']:g}, refused > "
+          f"{TEE_EPS_MAX:g}), main-pipe velocity head {tee['tee_head']:.3f} of p_s - p_j (credible <= "
+          f"{tee['head_credible']:g}): " + ("credible" if tee["credible"] else "beyond the credible range: " + "; ".join(tee["flags"])))
     st = out["output_stage"]
     if st["ideal"]:
         print("output stage: ideal simultaneous hold at plc_period")

@@ -39,10 +39,21 @@ class Harmonics:
     # is set partly by the cavitation law, not only by the flows a fit is after.
     cavitated_s: float = 0.0
     max_void_m3: float = 0.0
+    # Simulated runs only (docs/model.md, "The tee's margin"): the largest tee ratio eps of either
+    # valve and the largest main-pipe velocity head / (p_s - p_j) the run reached (rig.model.tee).
+    tee_eps: float = 0.0
+    tee_head: float = 0.0
 
     @property
     def cavitated(self) -> bool:
         return self.cavitated_s > 0.0
+
+    @property
+    def tee(self):
+        """The run's TeeCredibility (rig.model.tee)."""
+        from rig.model.tee import TeeCredibility
+
+        return TeeCredibility(self.tee_eps, self.tee_head)
 
     def evaluate(self, t) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)

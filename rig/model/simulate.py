@@ -21,6 +21,7 @@ from rig.model.metrics import Harmonics, PointMetrics, analysis_window, fit_harm
 from rig.model.numerics import DEFAULT_SUBSTEPS, substeps_for  # noqa: F401 - DEFAULT_SUBSTEPS re-exported
 from rig.model.params import RigParams
 from rig.model.table import DEFAULT_PERIODS, PointTable, command_table, expand_table
+from rig.model.tee import TeeCredibility, combine, run_credibility
 
 # RK4 substeps per PLC sample: ``substeps=None`` (the default everywhere) takes
 # rig.model.numerics.substeps_for(params), which is DEFAULT_SUBSTEPS = 10
@@ -96,6 +97,7 @@ class Trajectory:
     final_state: np.ndarray
     sensor_gain: float = 1.0
     measurement_delay: float = 0.0
+    tee: TeeCredibility = TeeCredibility(0.0, 0.0)  # the tee's credibility in this run (rig.model.tee)
 
     @property
     def duration(self) -> float:
@@ -158,13 +160,14 @@ def simulate_counts(
     if u1.shape != u2.shape or u1.ndim != 1:
         raise SimulationError(f"valve command arrays differ in shape: {u1.shape} vs {u2.shape}")
     state = initial_state(p) if state0 is None else np.array(state0, dtype=np.float64)
+    tee = run_credibility(p, u1, u2, ideal, (float(state[K.XV1]), float(state[K.XV2])))
     rec = np.empty((u1.size * substeps + 1, 5))
     k1, k2, pv, sub, _ = _stage_inputs(p, param_vector(p), u1, u2, substeps)
     status, rows = K.integrate(state, k1, k2, pv, ideal, sub, rec)
     _check_status(status, p)
     t = t0 + np.arange(rows) * (p.plc_period / substeps)
     return Trajectory(t, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], state, p.sensor_gain,
-                      p.measurement_delay)
+                      p.measurement_delay, tee)
 
 
 def simulate_table(
@@ -186,7 +189,7 @@ def trajectory_harmonics(traj: Trajectory, frequency_hz: float, periods: int = D
     (sensor gain and measurement delay applied, see ``as_measured``)."""
     dur = traj.duration if run_duration_s is None else run_duration_s
     h = fit_harmonics(traj.t, traj.x, frequency_hz, analysis_window(frequency_hz, dur, periods))
-    h = _with_cavitation(h, traj.final_state)
+    h = replace(_with_cavitation(h, traj.final_state), tee_eps=traj.tee.eps, tee_head=traj.tee.head)
     return _measured(h, traj.sensor_gain, traj.measurement_delay)
 
 
@@ -283,9 +286,11 @@ def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harm
     pv = np.empty((r, K.N_PARAMS))
     states = np.empty((r, K.N_STATE))
     ideal = np.empty(r, dtype=np.bool_)
+    tees = []
     for i, s in enumerate(specs):
         c = expand_table(s.counts, s.n_samples)
         a, b = _counts_pair(s.mode, c)
+        tees.append(run_credibility(s.params, a, b, s.mode is Mode.ideal))
         v = param_vector(s.params)
         if staged:
             a, b, v, _, _ = _stage_inputs(s.params, v, a, b, substeps)
@@ -322,7 +327,8 @@ def _batch(specs: list[RunSpec], substeps: int, raise_errors: bool) -> list[Harm
         window = analysis_window(f, n_samples * ts, periods)
         hs = fit_harmonics_many(t, rec[idx, :n, 0].T, f, window)
         for i, h in zip(idx, hs):
-            out[i] = as_measured(_with_cavitation(h, states[i]), specs[i].params)
+            h = replace(_with_cavitation(h, states[i]), tee_eps=tees[i].eps, tee_head=tees[i].head)
+            out[i] = as_measured(h, specs[i].params)
     return out  # type: ignore[return-value]
 
 
@@ -342,6 +348,12 @@ class PointResult:
     def cavitated(self) -> bool:
         """Whether any of the three runs had a chamber at 0 Pa (docs/model.md, "Cavitation")."""
         return self.single.cavitated or self.dual.cavitated or self.ideal.cavitated
+
+    @property
+    def tee(self) -> TeeCredibility:
+        """The tee's credibility of the point: the worst of its single and dual runs (the ideal
+        run has no tee; docs/model.md, "The tee's margin")."""
+        return combine([self.single.tee, self.dual.tee])
 
 
 def simulate_points(
