@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.errors import ConfigError
 from rig.model.params import TEE_EPS_CREDIBLE, TEE_HEAD_CREDIBLE, RigParams
 
 COUNTS_TO_VOLTS = 10.0 / 27648.0
@@ -120,3 +121,74 @@ def _head(ca: np.ndarray, cb: np.ndarray, kb: float, km: float, alpha: float) ->
         ca, cb = a_eff * ca, a_eff * cb
     g = ca / np.sqrt(1.0 - kb * ca * ca) + cb / np.sqrt(1.0 - kb * cb * cb)
     return float(np.max(kb * g * g / (1.0 + km * g * g)))
+
+
+def _merged_flow(p: RigParams, u1: float, u2: float, p1: float) -> float:
+    """The kernel's net valve flow into chamber 1 [m^3/s] at x = v = 0, chamber 1 at ``p1``."""
+    from rig.model import kernel as K
+    from rig.model.simulate import param_vector
+
+    s = np.zeros(K.N_STATE)
+    s[K.P1], s[K.P2], s[K.PSUP] = p1, p1, p.supply_pressure
+    ds = np.zeros(K.N_STATE)
+    K.rhs(s, u1, u2, param_vector(p), False, ds)
+    return float(ds[K.P1] * (p.dead_volume + p.cap_area * p.stroke / 2) / p.bulk_modulus)
+
+
+def _former_confluence(p: RigParams, u1: float, u2: float, p1: float) -> float:
+    """The former law, for comparison: alpha C_i on both valves at any second opening."""
+    k_or = p.discharge_coefficient * p.area_gradient * math.sqrt(2.0 / p.density) * p.valve_gain
+    kb = p.density / (2.0 * p.tee_area**2)
+    cs = [k_or * u1, k_or * p.valve2_gain_ratio * u2]
+    if all(c > 0 for c in cs):
+        cs = [p.confluence_coefficient * c for c in cs]
+    g = sum(c / math.sqrt(1.0 - kb * c * c) for c in cs if c > 0)
+    dp = p.supply_pressure - p1
+    r = dp / math.sqrt(math.sqrt(dp * dp + p.orifice_transition**2))
+    return g * r / math.sqrt(1.0 + (1.0 + p.junction_loss) * kb * g * g)
+
+
+def main(argv=None) -> int:
+    """``python -m rig.model.tee``: the figures of docs/model.md's "The tee's margin" and
+    "The paper variant" (the margin for valve spread; the merged flow as valve 2 opens)."""
+    from rig.model.params import TEE_EPS_MAX, load_params, make_params
+
+    base = load_params()
+    print(f"tee margin: eps <= {TEE_EPS_MAX:g}; the defaults' eps {base.tee_epsilon:.3f}")
+    print(f"  {'change (alone)':24s} {'eps':>6s} {'1/(1-eps)':>9s}  admitted")
+    for name, key, value in (("g2 = 0.85", "valve2_gain_ratio", 0.85), ("g2 = 1.15", "valve2_gain_ratio", 1.15),
+                             ("K_v -10 %", "valve_gain", 0.9e-4), ("K_v +10 %", "valve_gain", 1.1e-4),
+                             ("bore +10 %", "tee_bore", 2.75e-3), ("bore -10 %", "tee_bore", 2.25e-3),
+                             ("g2 = 1.28", "valve2_gain_ratio", 1.28)):
+        x = {**base.model_dump(), key: value}
+        eps = RigParams.model_construct(**x).tee_epsilon
+        try:
+            make_params(x)
+            ok = "yes"
+        except ConfigError:
+            ok = "REFUSED"
+        print(f"  {name:24s} {eps:6.3f} {1 / (1 - eps):9.2f}  {ok}")
+    from rig.model.paper import paper_variant_params
+
+    pv = paper_variant_params(base)
+    print(f"\nmerged flow into chamber 1 at 3 MPa, valve 1 at 10 V, paper variant (alpha = "
+          f"{pv.confluence_coefficient:g}, d_p = {pv.tee_bore * 1e3:g} mm) [L/min]")
+    print(f"  {'u2 [V]':>8s} {'split form':>10s} {'former':>8s}")
+    for u2 in (0.0, 1e-5, 0.1, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0):
+        print(f"  {u2:8g} {_merged_flow(pv, 10.0, u2, 3e6) * 6e4:10.3f} {_former_confluence(pv, 10.0, u2, 3e6) * 6e4:8.3f}")
+    print("\nsmallest alpha for which the merged flow rises monotonically as valve 2 opens (valve 1 at 10 V, 3 MPa):")
+    for label, bore in (("spec bore 2.5 mm", 2.5e-3), ("paper bore 2.707 mm", 2.707e-3)):
+        lowest = None
+        for a in np.arange(1.0, 0.295, -0.01):
+            p = base.with_updates(tee_bore=bore, confluence_coefficient=float(round(a, 2)))
+            q = [_merged_flow(p, 10.0, u, 3e6) for u in np.linspace(0.0, 10.0, 201)]
+            if np.all(np.diff(q) >= 0):
+                lowest = float(round(a, 2))
+            else:
+                break
+        print(f"  {label}: alpha >= {lowest}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
