@@ -34,7 +34,8 @@ FIT_TARGETS = (  # (figure, quantity, frequency, command, target, tolerance)
 PAPER_VARIANT = {"confluence_coefficient": 0.7807, "tee_bore": 2.707e-3}
 PAPER_VARIANT_FORMULATION = (
     "confluence coefficient: where both valves feed one chamber, each valve's conductance is "
-    "alpha*C_i (the merging jets lose lambda = 1/alpha^2 - 1 times their own orifice drop, "
+    "alpha_eff*C_i, alpha_eff = 1 - (1 - alpha)*2 q_a q_b/(q_a^2 + q_b^2) (alpha at equal branch flows, 1 as "
+    "one jet vanishes; the merging jets lose lambda = 1/alpha_eff^2 - 1 times their own orifice drop, "
     "so the loss scales with the orifice's pressure drop and the bias gain has a part flat in "
     "command); the spec's Bernoulli tee (its loss scales with the merged flow squared: the part "
     "growing with command) is kept, with its bore refitted"
