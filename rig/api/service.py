@@ -335,10 +335,15 @@ class RigService:
         finally:
             self._expire_status()
 
+    # How long POST /api/estop waits for the rig process's answer. On the event loop's own I/O the
+    # wait blocks nothing, so it is as long as the dashboard's wait for the PLC's confirmation: a
+    # slow but delivered e-stop (a loaded machine took over 1 s) is answered 200, not "not known".
+    ESTOP_WAIT_S = 3.0
+
     async def estop_async(self) -> dict:
         """``estop`` without blocking the caller's event loop (rig.api.channel.RigChannel.estop_async)."""
         try:
-            return (await self.channel.estop_async()).model_dump()
+            return (await self.channel.estop_async(timeout=self.ESTOP_WAIT_S)).model_dump()
         finally:
             self._expire_status()
 
