@@ -89,6 +89,21 @@ def _pack(buf: bytearray, var: Var, values: list) -> None:
             struct.pack_into(">" + fmt, buf, byte + k * struct.calcsize(fmt), value)
 
 
+def decode(variables: list[Var], raw: bytes | bytearray) -> dict[str, object]:
+    """The elementary variables among ``variables`` read from ``raw`` (BOOL as bool, INT/DINT
+    signed, bit strings unsigned, REAL float)."""
+    out: dict[str, object] = {}
+    for v in variables:
+        byte, bit = v.offset
+        if v.type == "BOOL":
+            out[v.name] = raw[byte] & (1 << bit) != 0
+        elif v.type in ("BYTE", "CHAR"):
+            out[v.name] = raw[byte]
+        elif isinstance(v.type, str) and v.type in FMT:
+            out[v.name] = struct.unpack_from(">" + FMT[v.type], raw, byte)[0]
+    return out
+
+
 class Cpu:
     def __init__(self, text: str, filename: str = "<scl>", *, ob1_passes: int = 1):
         tree = parse(text, filename)
@@ -97,6 +112,7 @@ class Cpu:
         if problems:
             raise SclLoadError(filename, problems)
         self.filename = filename
+        self.checker = chk
         self.compiled: Compiled = Compiler(chk, filename).program(tree)
         self.ob1_passes = int(ob1_passes)
         self.inputs = bytearray(IO_BYTES)
@@ -145,6 +161,15 @@ class Cpu:
     def output_word(self, address: int) -> int:
         """An output word as an INT (the SM332's counts)."""
         return struct.unpack_from(">h", self.outputs, address)[0]
+
+    def layout(self, db: int) -> list[Var]:
+        """DB n's variables (a global DB's fields, an instance DB's parameters and statics) by offset."""
+        block = self.checker.blocks[f"DB{db}"]
+        return sorted((v for v in self.checker.db_fields(block).values()), key=lambda v: v.offset)
+
+    def fields(self, db: int, raw: bytes | None = None) -> dict[str, object]:
+        """The elementary variables of DB n (or of ``raw`` laid out as DB n) by name."""
+        return decode(self.layout(db), self.db[db] if raw is None else raw)
 
     @property
     def has_ob(self) -> set[int]:
