@@ -134,6 +134,39 @@ class Pair:
         self.n += 1
         self.compare()
 
+    def step_chunk(self, ticks: list[int], mod: Module) -> int:
+        """The emulator's fast path (time_scale 0, inputs constant): the twin decides once and plays
+        ``cycles_available(len(ticks))`` cycles; the interpreter runs them one by one with their own
+        ticks. The per-cycle outputs the emulator would play must be the interpreter's; the rest is
+        compared at the end of the chunk. Returns the cycles played."""
+        cpu, twin = self.cpu, self.twin
+        inputs = Inputs(position=scaled(mod.raw), end_stop1_ok=mod.es1, end_stop2_ok=mod.es2, chain_ok=mod.chain,
+                        overruns=self.overruns, diag_events=self.diag)
+        ctrl = Control.decode(bytes(self.ctrl))
+        if not self.started:
+            twin.startup(ctrl, ticks[0], inputs)
+            self.started = True
+        twin.begin_cycle(ctrl, ticks[0], self._tables, inputs)
+        k = twin.cycles_available(len(ticks), inputs_constant=True)
+        if twin.state == State.RUNNING:
+            u1, u2 = twin.run_outputs(k)
+        elif twin.state == State.HOMING:
+            u1, u2 = np.full(k, twin.homing_output, np.int16), np.zeros(k, np.int16)
+        else:
+            u1 = u2 = np.zeros(k, np.int16)
+        twin.end_cycles(k, u1[-1], u2[-1], self._tables if self.ob1 else None, outputs=(u1, u2))
+        cpu.ob1_passes = 1 if self.ob1 else 0
+        cpu.set_input_byte(0, int(mod.es1) | int(mod.es2) << 1 | int(mod.chain) << 2)
+        cpu.set_input_word(260, mod.raw)
+        for j in range(k):
+            cpu.cycle(ticks[j])
+            self.n += 1
+            if (cpu.output_word(256), cpu.output_word(258)) != (int(u1[j]), int(u2[j])):
+                self.differ(f"outputs in cycle {j + 1} of a chunk of {k}",
+                            (cpu.output_word(256), cpu.output_word(258)), (int(u1[j]), int(u2[j])))
+        self.compare()
+        return k
+
     def differ(self, where: str, scl, twin) -> None:
         raise Mismatch(f"cycle {self.n}: {where}: SCL {scl!r}, twin {twin!r}")
 

@@ -311,3 +311,44 @@ def random_trace(seed: int, cycles: int) -> Host:
 def test_random_traces_agree_cycle_by_cycle(seed):
     h = random_trace(seed, 4000)
     assert h.p.n >= 4000
+
+
+# ---------------------------------------------------------------------- the emulator's chunks
+def chunked_trace(seed: int, cycles: int) -> Host:
+    """As ``random_trace``'s host, but the twin plays the emulator's chunks of up to 50 cycles.
+
+    The heartbeat never stops here: the twin checks it once per chunk (with the chunk's one
+    TIME_TCK), the SCL in every cycle, so a watchdog trip inside a chunk is seen at the next
+    chunk by the twin (with the first cycle's tick) or for the whole chunk (with the last
+    cycle's, as the emulator at time_scale >= 1 passes it); both agree again after the chunk."""
+    rng = random.Random(seed)
+    h = Host(Pair(), tick0=rng.choice([0, I.TICK_MODULUS_MS - 2000]))
+    n = rng.choice([100, 640, 2000])
+    h.params(rng.choice([1, 2, 3]), n, rng.choice([500, 3000]), h.table(sine(n)))
+    last_beat = -1
+    while h.t < cycles:
+        twin = h.p.twin
+        if h.t // 100 != last_beat:
+            last_beat = h.t // 100
+            h.hb = h.hb + 1 if h.hb < 32767 else 1
+            h.p.write_int(I.CTL_HEARTBEAT, h.hb)
+        r = rng.random()
+        if twin.state in (State.IDLE, State.DONE, State.FAULT) and r < 0.05:
+            h.estop(False)
+            h.command(rng.choice([Command.START, Command.RESET, Command.VERIFY]))
+        elif r < 0.015:
+            h.estop(True)
+        elif r < 0.02:
+            h.command(Command.STOP)
+        h.mod.raw = CENTRE + rng.randrange(-60, 61)
+        n = 50 if rng.random() < 0.9 else rng.randrange(1, 50)
+        ticks = [h.tick0 + h.t + j for j in range(n)]
+        k = h.p.step_chunk([(ms - ms % 10) % I.TICK_MODULUS_MS for ms in ticks], h.mod)
+        h.t += k
+    return h
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_emulators_chunks_play_what_the_scl_plays(seed):
+    h = chunked_trace(seed, 6000)
+    assert h.p.n >= 6000
