@@ -167,7 +167,7 @@ class Checker:
             for item in rest[1].children:
                 if item.data == "repeat_init":
                     continue
-                v = self.expr(item)
+                v = self.expr(item.children[0])  # init_item wraps the value's expression
                 elem = typ.elem if isinstance(typ, ArrayType) else typ
                 if v and not T.implicit(v.type, elem):
                     self.err(_line(item, _line(names[0].children[0])),
