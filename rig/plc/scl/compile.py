@@ -160,9 +160,9 @@ class Compiler(ExprCompiler):
                 for item in init.children:
                     if item.data == "repeat_init":
                         count, inner = item.children
-                        values += [self.const_of(e) for e in inner.children] * int(str(count))
+                        values += [self.const_of(e.children[0]) for e in inner.children] * int(str(count))
                     else:
-                        values.append(self.const_of(item))
+                        values.append(self.const_of(item.children[0]))
                 for n in (c for c in d.children if isinstance(c, Tree) and c.data == "decl_name"):
                     found.append((scope[str(n.children[0]).upper()], values))
         return found
