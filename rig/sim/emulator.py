@@ -43,7 +43,7 @@ from collections import deque
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 from snap7.datatypes import S7Area
@@ -60,6 +60,9 @@ from rig.vibxpert.writer import write_export
 from rig.sim.program import RUN_ABORTED, RUN_DONE, RUN_STARTED, Control, Inputs, PlcProgram
 from rig.sim.wiring import HEALTHY, Wiring
 from rig.sim.stall import StallClock
+
+if TYPE_CHECKING:
+    from rig.sim.scl_program import SclProgram
 
 log = logging.getLogger(__name__)
 
@@ -216,6 +219,7 @@ class EmulatedPlc:
         noise: bool = True,
         export_decimal: str = ",",
         trace_cycles: int = 200_000,
+        program: str = "twin",
     ):
         if not math.isfinite(time_scale) or time_scale < 0:
             raise ConfigError(f"time scale {time_scale!r} must be 0 (as fast as possible) or a positive number")
@@ -239,7 +243,20 @@ class EmulatedPlc:
         self.stepper = RigStepper(self.params, substeps=substeps)
         self.stepper.advance([0], [0])  # load the compiled kernel now, not in the first run's first cycle
         self.stepper.reset()
-        self.program = PlcProgram(homing_cycles=homing_cycles, checksum_words_per_cycle=checksum_words_per_cycle)
+        # the PLC program: the Python twin (chunks of cycles, the fast path) or the SCL source itself,
+        # interpreted one cycle per step (rig/sim/scl_program.py)
+        if program not in ("twin", "scl"):
+            raise ConfigError(f"program {program!r} must be 'twin' or 'scl'")
+        self.program_kind = program
+        self.program: PlcProgram | SclProgram
+        if program == "scl":
+            if homing_cycles != I.HOMING_MIN_CYCLES:
+                raise ConfigError(f"homing_cycles = {homing_cycles}: the SCL's HOMING_MIN is {I.HOMING_MIN_CYCLES}")
+            from rig.sim.scl_program import SclProgram  # the SCL front end (lark) only when asked for
+
+            self.program = SclProgram(checksum_words_per_cycle=checksum_words_per_cycle)
+        else:
+            self.program = PlcProgram(homing_cycles=homing_cycles, checksum_words_per_cycle=checksum_words_per_cycle)
         # SFC64 TIME_TCK: wall-clock ms modulo 2**31, restarting at 0 (+ the offset) after a warm restart
         self.tick_offset_ms = int(tick_offset_ms)
         self.tick_resolution_ms = max(1, int(tick_resolution_ms))
@@ -619,9 +636,13 @@ class EmulatedPlc:
 
     def _step(self, n: int) -> None:
         with self._step_lock:
-            self._step_chunk(n)
+            k = self._step_chunk(n)
+        while self.program_kind == "scl" and k < n and not self._halt.is_set():  # one cycle per step
+            n -= k
+            with self._step_lock:
+                k = self._step_chunk(n)
 
-    def _step_chunk(self, n: int) -> None:
+    def _step_chunk(self, n: int) -> int:
         prog = self.program
         with self._ctrl_lock:
             ctrl = self._control()
@@ -667,6 +688,7 @@ class EmulatedPlc:
             self._cond.notify_all()
         if RUN_DONE in events:
             self._export_run()
+        return k
 
     def _valves(self, u1: np.ndarray, u2: np.ndarray):
         """What the two valves get: the SM332's channels through the wiring, and nothing while the

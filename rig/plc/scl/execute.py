@@ -171,6 +171,11 @@ class Cpu:
         """The elementary variables of DB n (or of ``raw`` laid out as DB n) by name."""
         return decode(self.layout(db), self.db[db] if raw is None else raw)
 
+    def set_field(self, db: int, name: str, value) -> None:
+        """An elementary variable of DB n by name, as a PG's "modify variable" writes it."""
+        var = next(v for v in self.layout(db) if v.name.upper() == name.upper())
+        _pack(self.db[db], var, [value])
+
     @property
     def has_ob(self) -> set[int]:
         return set(self._obs)
@@ -180,17 +185,24 @@ class Cpu:
         """One 1 ms period; False (and nothing runs) in STOP."""
         if self.mode != "RUN":
             return False
-        self.tick = int(tick_ms)
-        if self._startup_due:
-            self._startup_due = False
-            if not self._run(100):
-                return False
+        if not self.start(tick_ms):
+            return False
         if not self._run(35):
             return False
         for _ in range(self.ob1_passes):
             if not self._run(1):
                 return False
         self.cycles += 1
+        return True
+
+    def start(self, tick_ms: int) -> bool:
+        """OB100 now if a (re)start is due (``cycle`` does it before the first OB35 otherwise)."""
+        if self.mode != "RUN":
+            return False
+        self.tick = int(tick_ms)
+        if self._startup_due:
+            self._startup_due = False
+            return self._run(100)
         return True
 
     def interrupt(self, ob: int) -> bool:
