@@ -352,3 +352,50 @@ def chunked_trace(seed: int, cycles: int) -> Host:
 def test_the_emulators_chunks_play_what_the_scl_plays(seed):
     h = chunked_trace(seed, 6000)
     assert h.p.n >= 6000
+
+
+def test_counters_across_their_wrap():
+    """RunId and CycleCount at 2**31 - 1, the checksum job's sequence at 32767, OB80's count at
+    32767: both programs are put into the same state (FB100's statics as a PG would modify them)
+    and must wrap alike."""
+    h = Host(Pair())
+    h.run(120)
+    cpu, twin = h.p.cpu, h.p.twin
+    for name, attr, value in (("RunId", "run_id", 2**31 - 1), ("Cycles", "cycle_count", 2**31 - 30),
+                              ("CsSeq", "_cs_seq", 32766)):
+        cpu.set_field(110, name, value)
+        setattr(twin, attr, value)
+    for _ in range(32766):
+        h.p.ob80()
+    h.run(5)
+    cs = h.table(sine(100))
+    h.params(1, 100, 200, cs)
+    h.command(Command.VERIFY)
+    h.run(5)
+    h.command(Command.START)
+    h.run(600, walk)
+    assert twin.run_id == -2**31 and twin._cs_seq == 1 and twin.state == State.DONE
+    assert cpu.fields(102)["CycleCount"] < 0
+    h.p.ob80()
+    h.p.ob80()
+    h.run(3)
+    assert h.p.overruns == 0 and cpu.fields(102)["Overruns"] == 0
+
+
+@pytest.mark.parametrize("raw", [24190, 24191, 24192, 24193])
+def test_homing_from_an_end_stop_at_the_escape_boundary(raw):
+    """HOMING_ESCAPE (20736 counts, raw 24192): an open switch at or beyond it is left, inside it faults."""
+    h = Host(Pair())
+    h.run(120)
+    h.mod = Module(raw=raw, es1=False)
+    h.params(1, 100, 300, h.table(sine(100)))
+    h.command(Command.START)
+
+    def leave(hh: Host) -> None:
+        if hh.state == State.IDLE:  # START reads the position it was given
+            return
+        hh.mod.raw = max(CENTRE, hh.mod.raw - 20) + (hh.t % 3)  # moving, never frozen
+        hh.mod.es1 = hh.mod.raw < raw - 200
+    h.run(900, leave)
+    inside = 2 * raw - 27648 < I.HOMING_ESCAPE_COUNTS
+    assert h.fault == (Fault.END_STOP if inside else Fault.NONE) and h.p.twin.run_id == 1
