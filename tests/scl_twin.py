@@ -164,13 +164,15 @@ class Pair:
             if (cpu.output_word(256), cpu.output_word(258)) != (int(u1[j]), int(u2[j])):
                 self.differ(f"outputs in cycle {j + 1} of a chunk of {k}",
                             (cpu.output_word(256), cpu.output_word(258)), (int(u1[j]), int(u2[j])))
-        self.compare()
+        self.compare(chunked=True)
         return k
 
     def differ(self, where: str, scl, twin) -> None:
         raise Mismatch(f"cycle {self.n}: {where}: SCL {scl!r}, twin {twin!r}")
 
-    def compare(self) -> None:
+    def compare(self, chunked: bool = False) -> None:
+        """``chunked``: after a chunk, outside a homing or a run, the twin's frozen-position count
+        is reset by its next ``begin_cycle`` (the SCL's in every idle cycle): not compared."""
         cpu, twin = self.cpu, self.twin
         if cpu.mode != "RUN":
             self.differ("CPU mode", f"{cpu.mode} ({cpu.stop_reason})", "RUN")
@@ -180,6 +182,8 @@ class Pair:
                 self.differ(name, scl, tw)
         fb100 = cpu.fields(110)
         for scl_name, attr in FB100_TWIN.items():
+            if chunked and scl_name in ("FrozenPos", "FrozenTime") and twin.state not in (State.HOMING, State.RUNNING):
+                continue
             a, b = _norm(fb100[scl_name]), _norm(getattr(twin, attr))
             if scl_name in ("Cycles", "RunId"):
                 b = I.wrap_dint(b)

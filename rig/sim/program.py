@@ -249,6 +249,10 @@ class PlcProgram:
             k = min(k, self.run_samples - self.sample_index)
             if self._trigger_left > 0:
                 k = min(k, self._trigger_left)
+            # step 3's frozen position: should the reading stay the same while driven, the cycle
+            # FROZEN_CYCLES - FrozenTime after this one faults; the chunk ends before it (a stuck
+            # transducer otherwise kept the outputs live up to a chunk after the SCL's fault)
+            k = min(k, max(1, I.FROZEN_CYCLES - self._frozen_time))
         elif self.state == State.HOMING:
             if not inputs_constant:
                 return 1

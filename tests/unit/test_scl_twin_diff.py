@@ -399,3 +399,28 @@ def test_homing_from_an_end_stop_at_the_escape_boundary(raw):
     h.run(900, leave)
     inside = 2 * raw - 27648 < I.HOMING_ESCAPE_COUNTS
     assert h.fault == (Fault.END_STOP if inside else Fault.NONE) and h.p.twin.run_id == 1
+
+
+def test_a_stuck_transducer_faults_a_chunked_run_in_the_cycle_the_scl_faults():
+    """The twin's chunks end before the cycle in which the frozen-position rule can fault: the
+    outputs go to 0 in the same cycle as the SCL's, not up to a chunk later."""
+    h = Host(Pair())
+    last_beat = -1
+
+    def chunk(n: int) -> None:
+        nonlocal last_beat
+        if h.t // 100 != last_beat:
+            last_beat = h.t // 100
+            h.hb += 1
+            h.p.write_int(I.CTL_HEARTBEAT, h.hb)
+        ms = [h.tick0 + h.t + j for j in range(n)]
+        h.t += h.p.step_chunk([m - m % 10 for m in ms], h.mod)
+
+    for _ in range(10):
+        chunk(50)
+    h.params(1, 100, 100000, h.table(sine(100)))
+    h.command(Command.START)
+    for i in range(100):
+        h.mod.raw = 20000 if h.state == State.RUNNING and i > 40 else CENTRE + (i % 7) * 3  # then stuck
+        chunk(50)
+    assert h.fault == Fault.POSITION_FROZEN
