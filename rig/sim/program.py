@@ -259,6 +259,8 @@ class PlcProgram:
             # each horizon: the further cycles after this one until the next cycle's step 4 sees the
             # condition change; 0 (the condition changes at the very next cycle) plays this cycle only
             horizons = [I.HOMING_MAX_CYCLES - self._homing_time]
+            if self._homing_time <= 1:  # START was this cycle: the next is the first whose step 3 checks
+                horizons.append(0)      # the homing's inputs (a sensor code, an end stop): it decides
             if self._homing_on_stop:
                 horizons.append(max(0, I.HOMING_LEAVE_MAX_CYCLES - self._homing_time))
             if self._driven(self.homing_output, 0):  # the same reading while driven: frozen after

@@ -326,6 +326,7 @@ def chunked_trace(seed: int, cycles: int) -> Host:
     n = rng.choice([100, 640, 2000])
     h.params(rng.choice([1, 2, 3]), n, rng.choice([500, 3000]), h.table(sine(n)))
     last_beat = -1
+    stuck = False
     while h.t < cycles:
         twin = h.p.twin
         if h.t // 100 != last_beat:
@@ -340,7 +341,18 @@ def chunked_trace(seed: int, cycles: int) -> Host:
             h.estop(True)
         elif r < 0.02:
             h.command(Command.STOP)
-        h.mod.raw = CENTRE + rng.randrange(-60, 61)
+        elif r < 0.03:
+            rng.choice([h.p.ob80, h.p.ob82, h.p.restart])()
+        elif r < 0.05:
+            h.mod = Module(es1=rng.random() < 0.7, es2=rng.random() < 0.7, chain=rng.random() < 0.8)
+        elif r < 0.06:
+            h.p.ob1 = not h.p.ob1
+        elif r < 0.10:
+            stuck = not stuck
+        if twin.state == State.FAULT and rng.random() < 0.2:
+            h.mod = Module()
+        if not stuck:
+            h.mod.raw = rng.choice([CENTRE + rng.randrange(-60, 61)] * 20 + [0x7FFF, 27400, 300])
         n = 50 if rng.random() < 0.9 else rng.randrange(1, 50)
         ticks = [h.tick0 + h.t + j for j in range(n)]
         k = h.p.step_chunk([(ms - ms % 10) % I.TICK_MODULUS_MS for ms in ticks], h.mod)
@@ -424,3 +436,17 @@ def test_a_stuck_transducer_faults_a_chunked_run_in_the_cycle_the_scl_faults():
         h.mod.raw = 20000 if h.state == State.RUNNING and i > 40 else CENTRE + (i % 7) * 3  # then stuck
         chunk(50)
     assert h.fault == Fault.POSITION_FROZEN
+
+
+@pytest.mark.parametrize("module", [Module(raw=0x7FFF), Module(raw=-0x8000), Module(es2=False)])
+def test_a_start_on_a_sensor_code_or_an_open_end_stop_faults_in_the_next_cycle_in_chunks_too(module):
+    """START does not look at the position's code or the far switch; step 3 of the next cycle does.
+    The twin's chunk after a START is that one cycle, so its homing output is not played on."""
+    h = Host(Pair())
+    h.run(120)
+    h.params(1, 100, 300, h.table(sine(100)))
+    h.mod = module
+    h.command(Command.START)
+    h.p.step_chunk([h.tick()] * 50, h.mod)
+    h.p.step_chunk([h.tick()] * 50, h.mod)
+    assert h.fault in (Fault.SENSOR, Fault.END_STOP)
