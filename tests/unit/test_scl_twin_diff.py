@@ -360,7 +360,7 @@ def chunked_trace(seed: int, cycles: int) -> Host:
     return h
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", range(8))
 def test_the_emulators_chunks_play_what_the_scl_plays(seed):
     h = chunked_trace(seed, 6000)
     assert h.p.n >= 6000
