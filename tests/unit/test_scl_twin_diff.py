@@ -450,3 +450,28 @@ def test_a_start_on_a_sensor_code_or_an_open_end_stop_faults_in_the_next_cycle_i
     h.p.step_chunk([h.tick()] * 50, h.mod)
     h.p.step_chunk([h.tick()] * 50, h.mod)
     assert h.fault in (Fault.SENSOR, Fault.END_STOP)
+
+
+@pytest.mark.parametrize("start, overlap", [(26000, 0), (1500, 0), (20000, 2212), (9000, 1500)])
+def test_homing_in_a_closed_loop_with_spool_overlap(start, overlap):
+    """The piston follows valve 1 (an integrator with a dead band, as a spool overlap): both
+    programs' P controller, deadband compensation and its hysteresis must drive it alike, cycle by
+    cycle, into the centred band and on into the run."""
+    h = Host(Pair())
+    h.run(120)
+    h.mod = Module(raw=start)
+    h.params(1, 100, 400, h.table(sine(100, 2000)))
+    h.command(Command.START)
+    pos = float(start)
+
+    def plant(hh: Host) -> None:
+        nonlocal pos
+        u = hh.p.twin.out1
+        drive = 0 if abs(u) <= overlap else u - overlap * (1 if u > 0 else -1)
+        pos += drive / 400 + (0.3 if hh.t % 2 else -0.3)  # and a little noise: never frozen
+        hh.mod.raw = int(round(pos))
+    for _ in range(150):  # up to 15 s
+        h.run(100, plant)
+        if h.state != State.HOMING and h.state != State.RUNNING:
+            break
+    assert h.p.twin.run_id == 1 and h.fault == Fault.NONE and h.state == State.DONE, (h.state, h.fault)
