@@ -167,3 +167,12 @@ def test_the_rig_program_runs_faster_than_real_time():
     for k in range(2000):
         cpu.cycle(k)
     assert cpu.mode == "RUN" and 2000 / (time.process_time() - t0) > 5000
+
+
+def test_a_loop_that_never_ends_and_an_address_outside_the_io_stop_the_cpu():
+    cpu = program("WHILE DB1.x = 0 DO DB1.y := DB1.y + 1; END_WHILE;", "x, y : INT;")
+    cpu.cycle(0)
+    assert cpu.mode == "STOP" and "t.scl:13: OB35: a loop ran 100000 times" in (cpu.stop_reason or "")
+    cpu = program("DB1.w := PIW2000;", "w : WORD;")
+    cpu.cycle(0)
+    assert cpu.mode == "STOP" and (cpu.stop_reason or "").startswith("t.scl:13: OB35: an address outside its DB")

@@ -100,6 +100,7 @@ class Compiler(ExprCompiler):
         self.loops: list[str] = []
         self.temp_n = 0
         self.temp_offsets: dict[str, tuple[int, int]] = {}
+        self.fb_sections: dict[str, list[Tree]] = {}  # an FB's parameter and static sections
 
     # ------------------------------------------------------------------ output
     def emit(self, text: str, line: int) -> None:
@@ -143,7 +144,7 @@ class Compiler(ExprCompiler):
     def inits_of_db(self, node: Tree, block: Block) -> list[tuple[Var, list]]:
         if block.instance_of:
             fb = self.chk.blocks[block.instance_of]
-            return self.declared_values(fb.node_sections if hasattr(fb, "node_sections") else [], fb.vars)
+            return self.declared_values(self.fb_sections.get(fb.name, []), fb.vars)
         struct = next((c for c in node.children if isinstance(c, Tree) and c.data == "struct_type"), None)
         return self.declared_values([struct] if struct is not None else [], block.struct.fields if block.struct else {})
 
@@ -181,8 +182,8 @@ class Compiler(ExprCompiler):
                 raise CompileError(v.line, f"{v.name} ({T.type_name(v.type)}, {v.section}): not supported by the "
                                            f"interpreter")
         if fb:  # the FB's sections, for its instance DBs' declared values
-            block.node_sections = [c for c in node.children if isinstance(c, Tree) and c.data == "var_section"  # type: ignore[attr-defined]
-                                   and str(c.children[0].children[0]).upper() != "VAR_TEMP"]
+            self.fb_sections[block.name] = [c for c in node.children if isinstance(c, Tree) and c.data == "var_section"
+                                            and str(c.children[0].children[0]).upper() != "VAR_TEMP"]
         self.emit(f"def {pyname(block.name)}({'I_' if fb else ''}):", block.line)
         self.depth += 1
         temps = [v for v in block.vars.values() if v.section == "VAR_TEMP"]
@@ -234,9 +235,11 @@ class Compiler(ExprCompiler):
             self.for_loop(s)
         elif kind == "while_stmt":
             self.emit(f"while {self.cond(s.children[1])}:", _line(s.children[0]))
+            self.loop_guard(_line(s.children[0]))
             self.loop_body(s.children[2], "WHILE")
         elif kind == "repeat_stmt":
             self.emit("while True:", _line(s.children[0]))
+            self.loop_guard(_line(s.children[0]))
             self.loop_body(s.children[1], "REPEAT")
             self.depth += 1
             self.emit(f"if {self.cond(s.children[2])}:", _line(s.children[2], _line(s.children[0])))
@@ -255,6 +258,13 @@ class Compiler(ExprCompiler):
             pass
         else:
             raise AssertionError(kind)
+
+    def loop_guard(self, line: int) -> None:
+        """A WHILE/REPEAT that never ends: the CPU's scan-cycle monitoring stops it (STOP here)."""
+        self.depth += 1
+        self.emit("_cpu.loop_iterations += 1", line)
+        self.emit("if _cpu.loop_iterations > _cpu.LOOP_LIMIT: _runaway()", line)
+        self.depth -= 1
 
     def body(self, node: Tree) -> None:
         self.depth += 1

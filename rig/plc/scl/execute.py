@@ -39,7 +39,7 @@ from rig.plc.scl.types import ArrayType, Var
 
 IO_BYTES = 1024  # the CPU 314's I/O address space (0..1023)
 M_BYTES = 2048
-PROGRAM_ERRORS = (R.SclRuntimeError, ZeroDivisionError, struct.error, IndexError, OverflowError)
+PROGRAM_ERRORS = (R.SclRuntimeError, ZeroDivisionError, struct.error, IndexError, OverflowError, ValueError)
 
 
 class SclLoadError(Exception):
@@ -61,12 +61,16 @@ def _wbit(buf: bytearray, address: int, value: bool) -> None:
         buf[address >> 3] &= 255 ^ (1 << (address & 7))
 
 
+def _runaway() -> None:
+    raise R.SclRuntimeError(f"a loop ran {Cpu.LOOP_LIMIT} times in one OB call: the scan cycle's time is exceeded")
+
+
 def _namespace() -> dict:
     ns: dict = {"_w16": R.w16, "_w32": R.w32, "_f32": R.f32, "_idiv": R.idiv, "_imod": R.imod, "_fdiv": R.fdiv,
                 "_ck": R.check_index, "_limit": R.limit, "_real_to_int": R.real_to_int,
                 "_real_to_dint": R.real_to_dint, "_trunc": R.trunc, "_dword_to_real": R.dword_to_real,
                 "_real_to_dword": R.real_to_dword, "_shl": R.shl, "_shr": R.shr, "_rol": R.rol, "_ror": R.ror,
-                "_pow": lambda a, b: R.f32(math.pow(a, b)), "_rbit": _rbit, "_wbit": _wbit}
+                "_pow": lambda a, b: R.f32(math.pow(a, b)), "_rbit": _rbit, "_wbit": _wbit, "_runaway": _runaway}
     for fmt in set(FMT.values()):
         s = struct.Struct(">" + fmt)
         ns["_u" + fmt], ns["_p" + fmt] = s.unpack_from, s.pack_into
@@ -105,6 +109,8 @@ def decode(variables: list[Var], raw: bytes | bytearray) -> dict[str, object]:
 
 
 class Cpu:
+    LOOP_LIMIT = 100_000  # WHILE/REPEAT iterations per OB call before the cycle counts as overrun
+
     def __init__(self, text: str, filename: str = "<scl>", *, ob1_passes: int = 1):
         tree = parse(text, filename)
         chk = Checker()
@@ -129,6 +135,7 @@ class Cpu:
             if m:
                 self.db[int(m.group(1))] = buf
         self.tick = 0
+        self.loop_iterations = 0
         self._ns = ns
         exec(compile(self.compiled.source, self._code_name, "exec"), ns)  # noqa: S102 - our own generated code
         for name, inits in self.compiled.db_init.items():
@@ -233,6 +240,7 @@ class Cpu:
         fn = self._obs.get(ob)
         if fn is None:
             return True
+        self.loop_iterations = 0
         try:
             fn()
         except PROGRAM_ERRORS as err:
@@ -246,7 +254,9 @@ class Cpu:
             return str(err)
         if isinstance(err, ZeroDivisionError):
             return "division by zero"
-        return f"an address outside its DB or area ({err})"
+        if isinstance(err, (struct.error, IndexError)):
+            return f"an address outside its DB or area ({err})"
+        return f"{type(err).__name__}: {err}"
 
     def _scl_line(self, tb: types.TracebackType | None) -> int:
         line = 0
