@@ -115,13 +115,15 @@ class Pair:
         cpu.ob1_passes = 1 if self.ob1 else 0
         cpu.set_input_byte(0, int(mod.es1) | int(mod.es2) << 1 | int(mod.chain) << 2)
         cpu.set_input_word(260, mod.raw)
-        cpu.cycle(tick)
         inputs = Inputs(position=scaled(mod.raw), end_stop1_ok=mod.es1, end_stop2_ok=mod.es2, chain_ok=mod.chain,
                         overruns=self.overruns, diag_events=self.diag)
         ctrl = Control.decode(bytes(self.ctrl))
-        if not self.started:
+        if not self.started:  # OB100, and the status it leaves (the emulator publishes it at once)
+            cpu.start(tick)
             twin.startup(ctrl, tick, inputs)
             self.started = True
+            self.compare()
+        cpu.cycle(tick)
         twin.begin_cycle(ctrl, tick, self._tables, inputs)
         if twin.state == State.RUNNING:
             u1, u2 = twin.run_outputs(1)
@@ -144,8 +146,12 @@ class Pair:
                         overruns=self.overruns, diag_events=self.diag)
         ctrl = Control.decode(bytes(self.ctrl))
         if not self.started:
+            cpu.set_input_byte(0, int(mod.es1) | int(mod.es2) << 1 | int(mod.chain) << 2)
+            cpu.set_input_word(260, mod.raw)
+            cpu.start(ticks[0])
             twin.startup(ctrl, ticks[0], inputs)
             self.started = True
+            self.compare(chunked=True)
         twin.begin_cycle(ctrl, ticks[0], self._tables, inputs)
         k = twin.cycles_available(len(ticks), inputs_constant=True)
         if twin.state == State.RUNNING:
