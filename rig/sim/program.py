@@ -249,12 +249,18 @@ class PlcProgram:
             k = min(k, self.run_samples - self.sample_index)
             if self._trigger_left > 0:
                 k = min(k, self._trigger_left)
+            # step 3's frozen position: should the reading stay the same while driven, the cycle
+            # FROZEN_CYCLES - FrozenTime after this one faults; the chunk ends before it (a stuck
+            # transducer otherwise kept the outputs live up to a chunk after the SCL's fault)
+            k = min(k, max(1, I.FROZEN_CYCLES - self._frozen_time))
         elif self.state == State.HOMING:
             if not inputs_constant:
                 return 1
             # each horizon: the further cycles after this one until the next cycle's step 4 sees the
             # condition change; 0 (the condition changes at the very next cycle) plays this cycle only
             horizons = [I.HOMING_MAX_CYCLES - self._homing_time]
+            if self._homing_time <= 1:  # START was this cycle: the next is the first whose step 3 checks
+                horizons.append(0)      # the homing's inputs (a sensor code, an end stop): it decides
             if self._homing_on_stop:
                 horizons.append(max(0, I.HOMING_LEAVE_MAX_CYCLES - self._homing_time))
             if self._driven(self.homing_output, 0):  # the same reading while driven: frozen after
