@@ -1,4 +1,4 @@
-"""Is a TCP port free to listen on? Asked before anything starts (issue 24), so that a taken port is
+"""Is a TCP port free to listen on? Asked before anything starts, so that a taken port is
 one line naming the option that chose it, and no emulator, rig process or server is left behind.
 
 A trial bind without ``SO_REUSEPORT`` fails while anything listens there, also a listener that set

@@ -143,7 +143,7 @@ class Settings(BaseModel):
         """The token: from ``token_file`` if given (``read_token_file``), else as ``token()``; and
         ``RIG_API_TOKEN`` removed from this process's environment, so that no process started from
         here (the rig process, the API workers, a diagnosis) inherits it: the token is in no
-        environment (issue 25)."""
+        environment."""
         token = read_token_file(token_file) if token_file is not None else self.token()
         os.environ.pop(TOKEN_ENV, None)
         return token

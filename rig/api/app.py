@@ -115,7 +115,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
 
     @app.post("/api/sweeps", status_code=202, dependencies=[auth], response_model=Started)
     def start_sweep(req: StartRequest) -> dict:
-        request, confirms = resolve_start(service, req)  # "confirms": a model version (issue 12)
+        request, confirms = resolve_start(service, req)  # "confirms": a model version
         return {"id": service.start_sweep(request, confirms=confirms)}
 
     @app.get("/api/sweeps", response_model=list[SweepListItem])
@@ -132,7 +132,7 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
     @app.get("/api/sweeps/{sweep_id}/points/{index}", response_model=PointDetail)
     def get_point(request: Request, sweep_id: SweepId, index: PointIndex,
                   model: Annotated[int | None, Query(ge=0, le=2**62, description="re-simulate against this model version")] = None) -> Response:
-        if model is not None:  # issue 12: the stored INT tables run again through another version
+        if model is not None:  # the stored INT tables run again through another version
             return _resimulated(request, service, sweep_id, index, model)
         body, etag = service.point_json(sweep_id, index)
         return _conditional(request, body, etag)
@@ -194,11 +194,11 @@ def create_app(service: RigService, guard: TokenGuard) -> FastAPI:
         future = await anyio.to_thread.run_sync(service.begin_diagnosis, sweep_id)
         return await asyncio.wrap_future(future)
 
-    app.include_router(model_router(auth))  # /api/models (issue 12)
+    app.include_router(model_router(auth))  # /api/models
 
     @app.post("/api/token/rotate", dependencies=[auth])
     def rotate(req: RotateRequest, request: Request) -> dict:
-        # a compare-and-swap against the token this request presented (issue 25.8): one of
+        # a compare-and-swap against the token this request presented: one of
         # concurrent rotations wins, the others get 409
         return {"token": guard.rotate(req.token, presented=guard.presented(request)), "expires_in_s": guard.expires_in_s()}
 

@@ -77,7 +77,7 @@ def _stale(d: Path, now: float) -> bool:
 
 def remove_stale_socket_dirs(base: str | os.PathLike | None = None) -> list[Path]:
     """Remove the channel directories of this user's services that are gone (a SIGKILLed ``rig
-    serve`` leaves one, with its token record: issue 25). Only real directories owned by this
+    serve`` leaves one, with its token record). Only real directories owned by this
     user, whose owner process is dead (or, for one without an owner file, unchanged for 10 min
     with nobody serving its socket). Returns what was removed."""
     import shutil

@@ -131,7 +131,7 @@ def cmd_serve(args) -> int:
 
         return serve_workers(settings, params, supervisor, overlay, args.model)
     service = build_service(settings, params, supervisor=supervisor)
-    if overlay is not None:  # issue 12: the file's values become the active model version
+    if overlay is not None:  # the file's values become the active model version
         try:
             vid = service.models.adopt_overlay(overlay, f"file {Path(args.model).name}", "rig serve --model")
         except BaseException:

@@ -1,4 +1,4 @@
-"""A model version judged on a fresh sweep, and a point re-simulated against any version (issue 12).
+"""A model version judged on a fresh sweep, and a point re-simulated against any version.
 
 Both are pure functions of what the store holds (the measured records and the INT command
 tables that were sent) and the baseline parameters: no runner memory, so a reader process
@@ -68,7 +68,7 @@ def confirmation(store, sweep_id: int, model_id: int, baseline: RigParams, sweep
     busy = stored.live_sweep(store)
     if busy is not None:
         return _not_yet(model_id, "pending", f"computed when sweep {busy} has ended (no model runs beside a sweep)")
-    try:  # a version stored before the simulator's checks were made on creation may not run (issue 25)
+    try:  # a version stored before the simulator's checks were made on creation may not run
         params = check_feasible(baseline, stored.get_version(store, model_id).parameters, f"model version {model_id}")
     except ModelInvalid as err:
         return _not_yet(model_id, "invalid", str(err))
@@ -159,7 +159,7 @@ CACHE_SIZE = 64
 # One re-simulation computes at a time, across the API workers too (a lock file beside the store),
 # and at most RESIM_WAITING more wait for it (up
 # to RESIM_WAIT_S); any further one is refused at once (409). A failure is cached like a result, so
-# an <img> tag on any page cannot make the rig host compute the same failing point again (issue 25).
+# an <img> tag on any page cannot make the rig host compute the same failing point again.
 RESIM_WAITING = 2
 RESIM_WAIT_S = 30.0
 _COMPUTE = threading.Lock()

@@ -4,7 +4,7 @@ uvicorn answers an idle keep-alive connection's silence with a timeout, but a co
 never completes its request head (no bytes at all, or a slowloris sending one header byte a
 second) is held for ever, and every one of them costs a file descriptor. 1100 idle connections
 used the whole ``ulimit -n 1024``: ``accept()`` then failed with EMFILE and health and the
-e-stop timed out (issue 15). Here:
+e-stop timed out. Here:
 
 - every connection must deliver its whole request head within ``header_timeout_s`` of
   connecting or of its previous response (a total deadline: trickling bytes do not extend it);
@@ -19,7 +19,7 @@ e-stop timed out (issue 15). Here:
   ``accept()`` never meets EMFILE; the backlog itself
   shrinks under a small limit; the soft limit is raised to the hard one at start.
 
-- **a reserve the event streams cannot take** (issue 25.2): an SSE stream is a connection busy for
+- **a reserve the event streams cannot take**: an SSE stream is a connection busy for
   good, never evicted for a newcomer; when every connection was one, a newcomer, the e-stop's
   included, was closed. ``GET /api/events`` is refused (503, ``Retry-After``) once
   ``max_connections - reserve`` streams are open in this process (``stream_reserve``: an eighth of

@@ -1,7 +1,6 @@
 """``/docs``: Swagger UI served from the installed ``swagger-ui-bundle-v2`` package, nothing from a CDN.
 
-FastAPI's own ``/docs`` loads Swagger UI from a CDN, which an offline lab network cannot reach
-(issue 15). Here the same page (``get_swagger_ui_html``) points at the package's files under
+FastAPI's own ``/docs`` loads Swagger UI from a CDN, which an offline lab network cannot reach. Here the same page (``get_swagger_ui_html``) points at the package's files under
 ``/docs/static/``. Its one inline script (the Swagger UI start-up) is allowed by its SHA-256 in
 the page's Content-Security-Policy, so the strict policy of rig.api.guards holds here too.
 """

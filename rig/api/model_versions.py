@@ -1,4 +1,4 @@
-"""The model-version calls (issue 12): ``/api/models`` and what ``POST /api/sweeps`` needs to confirm one.
+"""The model-version calls: ``/api/models`` and what ``POST /api/sweeps`` needs to confirm one.
 
 Same rules as the rest of the API: a token for every call that changes something, 409 while a
 sweep runs, 422 with the reason (the parameter named), 404 for an unknown id. The answers are

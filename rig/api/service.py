@@ -75,7 +75,7 @@ class RigService:
         self._status_refreshing = False
         self._estop_auth = None  # share_estop_auth
         self._calls = ThreadPoolExecutor(max_workers=2, thread_name_prefix="rig-diagnose")
-        # model versions (issue 12): read here from the store, made and activated by the rig process
+        # model versions: read here from the store, made and activated by the rig process
         self.models = RemoteModelVersions(
             ModelVersions(self.store, params, lambda: self.rig_status()["active_sweep"], __version__), channel)
 
@@ -220,7 +220,7 @@ class RigService:
         except NotFoundError:
             raise NotFound(f"there is no sweep {sweep_id}") from None
         view = sweep_view(raw, self.params.plc_period, self.stored_diagnosis(sweep_id), overlay)
-        view = with_model_versions(view, self.store, self.params)  # the version it ran, its confirmation (issue 12)
+        view = with_model_versions(view, self.store, self.params)  # the version it ran, its confirmation
         body = view.model_dump_json().encode()
         etag = etag_of(body)
         with self._view_lock:

@@ -62,7 +62,7 @@ class RigSupervisor:
         self.estop_auth: Callable[[], dict] | None = None
         self.estop_port: int | None = None
         # the e-stop listener's socket, bound here and handed to every rig process: it outlives a
-        # SIGKILLed rig process, so no other user can take the port before the next one starts (issue 25.4)
+        # SIGKILLed rig process, so no other user can take the port before the next one starts
         self._estop_sock: socket.socket | None = None
 
     def _config_line(self, estop_auth: dict | None, estop_fd: int | None = None) -> bytes:

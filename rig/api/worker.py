@@ -108,7 +108,7 @@ def serve_workers(settings: Settings, params: RigParams, supervisor, overlay: di
     s = settings.service
     supervisor.start()
     try:
-        if overlay is not None:  # issue 12: the file's values become the active model version
+        if overlay is not None:  # the file's values become the active model version
             vid = RigChannel(supervisor.channel_dir).call(wire.AdoptModelFile(
                 overlay=overlay, label=f"file {Path(model_file or '').name}", by="rig serve --model"))["id"]
             print(f"model version {vid} ({model_file}) is active", flush=True)

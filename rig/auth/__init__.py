@@ -1,4 +1,4 @@
-"""Who may call the service: one package for authentication and the checks of who is calling (issue 28).
+"""Who may call the service: one package for authentication and the checks of who is calling.
 
 - ``rig.auth.token_record``: the token's salted SHA-256 and expiry (``TokenState``) and the record
   of them that ``rig serve`` keeps in its channel directory, shared by every API worker and the

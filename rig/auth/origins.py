@@ -38,7 +38,7 @@ def allowed_hosts(service) -> frozenset[str]:
     bind, the loopback address(es) it covers and the machine's name), plus ``[service]
     allowed_hosts`` (``name`` means ``name`` at the service's port).
 
-    Not ``localhost``, nor ``[::1]`` unless bound (issue 25.3): Chromium resolves ``localhost`` to
+    Not ``localhost``, nor ``[::1]`` unless bound: Chromium resolves ``localhost`` to
     ``[::1]`` first, where a service bound to 127.0.0.1 does not listen and any local user may. A
     page served there (a fake dashboard, or a fake e-stop listener answering 200) was accepted as
     the dashboard's origin, could call the API with it, and received the token. The numeric
@@ -61,7 +61,7 @@ def allowed_hosts(service) -> frozenset[str]:
 
 def origin_malformed(origin: str) -> str | None:
     """Why an ``Origin`` header is no URL at all (``http://[`` made urlsplit raise and killed the
-    e-stop listener, issue 25.1), or None. Such a header is refused with 400 wherever it is sent."""
+    e-stop listener), or None. Such a header is refused with 400 wherever it is sent."""
     try:
         urlsplit(origin.strip())
     except ValueError as err:

@@ -1,4 +1,4 @@
-"""The API token as every process of one service sees it (issue 14: several API workers).
+"""The API token as every process of one service sees it (several API workers).
 
 ``rig serve`` keeps one record in its private channel directory (0700, rig.api.channel.socket_dir): the
 token's SHA-256 and its absolute expiry (``time.time()``; None = never), never the token. Every
@@ -10,10 +10,10 @@ the old token refused, by all of them from the moment the rotation answers.
   ``os.replace``; a reader sees the old record or the new one, never a part.
 - **Salted**: the record holds ``SHA-256(salt || token)`` with a fresh random salt per token, so a
   copy of the file left behind (a SIGKILLed service's channel directory) matches no precomputed
-  table of token hashes (issue 25).
+  table of token hashes.
 - **A rotation is compare-and-swap** against the token the rotating *request presented*, under an
   ``fcntl`` lock of ``token.lock`` (not against a hash some process cached when it checked the
-  request: two threads of one worker then both won, issue 25.8): of any number of rotations
+  request: two threads of one worker then both won): of any number of rotations
   from the same token, in any workers, exactly one wins; the others get ``TokenRaced`` and the
   token the winner issued stays the only valid one. The record keeps the replaced token's
   salted hash and when it was replaced (``previous``), so that a rotation from it that arrives

@@ -212,7 +212,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         drive([profile(final, ev.W, [r.frequency_hz for r in ev.runs])], ev)
     a = _assess(mruns, fitted, base_all, ext_all, final, baseline_within, noisy)
 
-    # The outlier step before the veto (issue 27, class 2): runs that cannot speak for the chain's
+    # The outlier step before the veto: runs that cannot speak for the chain's
     # accuracy (their own noise, hum on a harmonic, a miss far beyond the others') do not veto a fit
     # the other runs support; they become outliers and the set is fitted again without them.
     if final.k and a.worsened:
@@ -270,7 +270,7 @@ def _diagnose(runs: Iterable[Any], params: RigParams | None, causes: Sequence[st
         chosen = JointFit((), np.zeros(0), None)
     cause_list = [cause_entry(chosen, i) for i in range(len(chosen.causes))]
 
-    # Look-alike sets in probabilities (issue 27, class 3; posterior.py): every set the search fitted,
+    # Look-alike sets in probabilities (posterior.py): every set the search fitted,
     # weighted by its BIC; the sets within AMBIGUOUS_FACTOR of the chosen one are named beside it.
     from rig.diagnose import posterior as pst
 

@@ -1,7 +1,7 @@
 """The one door from the diagnosis to the model's batch simulation.
 
 Everything the diagnosis simulates goes through ``run_batch``, which hands the
-runs to a batch executor of rig/model (``rig.model.executor``, issue 13): the
+runs to a batch executor of rig/model (``rig.model.executor``): the
 ``LocalExecutor`` (the numba batch on the local cores) by default, a
 ``DaskExecutor`` when the diagnosis is given a cluster (``diagnose(...,
 executor=...)``, ``rig diagnose --cluster tcp://HOST:8786`` or
@@ -86,7 +86,7 @@ def run_batch(specs: Sequence[RunSpec], substeps: int) -> list:
 
     So does a run that cavitated under the spec's clip (``cavitation_clip``, docs/model.md
     "Cavitation"): the clip forgets the oil that left, so its numbers are set by the clip,
-    and a fit must not choose values that only the clip explains (issue 30). Under the
+    and a fit must not choose values that only the clip explains. Under the
     default oil-conserving void model a cavitated run is kept, with its ``cavitated_s``."""
     specs = list(specs)
     out = current_executor().run(specs, substeps=substeps, raise_errors=False)

@@ -1,4 +1,4 @@
-"""What to measure next when explanations are ambiguous (issue 16, item 5).
+"""What to measure next when explanations are ambiguous.
 
 Each ambiguous explanation is simulated, at its fitted values, on a grid of
 sweep points the rig can run (``FREQUENCIES`` x ``COMMANDS`` x both modes);
@@ -81,7 +81,7 @@ def propose(params: RigParams, explanations: Sequence[tuple[Sequence[str], dict]
     return out
 
 
-# Extra readings that tell explanations apart without a run (issue 27, class 3): each names a
+# Extra readings that tell explanations apart without a run: each names a
 # quantity one instrument reads directly, the instrument and its accuracy (relative, of the
 # reading). A supply-pressure gauge of class 1.0 reads p_s to 1 %; a hand-held vibration
 # calibrator checks the sensor's sensitivity to 1 %; a gauge on the return line reads the tank

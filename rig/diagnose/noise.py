@@ -1,6 +1,6 @@
 """The measured noise of the chain, per run and per residual component, estimated from the data.
 
-Issue 27, class 1: the estimate must not be fooled by anything slow in the
+The estimate must not be fooled by anything slow in the
 record. A harmonic fit leaves in its residual whatever its own regressors
 (harmonics, a constant, a trend for displacement) do not hold: the slow
 motion of the piston's mean position (creep of an asymmetric cylinder, a mean

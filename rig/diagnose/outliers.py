@@ -1,4 +1,4 @@
-"""Runs that disagree with their neighbours in a way no cause explains (issue 16, item 3).
+"""Runs that disagree with their neighbours in a way no cause explains.
 
 Two steps, so that a single bad run is never bent into a cause and a real
 effect is never thrown away as a bad run:
@@ -111,7 +111,7 @@ def confirm(runs: Sequence[MeasuredRun], model: Sequence, fitted: Sequence[int],
     return out, why
 
 
-# The outlier step before the veto (issue 27, class 2): a fit that explains the sweep is not thrown
+# The outlier step before the veto: a fit that explains the sweep is not thrown
 # away because one run reads worse. Before "worse beyond the chain's accuracy somewhere" applies,
 # the runs that cannot speak for the chain's accuracy are set aside, each with its reason:
 # a run whose own measurement is not good to that accuracy (2 sigma of its noise, hum on a

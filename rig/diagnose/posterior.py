@@ -1,4 +1,4 @@
-"""Approximate posterior probabilities of the cause sets the search visits (issue 27, class 3).
+"""Approximate posterior probabilities of the cause sets the search visits.
 
 Look-alike causes (a sensor reading 5 % low, a supply pressure 10 % low) are
 not a yes/no question: the honest answer names both, each with its odds. For

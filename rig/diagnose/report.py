@@ -72,7 +72,7 @@ def _figures(d) -> list[tuple[str, object]]:
     fig.update_layout(title="Amplitude of harmonic 1: measured (markers), baseline (dotted), extended (solid)", height=460)
     figs.append(("Amplitude of harmonic 1", fig))
 
-    # Discrepancy (measured minus model) against frequency, per command and mode (issue 11, item 4).
+    # Discrepancy (measured minus model) against frequency, per command and mode.
     freqs = sorted({r.frequency_hz for r in d.runs})
     out_idx = set(getattr(d, "outlier_index", []))
     fig = make_subplots(rows=2, cols=len(modes), shared_xaxes=True,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# The chain's accuracy (issue 16): a model agrees with a run within these.
+# The chain's accuracy: a model agrees with a run within these.
 ACCURACY_AMPLITUDE_PCT = 0.5
 ACCURACY_PHASE_DEG = 0.5
 ACCURACY_DISTORTION_PCT = 0.5  # harmonics 2-3, % of the fundamental

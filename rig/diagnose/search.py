@@ -41,7 +41,7 @@ KEEP_FACTOR = 25.0  # backward: removal leaves this x the sum of squares -> kept
 DENSE = 121  # surrogate evaluation points across a cause's range
 SCREEN_TOP = 2  # a forward step also fits the causes best on their own screened validated error
 MAX_FITS_PER_STEP = 5  # at most this many fits in the first forward step
-LOOKALIKES_PER_MEMBER = 2  # the final set: swaps fitted per member for their probabilities (issue 27, class 3)
+LOOKALIKES_PER_MEMBER = 2  # the final set: swaps fitted per member for their probabilities
 LOOKALIKE_MISMATCH = 0.5  # a look-alike reproduces the member's own change of the residuals to within this share
 
 
@@ -234,7 +234,7 @@ class Search:
             return None
         starts = []
         for _ss, c, z in self._to_fit(ranked, screens, first=current.k == 0):
-            # Screening may save fits but must not change the answer (issue 27, class 4): the first
+            # Screening may save fits but must not change the answer: the first
             # ``per_step`` on the surrogate, the first ``SCREEN_TOP`` on their own screened validated
             # error (no linearisation: a payload mass, a sensor 5 % low that the surrogate ranks far
             # down), and every cause within SURROGATE_FACTOR of the best surrogate are fitted.
@@ -275,7 +275,7 @@ class Search:
         if not ok:
             return []
         pick = {r[1].name for r in ok[: self.per_step]}
-        if not first:  # later steps: the screening (against the baseline) says little; speed (issue 27)
+        if not first:  # later steps: the screening (against the baseline) says little; speed
             return [r for r in ok if r[1].name in pick]
         floor = max(ok[0][0], self.n_obs)
         base_w = self.base.validated_w()
@@ -436,7 +436,7 @@ class Search:
 
         A look-alike (a sensor 5 % low for a supply 10 % low) explains what the member explains about
         as well; a swap wins only by 10 %, so the swaps step need not fit it, but without a fit it has
-        no probability and the answer would read as unique (issue 27, class 3). The chosen set is not
+        no probability and the answer would read as unique. The chosen set is not
         changed here; posterior.py weighs every fitted set."""
         if current.k == 0:
             return

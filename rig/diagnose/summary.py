@@ -1,4 +1,4 @@
-"""Diagnosis from a paper's summary figures: ``rig diagnose --summary FILE.csv`` (issue 30).
+"""Diagnosis from a paper's summary figures: ``rig diagnose --summary FILE.csv``.
 
 A summary figure gives a few peak bias gains (frequency, command, value, reading
 uncertainty), not a sweep. This module fits a handful of one- and two-parameter

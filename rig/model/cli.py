@@ -23,7 +23,7 @@ def parse_assignments(items: list[str] | None) -> dict[str, float]:
             x = float(value)
         except ValueError:
             raise ConfigError(f"--set {item!r}: value {value!r} is not a number") from None
-        # a value in the wrong unit (6 for 6 MPa) is refused here, with the unit and the range (issue 24)
+        # a value in the wrong unit (6 for 6 MPa) is refused here, with the unit and the range
         check_range(canonical_name(name), x, f"--set {item!r}")
         out[name.strip()] = x
     return out

@@ -1,4 +1,4 @@
-"""Whether a parameter set can be simulated at all, checked before it is stored or used (issue 25).
+"""Whether a parameter set can be simulated at all, checked before it is stored or used.
 
 A value can be inside every parameter's physical range (rig.model.params.Range) and the set still
 be one the fixed-step integrator cannot run: too stiff for ``MAX_SUBSTEPS`` RK4 substeps per PLC

@@ -28,7 +28,7 @@ P_KOR, P_KB, P_KM = range(23, 26)  # C_d W sqrt(2/rho); rho/(2 A_p^2); (1 + zeta
 # The wider catalogue (docs/model.md): load stiffness, moving mass m + m_L (derived),
 # tank pressure, valve 2's spool lag tau + tau_2 (derived).
 P_KL, P_MTOT, P_PT, P_TAU2 = range(26, 30)
-# Issue 30: the paper variant's confluence coefficient alpha, the outflow tee loss
+# The paper variant's confluence coefficient alpha, the outflow tee loss
 # zeta_d, a gas accumulator on the supply (volume, precharge), and the spec's
 # cavitation clip (1.0) instead of the oil-conserving void volume (0.0).
 P_ALPHA, P_ZD, P_VA, P_PA0, P_CLIP = range(30, 35)

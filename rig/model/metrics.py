@@ -187,7 +187,7 @@ def fit_harmonics_many(
 
 # The fit's solver for one time grid, kept for the next fit on the same grid: a diagnosis fits the
 # same few grids (one per frequency) thousands of times, and building the design matrix and its
-# Gram matrix was 0.85 s of a 4.7 s diagnosis (issue 28). Keyed on the grid's exact bytes, so only
+# Gram matrix was 0.85 s of a 4.7 s diagnosis. Keyed on the grid's exact bytes, so only
 # an identical grid shares it; at most SOLVER_CACHE_BYTES are kept, the least recently used go first.
 SOLVER_CACHE_BYTES = 32 * 2**20
 _solvers: OrderedDict[tuple, tuple[str, np.ndarray]] = OrderedDict()

@@ -13,7 +13,7 @@ some extensions make that mode very fast:
 - the supply volume (supply_droop): beta_e / V_s times the valves' largest
   flow-pressure slope C_max / sqrt(p_tr); the chambers: beta_e / V times 2 C_ip;
 - a chamber whose open valve sees Delta p -> 0 (the chamber cavitates and drains
-  towards the tank, or the supply droops to the chamber pressure, issue 30):
+  towards the tank, or the supply droops to the chamber pressure):
   beta_e / V times the regularised orifice's steepest slope C_max (1 + g2) / sqrt(p_tr),
   2.3e4 1/s at the defaults.
 
@@ -107,7 +107,7 @@ def substeps_for(p: RigParams) -> int:
     )
     if not need <= MAX_SUBSTEPS:  # also NaN or inf (a 1e-300 volume): math.ceil(inf) would raise OverflowError
         worst = max(r, key=lambda k: r[k] if math.isfinite(r[k]) else math.inf)
-        # never a 300-digit count (issue 25): the rate and the substeps in 3 significant digits
+        # never a 300-digit count: the rate and the substeps in 3 significant digits
         raise SimulationError(
             f"the parameters are too stiff to integrate: the {worst} rate {r[worst]:.3g} 1/s would need "
             f"{need:.3g} RK4 substeps per PLC sample (at most {MAX_SUBSTEPS})"

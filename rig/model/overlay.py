@@ -1,4 +1,4 @@
-"""Model overlays: a small TOML file of parameter values laid over the baseline config (issue 12).
+"""Model overlays: a small TOML file of parameter values laid over the baseline config.
 
 ``rig diagnose DIR --save-model FILE.toml`` writes one from a diagnosis; ``rig simulate --model
 FILE.toml`` and ``rig serve --model FILE.toml`` read one. The file has the config's own tables,

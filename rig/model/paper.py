@@ -22,7 +22,7 @@ FIG10_FREQUENCY = 20.0
 FIG8_COMMAND = 100.0
 
 
-# The paper's simulated numbers the variant is fitted to, and the tolerances of issue 30.
+# The paper's simulated numbers the variant is fitted to, and the tolerances the fit must meet.
 FIT_TARGETS = (  # (figure, quantity, frequency, command, target, tolerance)
     ("Fig. 10", "peak_bias_gain", 20.0, 20.0, 0.30, 0.05),
     ("Fig. 10", "peak_bias_gain", 20.0, 100.0, 0.46, 0.05),

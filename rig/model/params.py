@@ -50,7 +50,7 @@ class Range:
     It is what a real rig of this kind can have, wide enough for every value the diagnosis'
     catalogue searches (rig.diagnose.causes), the studies and the golden defaults use, and narrow
     enough that a value in the wrong unit (6 for 6 MPa, 60 for 60 mm) is refused with the range
-    and the unit (issue 24). One per field, written beside it: ``Annotated[float, Range(...)]``."""
+    and the unit. One per field, written beside it: ``Annotated[float, Range(...)]``."""
 
     low: float
     high: float
@@ -188,7 +188,7 @@ class RigParams(BaseModel):
             raise ValueError(why)
         return float(value)
 
-    # --- issue 30 (docs/model.md); each default is the null value --------------
+    # --- the tee, the drain, the supply (docs/model.md); each default is the null value
     confluence_coefficient: Annotated[float, Range(0.3, 1.0, "-")] = Field(
         1.0,
         description="paper variant: alpha [-], each feeding valve's conductance where two jets merge "

@@ -87,7 +87,7 @@ def _keys():
 
 
 # One corner per end of each physical parameter's valid range (params.RigParams), the
-# ends that make the system stiffest taken together, and the two runs of issue 30.
+# ends that make the system stiffest taken together, and the two runs of the tee's study.
 # sensor_gain and measurement_delay act on the record only, not on the integration.
 CORNERS = [
     "g_s=1", "tau=1e-5", "tau=0.05", "tau_2=1e-5", "tau_2=0.05", "g2=0.2", "g2=1.02", "x_d=5e-4",

@@ -1,4 +1,4 @@
-"""Target amplitudes: the command that reaches a displacement, from the model (issue 29).
+"""Target amplitudes: the command that reaches a displacement, from the model.
 
 A vibration test is specified as "0.4 mm at 50 Hz", not as a valve command. The
 rig's own model gives the first command by inversion at that frequency; a

@@ -1,4 +1,4 @@
-"""The commissioning report's figures as an engineer reads them (issue 24): units from the key
+"""The commissioning report's figures as an engineer reads them: units from the key
 names, values rounded to what they mean, nested figures as small tables, not Python dicts and
 16-digit floats. One renderer for the HTML report and the command line's summary, whatever
 figures a stage records."""

@@ -103,7 +103,7 @@ STATUS_SIZE = 56
 DB_SIZES = {DB_CONTROL: CONTROL_SIZE, DB_WAVEFORM: WAVEFORM_SIZE, DB_STATUS: STATUS_SIZE}
 
 # The program signature: the client writes nothing to a PLC whose DB102 does not carry both.
-PROGRAM_VERSION = 3  # 3: e-stop chain input, valve enable output, DB104 run tables (issue 26)
+PROGRAM_VERSION = 3  # 3: e-stop chain input, valve enable output, DB104 run tables
 PROGRAM_MAGIC = 0x45484553  # 'EHES'
 
 _STATUS_FMT = ">hhhhiiiiIIhhhhhhhhhhI"

@@ -1,4 +1,4 @@
-"""The vocabulary the rig process, the API process and the dashboard share (issue 28).
+"""The vocabulary the rig process, the API process and the dashboard share.
 
 - ``rig.protocol.states``: the sweep and point states and their transitions, as one table;
 - ``rig.protocol.events``: the event kinds the stream carries, the payload of each, what each

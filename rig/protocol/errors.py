@@ -1,4 +1,4 @@
-"""The kinds of refusal and their HTTP status: one table (issue 28).
+"""The kinds of refusal and their HTTP status: one table.
 
 A refusal crosses the channel between the rig process and the API process as a kind
 (``rig.protocol.wire.WireError.kind``); the API answers it with the status this table gives. Every

@@ -1,5 +1,5 @@
 """The events the stream carries: their kinds, the payload of each, and what a kind means to a
-client that shows sweeps; one table each (issue 28).
+client that shows sweeps; one table each.
 
 Every event is published through ``rig.sweep.events.EventBus.publish`` (or the rig process's
 ``StoreEventLog``), which checks its payload against the model of its kind (``checked_payload``),

@@ -1,5 +1,5 @@
 """What a run and its metrics are called: the valve modes of a point's two runs and the two kinds
-of metrics stored for a point (issue 28). The store's ``CHECK`` constraints (rig.store.schema)
+of metrics stored for a point. The store's ``CHECK`` constraints (rig.store.schema)
 and the event payloads (rig.protocol.events) are built from these."""
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ class _Record(BaseModel):
 class StartSweep(_Record):
     op: Literal["start"] = "start"
     request: SweepRequest
-    confirms: int | None = None  # the model version this sweep confirms (issue 12)
+    confirms: int | None = None  # the model version this sweep confirms
     # the caller's wait ends then (epoch seconds): a rig process still planning at that moment
     # creates nothing, so a start whose caller was told "not known" never moves the outputs later
     deadline_unix: float | None = None
@@ -67,7 +67,7 @@ class StatusQuery(_Record):
 
 
 class CreateModel(_Record):
-    """A new model version (issue 12): from a diagnosis, or from values given (checked by the rig process)."""
+    """A new model version: from a diagnosis, or from values given (checked by the rig process)."""
 
     op: Literal["model_create"] = "model_create"
     from_diagnosis: int | None = None

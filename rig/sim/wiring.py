@@ -1,4 +1,4 @@
-"""Faults of a real installation that the emulator can be given (issue 19), kept apart from physics.
+"""Faults of a real installation that the emulator can be given, kept apart from physics.
 
 These are wiring and configuration mistakes, not effects of the rig: the model (``rig/model``) and
 the diagnosis never see them. ``rig commission`` must find each at the stage where it belongs.

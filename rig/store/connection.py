@@ -89,7 +89,7 @@ class Database:
             raise StoreError(
                 self.path, "open for writing", "the database file is read-only; copy it to a writable place to use it"
             )
-        _private_file(self.path)  # 0600: the sweeps, the diagnoses and the event log are nobody else's (issue 25)
+        _private_file(self.path)  # 0600: the sweeps, the diagnoses and the event log are nobody else's
         try:
             conn = sqlite3.connect(
                 self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None, check_same_thread=False

@@ -1,4 +1,4 @@
-"""Model versions in the store (issue 12; schema v3 in rig.store.schema).
+"""Model versions in the store (schema v3 in rig.store.schema).
 
 A version is a set of parameter values on top of the baseline config. Version 0 is the
 baseline itself (no values). Versions are immutable: the schema's triggers refuse any

@@ -83,7 +83,7 @@ def parse_grid_axis(item: str, option: str = "--vary") -> Axis:
 
 
 def _in_range(field: str, values: Sequence[float], option: str, item: str) -> None:
-    """Every value of an axis within the parameter's physical range (a wrong unit is refused, issue 24)."""
+    """Every value of an axis within the parameter's physical range (a wrong unit is refused)."""
     for v in values:
         check_range(field, v, f"{option} {item!r}")
 

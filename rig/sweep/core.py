@@ -108,7 +108,7 @@ class RigCore:
         self._diagnosing: tuple[int, float] | None = None  # (sweep id, monotonic start) of the running diagnosis
         # the e-stop listener's state, for an attended start: None when it serves (set by rig.sweep.rig_process)
         self.presence_path: Callable[[], str | None] | None = None
-        self.models = ModelVersions(self.store, params, lambda: self.runner.active_id, __version__)  # issue 12
+        self.models = ModelVersions(self.store, params, lambda: self.runner.active_id, __version__)
 
     # ------------------------------------------------------------ the wire protocol
 
@@ -166,7 +166,7 @@ class RigCore:
     def start_sweep(self, request: SweepRequest, confirms: int | None = None, deadline_unix: float | None = None) -> int:
         snapshot = {"model": self.params.model_dump(mode="json"),
                     "service": self.settings.model_dump(mode="json", exclude={"service": {"api_token"}})}
-        # the active model version (issue 12; 404/422 for a bad 'confirms'), looked up once no sweep is active
+        # the active model version (404/422 for a bad 'confirms'), looked up once no sweep is active
         model = lambda: self.models.for_sweep(confirms, snapshot)  # noqa: E731
         self.check_attendance(request)
         with self._control_lock:
@@ -262,7 +262,7 @@ class RigCore:
             if "__error__" in result:
                 cls = DiagnosisInputError if result["__error__"] == "input" else DiagnosisFailed
                 raise cls(result["message"])
-            result = {"id": self.store.log_event(sweep_id, LogKind.diagnosis, result), **result}  # its id: issue 12
+            result = {"id": self.store.log_event(sweep_id, LogKind.diagnosis, result), **result}
         except BaseException as err:  # noqa: BLE001 - handed to the caller
             error = err
             if not isinstance(err, RigError):  # the process died (BrokenProcessPool) or the like

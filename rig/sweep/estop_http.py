@@ -18,7 +18,7 @@ arrived and passed the checks.
 - **Bounds**: one thread, non-blocking sockets (``selectors``): a slow client cannot hold the
   others. A head must arrive within ``HEAD_TIMEOUT_S`` and fit in ``MAX_HEAD_BYTES``; at most
   ``MAX_CONNECTIONS`` are open. Every answer closes its connection. The body is never read.
-- **A complete request is always served** (issue 25.2): every open connection is an unfinished
+- **A complete request is always served**: every open connection is an unfinished
   head (an answer closes its connection at once), and at the cap the *oldest* of them is closed
   to make room, never the newcomer; but none before it has had ``EVICT_GRACE_S`` to send its
   head: while the oldest is younger, newcomers wait in the kernel's backlog (accepting pauses).
@@ -26,10 +26,10 @@ arrived and passed the checks.
   ``ACCEPTS_PER_TURN``, and reads a connection as soon as it is accepted. So however many
   unfinished heads others keep open (and reopen), a client whose whole head arrives within
   ``EVICT_GRACE_S`` of its connection being accepted is served.
-- **Nothing ends it** (issue 25.1): an exception while serving one connection closes that
+- **Nothing ends it**: an exception while serving one connection closes that
   connection (500) and nothing else; one that escapes the loop ends the serving thread, which a
   supervisor thread restarts at once (``restarts``, ``last_crash`` in health).
-- **The port** (issue 25.4): under ``rig serve`` the API process binds it once and hands the
+- **The port**: under ``rig serve`` the API process binds it once and hands the
   socket to each rig process it starts (``inherited``), so a SIGKILLed rig process does not free
   the port for another user to squat. A port it must bind itself and cannot (taken by another
   program) is retried every ``BIND_RETRY_S`` for as long as the process runs; meanwhile health's
@@ -268,7 +268,7 @@ class EstopListener:
         """One connection's turn; whatever it raises ends that connection only."""
         try:
             self._read(conns, c)
-        except Exception as err:  # noqa: BLE001 - no input may end the listener (issue 25.1)
+        except Exception as err:  # noqa: BLE001 - no input may end the listener
             log.exception("e-stop listener: a request failed")
             if c.sock in conns:
                 self._finish(conns, c, 500, {"detail": f"the listener failed on this request ({type(err).__name__}); "

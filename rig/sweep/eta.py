@@ -1,4 +1,4 @@
-"""A sweep's time left, one rule for the runner's progress and the stored sweep's view (issue 24).
+"""A sweep's time left, one rule for the runner's progress and the stored sweep's view.
 
 A point takes its nominal rig time (a single and a dual run of ``periods`` periods, which a real
 rig plays at real time) plus an overhead of its own: homing, the table upload, waiting for the

@@ -101,7 +101,7 @@ class ExportInbox:
                     return self._arrived.pop(run_id)
                 if run_id in self._rejected:
                     q = self._rejected.pop(run_id)
-                    # never the file's words: a point's reason is served without a token (issue 25)
+                    # never the file's words: a point's reason is served without a token
                     what = q.summary or "does not parse"
                     name = q.original.name
                     shown = name if name.isprintable() else repr(name)

@@ -1,4 +1,4 @@
-"""Model versions as the service uses them (issue 12): make, validate, activate, resolve.
+"""Model versions as the service uses them: make, validate, activate, resolve.
 
 The store keeps the versions (rig.store.model_versions); this module holds the rules:
 

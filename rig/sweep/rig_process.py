@@ -1,4 +1,4 @@
-"""The rig process: the safety path on its own (issue 14).
+"""The rig process: the safety path on its own.
 
 It owns the PLC client (heartbeat thread, e-stop), the sweep runner and the writable store, and
 serves no HTTP: the API process(es) read the store and send commands over the local channel
@@ -171,7 +171,7 @@ def main() -> int:
     core = build_rig(settings, params, driver)
     endpoints = None
     try:
-        # the e-stop port as rig serve's supervisor holds it (it outlives this process: issue 25.4)
+        # the e-stop port as rig serve's supervisor holds it (it outlives this process)
         fd = cfg.get("estop_fd")
         estop_sock = socket.socket(fileno=fd) if isinstance(fd, int) else None
         endpoints = RigEndpoints(core, cfg["channel_dir"], cfg.get("estop_auth"), estop_sock)

@@ -350,7 +350,7 @@ class SweepRunner:
     def estop_published(self, sid: int | None) -> None:
         """The e-stop's event, once the caller has its answer. While an e-stop is latched (until
         ``estop_cleared``: a person's reset, or a start) a repeated one that ends no sweep is
-        coalesced: counted in ``estops_coalesced``, not logged again (issue 25: 557 calls a second
+        coalesced: counted in ``estops_coalesced``, not logged again (557 calls a second
         added a row each to the live log, and every dashboard refetched on each)."""
         with self._estop_latch_lock:
             if sid is None and self._estop_latched:

@@ -1,4 +1,4 @@
-"""Target-amplitude sweeps (issue 29): which point the runner measures next, and what each reached.
+"""Target-amplitude sweeps: which point the runner measures next, and what each reached.
 
 A target is (frequency, amplitude in mm) on one run (``valves``: dual or single). Its first
 point plays the command the active model gives (rig.model.target.plan); every point is a

@@ -8,8 +8,8 @@ manifest ``sweep.csv`` are not exports and are left alone. A file that does
 not parse is moved to ``quarantine/`` with ``NAME.error.txt`` beside it: it is
 never deleted and never skipped without trace.
 
-The folder is often a share other users can write to, and the service may run as root
-(issue 25): a file is opened with ``O_NOFOLLOW`` and read from that descriptor only if it is a
+The folder is often a share other users can write to, and the service may run as root:
+a file is opened with ``O_NOFOLLOW`` and read from that descriptor only if it is a
 regular file with one link, so a symlink or a hard link to another file is refused (quarantined
 unread, like a file that does not parse); ``quarantine/`` must be a real directory (not a
 symlink) owned by this process's user and writable by nobody else, or nothing is moved there;

@@ -218,7 +218,7 @@ async function refreshHealth() {
   $("plc-mode").textContent = p.connected ? (p.mode || "?")
     : p.program_problem ? `not the rig's program, nothing written: ${p.program_problem}`
     : `not connected${why ? ": " + why : ""}`;
-  // An e-stop or a fault stays until a person's Reset (issue 24): a red banner, Start disabled, Mode not green.
+  // An e-stop or a fault stays until a person's Reset: a red banner, Start disabled, Mode not green.
   const latched = !!p.connected && (!!p.estop_active || p.state === "fault" || !!p.blocked);
   $("estop-banner").hidden = !latched;
   $("estop-banner").textContent = !latched ? "" : (p.estop_active || p.fault === "estop") ? "E-STOP ACTIVE — press Reset to clear"

@@ -1,4 +1,4 @@
-// Model versions on the dashboard (issue 12): the active version, the list, adopt a diagnosis,
+// Model versions on the dashboard: the active version, the list, adopt a diagnosis,
 // the baseline's and the active version's traces beside the measurement, a confirmation's table.
 // app.js calls the hooks of window.rigModels; every number shown comes from the API
 // (/api/models, /api/sweeps/{id}/points/{i}?model=N, the sweep's "confirmation").

@@ -1,4 +1,4 @@
-"""Schema v4: the live event log (issue 14): every event the rig process publishes, in order, with or
+"""Schema v4: the live event log: every event the rig process publishes, in order, with or
 without a sweep (an e-stop while idle). The API processes tail it for their SSE listeners, so
 no in-memory bus crosses the process boundary. ``events`` stays each sweep's own record.
 
