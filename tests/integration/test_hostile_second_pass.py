@@ -16,6 +16,7 @@ import time
 import httpx
 
 from rig.sim.testing import wait_until
+from tests.floods import HOLD_SCRIPT
 from tests.serve_rig import AUTH, raw_request, rig_serve, wait_ready
 from tests.stack import TOKEN
 
@@ -63,36 +64,6 @@ def test_a_malformed_origin_is_refused_and_ends_nothing(tmp_path):
 
 # ---------------------------------------------------------------- 25.2: connection exhaustion
 
-HOLDERS = r"""
-import socket, sys, threading, time
-port, n, stop = int(sys.argv[1]), int(sys.argv[2]), time.monotonic() + float(sys.argv[3])
-opened = [0]
-lock = threading.Lock()
-def hold():
-    while time.monotonic() < stop:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=2) as sock:
-                sock.sendall(b"POST /estop HTTP/1.1\r\nHost: x\r\n")  # never finished
-                with lock:
-                    opened[0] += 1
-                    if opened[0] == n:
-                        print("held", flush=True)
-                sock.settimeout(0.2)
-                while time.monotonic() < stop:
-                    try:
-                        if not sock.recv(4096):
-                            break  # closed by the server: reopen at once
-                    except TimeoutError:
-                        continue
-        except OSError:
-            time.sleep(0.01)
-threads = [threading.Thread(target=hold, daemon=True) for _ in range(n)]
-for t in threads:
-    t.start()
-for t in threads:
-    t.join()
-print("opened", opened[0], flush=True)
-"""
 
 
 class HeadHolders:
@@ -101,7 +72,8 @@ class HeadHolders:
     they do not starve the emulated PLC of this process."""
 
     def __init__(self, port: int, n: int, for_s: float = 240):
-        self.proc = subprocess.Popen([sys.executable, "-c", HOLDERS, str(port), str(n), str(for_s)],
+        self.proc = subprocess.Popen([sys.executable, "-c", HOLD_SCRIPT, str(port), str(n), str(for_s),
+                                      b"POST /estop HTTP/1.1\r\nHost: x\r\n".hex()],
                                      stdout=subprocess.PIPE, text=True)
 
     def wait_held(self, timeout: float = 60) -> None:

@@ -20,6 +20,7 @@ import httpx
 import pytest
 
 from rig.sim.testing import wait_until
+from tests.floods import HOLD_SCRIPT
 from tests.presence import PresenceKeeper
 from tests.stack import TOKEN, rig_stack
 
@@ -30,34 +31,6 @@ PRESSES = 20
 FLOOD = 400
 SWEEP = {"frequencies_hz": [5, 10, 15, 20], "commands_pct": [40], "periods": 40, "unattended": False}
 
-SILENT = r"""
-import socket, sys, threading, time
-port, n, stop = int(sys.argv[1]), int(sys.argv[2]), time.monotonic() + float(sys.argv[3])
-opened = [0]
-lock = threading.Lock()
-def hold():
-    while time.monotonic() < stop:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=2) as sock:
-                with lock:
-                    opened[0] += 1
-                    if opened[0] == n:
-                        print("held", flush=True)
-                sock.settimeout(0.2)
-                while time.monotonic() < stop:
-                    try:
-                        if not sock.recv(4096):
-                            break  # closed by the server: reopen at once
-                    except TimeoutError:
-                        continue
-        except OSError:
-            time.sleep(0.01)
-threads = [threading.Thread(target=hold, daemon=True) for _ in range(n)]
-for t in threads:
-    t.start()
-for t in threads:
-    t.join()
-"""
 
 
 class Watch:
@@ -125,7 +98,7 @@ BURN = "import time\nend = time.monotonic() + float(__import__('sys').argv[1])\n
 
 def _attack(kind: str, port: int) -> list[subprocess.Popen]:
     if kind == "flood":  # 400 silent connections to the listener, each reopened at once
-        return [subprocess.Popen([sys.executable, "-c", SILENT, str(port), str(FLOOD), "400"],
+        return [subprocess.Popen([sys.executable, "-c", HOLD_SCRIPT, str(port), str(FLOOD), "400"],
                                  stdout=subprocess.PIPE, text=True)]
     return [subprocess.Popen([sys.executable, "-c", BURN, "400"]) for _ in range(2)]  # two CPU burners
 
