@@ -25,12 +25,7 @@ arrived and passed the checks.
   Each turn of the loop reads the open connections before it accepts, accepts at most
   ``ACCEPTS_PER_TURN``, and reads a connection as soon as it is accepted. So however many
   unfinished heads others keep open (and reopen), a client whose whole head arrives within
-  ``EVICT_GRACE_S`` of its connection being accepted is served. The grace is short (20 ms):
-  the dashboard and the presence messages send their whole head at once, and under a flood of
-  silent connections a longer grace paused accepting so long that every presence message waited
-  in the backlog past its bound (an attended run then stops by itself: safe, but no run could
-  go on under the flood). A client slower than that to send its head can lose its connection to
-  a flood at the cap, and tries again.
+  ``EVICT_GRACE_S`` of its connection being accepted is served.
 - **Nothing ends it**: an exception while serving one connection closes that
   connection (500) and nothing else; one that escapes the loop ends the serving thread, which a
   supervisor thread restarts at once (``restarts``, ``last_crash`` in health).
@@ -78,7 +73,7 @@ HEAD_TIMEOUT_S = 1.0
 MAX_HEAD_BYTES = 8192
 MAX_CONNECTIONS = 64
 ACCEPTS_PER_TURN = MAX_CONNECTIONS // 2  # then the connections already open are read again
-EVICT_GRACE_S = 0.02  # a connection is never closed for a newcomer before it had this long to send its head
+EVICT_GRACE_S = 0.25  # a connection is never closed for a newcomer before it had this long to send its head
 BIND_RETRY_S = 0.25
 RESTART_DELAY_S = 0.05
 PREFLIGHT_MAX_AGE_S = 600
