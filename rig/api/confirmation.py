@@ -37,6 +37,7 @@ from rig.protocol.states import LIVE_SWEEP_STATES
 from rig.model.table import command_table
 from rig.store import model_versions as stored
 from rig.store.errors import NotFoundError, StoreError
+from rig.store.writer_lock import flock_until
 from rig.sweep.model_versions import ModelInvalid, check_feasible, resolve
 from rig.sweep.paths import NotFound
 
@@ -183,15 +184,9 @@ def _one_across_processes(db_path, timeout_s: float):
             yield
             return
         try:
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    if time.monotonic() >= deadline:
-                        raise ResimulationBusy(f"another API worker's re-simulation has run for over {timeout_s:g} s; "
-                                               "retry later") from None
-                    time.sleep(RESIM_POLL_S)
+            if not flock_until(fd, deadline, RESIM_POLL_S):
+                raise ResimulationBusy(f"another API worker's re-simulation has run for over {timeout_s:g} s; "
+                                       "retry later")
             try:
                 yield
             finally:

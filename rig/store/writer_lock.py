@@ -27,6 +27,19 @@ EXITING_HOLDER_WAIT_S = 3.0
 POLL_S = 0.05
 
 
+def flock_until(fd: int, deadline: float, poll_s: float) -> bool:
+    """An exclusive flock on ``fd``, polled every ``poll_s`` until ``deadline`` (monotonic):
+    True once held, False when another process still held it then."""
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+
+
 class StoreInUse(StoreError):
     """Another service holds the database's writer lock."""
 
@@ -58,16 +71,9 @@ class WriterLock:
         except OSError as err:
             raise StoreError(self.database, "take the writer lock",
                              f"cannot open {self.path}: {err.strerror or err}") from None
-        deadline = time.monotonic() + wait_s
         try:
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    if time.monotonic() >= deadline:
-                        raise
-                    time.sleep(POLL_S)
+            if not flock_until(fd, time.monotonic() + wait_s, POLL_S):
+                raise BlockingIOError
         except BlockingIOError:
             holder = _read_pid(fd)
             os.close(fd)

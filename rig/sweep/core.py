@@ -316,6 +316,7 @@ class RigCore:
             if self._diagnosis_pool is not None:
                 close_pool(self._diagnosis_pool)
                 self._diagnosis_pool = None
+            self.runner.presence.close()
             self.inbox.stop()
             self.simulator.close()
             self.store.close()

@@ -86,15 +86,6 @@ class Presence:
             if sweep_id is None or self._armed == sweep_id:
                 self._armed = None
 
-    @property
-    def armed(self) -> int | None:
-        return self._armed
-
-    def age_s(self) -> float | None:
-        """Seconds since the last valid message of the armed sweep (None when none is armed)."""
-        with self._lock:
-            return None if self._armed is None else self._clock() - self._last
-
     def alive(self) -> bool:
         """The heartbeat's gate: True unless an attended sweep's presence has lapsed."""
         with self._lock:
