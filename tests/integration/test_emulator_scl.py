@@ -25,7 +25,9 @@ def test_a_run_through_the_emulator_running_the_scl(tmp_path):
         run_id = cli.start_run(3, n)
         st = cli.wait_done(20)
         assert st.state == State.DONE and st.sample_index == n and st.run_id == run_id
-        first = emu.runs[-1].first_cycle
+        # the emulator notes a run's end in its cycle thread, a cycle or so after the PLC's DONE is read
+        first = wait_until(lambda: next((r for r in emu.runs if r.run_id == run_id), None), 5.0,
+                           what="the emulator's record of the run").first_cycle
         cyc, u1, u2 = emu.output_trace(first - 5)
         played = (cyc >= first) & (cyc < first + n)
         assert np.array_equal(u1[played], expand_table(tab.counts, n))  # sample 0 in the first RUNNING cycle
